@@ -1,0 +1,22 @@
+import os
+
+import numpy as np
+import pytest
+import torch
+
+# Offscreen rendering on the CPU (llvmpipe); must be set before mujoco is imported anywhere.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+@pytest.fixture
+def seed() -> int:
+    """One seed for a test; also seeds torch and numpy's global generators."""
+    value = 1234
+    torch.manual_seed(value)
+    np.random.seed(value)
+    return value
+
+
+@pytest.fixture
+def rng(seed: int) -> np.random.Generator:
+    return np.random.default_rng(seed)
