@@ -31,6 +31,8 @@ def check_matrix(R: torch.Tensor, name: str) -> None:
 
 def check_broadcast(a: torch.Size, b: torch.Size, names: str) -> torch.Size:
     """Return the broadcast of two batch shapes, or raise a ShapeError naming both."""
+    if a == b:  # the common case; torch.broadcast_shapes costs ~1 s on its first call (it loads torch._refs)
+        return a
     try:
         return torch.broadcast_shapes(a, b)
     except RuntimeError:

@@ -1,0 +1,177 @@
+"""PoseEKF: consistency (NEES), accuracy against raw measurements, dropouts, NaN, quaternion sign."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from scipy.stats import chi2
+
+from torchcatch.config import from_dict
+from torchcatch.exceptions import ConfigError, DataError, NotFittedError, ShapeError
+from torchcatch.flight import BallisticModel, EKFConfig, PoseEKF, forecast, init_from_measurements
+from torchcatch.flight.forecast import rk4_step
+from torchcatch.geometry import quat_angle_between
+
+DT = 0.01
+CFG = EKFConfig(meas_pos_std=0.003, meas_quat_std=0.01, accel_noise_std=1e-3, quat_accel_noise_std=1e-3)
+
+
+def _truth(model, zeta0: torch.Tensor, n: int) -> torch.Tensor:
+    """``(n, 14)`` true states every DT, integrated with 1 ms RK4 steps (far finer than the filter's)."""
+    fine = forecast(model, zeta0, horizon=(n - 1) * DT, dt=DT / 10)
+    return fine.zeta[0, ::10]
+
+
+def _measure(truth: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+    noise = torch.randn(truth.shape[0], 7, generator=gen, dtype=torch.float64)
+    std = torch.tensor([CFG.meas_pos_std] * 3 + [CFG.meas_quat_std] * 4, dtype=torch.float64)
+    z = truth[:, :7] + noise * std
+    z[:, 3:7] = z[:, 3:7] / z[:, 3:7].norm(dim=1, keepdim=True)
+    return z
+
+
+def _run(model, truth, meas, n_init=3):
+    ekf = PoseEKF(model, CFG)
+    ekf.reset(torch.arange(n_init, dtype=torch.float64) * DT, meas[:n_init])
+    states, covs = [ekf.state], [ekf.covariance]
+    for k in range(n_init, len(truth)):
+        states.append(ekf.update(k * DT, meas[k]))
+        covs.append(ekf.covariance)
+    return torch.stack(states), torch.stack(covs)
+
+
+@pytest.fixture
+def flight(make_state_fn):
+    return make_state_fn([0.0, 0.0, 1.0], [3.0, 0.3, 4.0], [0.9, 0.2, -0.3, 0.1], [3.0, -5.0, 8.0])[None]
+
+
+def test_nees_of_position_and_velocity_is_in_the_chi_square_band(drag_model, flight):
+    n_runs, n_steps, n_init = 12, 30, 3
+    truth = _truth(drag_model, flight, n_steps)
+    gen = torch.Generator().manual_seed(0)
+    nees = []
+    idx = torch.tensor([0, 1, 2, 7, 8, 9])
+    for _ in range(n_runs):
+        states, covs = _run(drag_model, truth, _measure(truth, gen), n_init)
+        err = (states - truth[n_init - 1 :])[:, idx]
+        P = covs[:, idx][:, :, idx]
+        nees.append((err[:, None, :] @ torch.linalg.solve(P, err[:, :, None]))[:, 0, 0])
+    mean_over_runs = torch.stack(nees).mean(0)  # (steps,), n_runs * this ~ chi2(6 n_runs)
+    low, high = chi2.ppf([0.005, 0.995], 6 * n_runs) / n_runs
+    inside = ((mean_over_runs > low) & (mean_over_runs < high)).double().mean()
+    assert float(inside) >= 0.9, mean_over_runs
+    total_low, total_high = chi2.ppf([0.001, 0.999], 6 * n_runs * len(mean_over_runs)) / (
+        n_runs * len(mean_over_runs)
+    )
+    assert total_low < float(mean_over_runs.mean()) < total_high
+
+
+def test_filter_beats_raw_measurements(drag_model, flight):
+    truth = _truth(drag_model, flight, 50)
+    meas = _measure(truth, torch.Generator().manual_seed(1))
+    states, _ = _run(drag_model, truth, meas)
+    tail = slice(15, None)
+    est, true, raw = states[tail], truth[2:][tail], meas[2:][tail]
+    pos_filt = (est[:, :3] - true[:, :3]).norm(dim=1).pow(2).mean().sqrt()
+    pos_raw = (raw[:, :3] - true[:, :3]).norm(dim=1).pow(2).mean().sqrt()
+    assert float(pos_filt) < 0.6 * float(pos_raw)
+    ang_filt = quat_angle_between(est[:, 3:7], true[:, 3:7]).mean()
+    ang_raw = quat_angle_between(raw[:, 3:7], true[:, 3:7]).mean()
+    assert float(ang_filt) < 0.6 * float(ang_raw)
+    torch.testing.assert_close(est[:, 3:7].norm(dim=1), torch.ones(len(est), dtype=torch.float64))
+
+
+def _started(model, flight) -> tuple[PoseEKF, torch.Tensor]:
+    truth = _truth(model, flight, 8)
+    meas = _measure(truth, torch.Generator().manual_seed(2))
+    ekf = PoseEKF(model, CFG)
+    ekf.reset(torch.arange(3, dtype=torch.float64) * DT, meas[:3])
+    ekf.update(3 * DT, meas[3])
+    return ekf, meas
+
+
+def test_dropped_measurement_is_a_pure_prediction(drag_model, flight):
+    ekf, _ = _started(drag_model, flight)
+    before, P_before = ekf.state, ekf.covariance
+    state = ekf.update(4 * DT, None)
+    torch.testing.assert_close(state, rk4_step(drag_model, before[None], 4 * DT - 3 * DT)[0], rtol=0, atol=0)
+    assert ekf.n_dropped == 1 and ekf.t == 4 * DT
+    assert float(torch.trace(ekf.covariance)) > float(torch.trace(P_before))
+
+
+def test_nan_measurement_is_rejected_never_propagated(drag_model, flight):
+    a, meas = _started(drag_model, flight)
+    b, _ = _started(drag_model, flight)
+    bad = meas[4].clone()
+    bad[5] = float("nan")
+    a.update(4 * DT, bad)
+    b.update(4 * DT, None)
+    assert a.n_rejected == 1 and a.n_updates == b.n_updates
+    torch.testing.assert_close(a.state, b.state, rtol=0, atol=0)
+    torch.testing.assert_close(a.covariance, b.covariance, rtol=0, atol=0)
+    a.update(5 * DT, meas[5])  # and the filter carries on
+    assert bool(torch.isfinite(a.state).all()) and bool(torch.isfinite(a.covariance).all())
+    zero_q = meas[5].clone()
+    zero_q[3:7] = 0.0
+    a.update(6 * DT, zero_q)
+    assert a.n_rejected == 2
+
+
+def test_measured_quaternion_sign_changes_nothing(drag_model, flight):
+    a, meas = _started(drag_model, flight)
+    b, _ = _started(drag_model, flight)
+    flipped = meas[4].clone()
+    flipped[3:7] = -flipped[3:7]
+    torch.testing.assert_close(a.update(4 * DT, meas[4]), b.update(4 * DT, flipped), rtol=0, atol=1e-15)
+    torch.testing.assert_close(a.covariance, b.covariance, rtol=0, atol=1e-15)
+
+
+def test_variable_time_steps_and_long_gaps(drag_model, flight):
+    truth = _truth(drag_model, flight, 30)
+    meas = _measure(truth, torch.Generator().manual_seed(3))
+    ekf = PoseEKF(drag_model, CFG)
+    ekf.reset(torch.tensor([0.0, DT, 2 * DT]), meas[:3])
+    for k in (3, 4, 6, 7, 11, 12, 13, 25, 26, 27, 28, 29):  # irregular spacing, one 0.12 s gap
+        ekf.update(k * DT, meas[k])
+    assert float((ekf.state[:3] - truth[-1, :3]).norm()) < 0.01
+    with pytest.raises(DataError, match="time went backwards"):
+        ekf.update(0.1, meas[0])
+
+
+def test_initializer_recovers_velocity_exactly_without_noise(flight):
+    model = BallisticModel()
+    truth = _truth(model, flight, 4)
+    t, x, P = init_from_measurements(torch.arange(4, dtype=torch.float64) * DT, truth[:, :7], CFG)
+    assert t == pytest.approx(3 * DT)
+    torch.testing.assert_close(x[7:10], truth[-1, 7:10], rtol=0, atol=1e-9)  # a parabola, fitted exactly
+    # The quaternion is not a parabola in time: the fit is off by about (omega h)^2 of |q_dot| ~ 5 /s.
+    torch.testing.assert_close(x[10:], truth[-1, 10:], rtol=0, atol=0.01)
+    assert bool((torch.linalg.eigvalsh(P) > 0).all())
+    # Invalid rows are skipped; a single measurement starts at rest with the configured prior.
+    meas = truth[:2, :7].clone()
+    meas[1, 0] = float("nan")
+    t, x, P = init_from_measurements(torch.tensor([0.0, DT]), meas, CFG)
+    assert t == 0.0 and bool((x[7:] == 0).all()) and float(P[7, 7]) == CFG.init_vel_std**2
+
+
+def test_errors():
+    ekf = PoseEKF(BallisticModel(), CFG)
+    with pytest.raises(NotFittedError, match=r"call reset\(t0, meas\) before"):
+        ekf.update(0.0, torch.tensor([0, 0, 1, 1, 0, 0, 0.0]))
+    with pytest.raises(ShapeError, match=r"must have shape \(7,\)"):
+        ekf.reset(0.0, torch.zeros(6))
+    ekf.reset(0.0, torch.tensor([0, 0, 1, 1, 0, 0, 0.0]))
+    with pytest.raises(ShapeError, match=r"must have shape \(7,\)"):
+        ekf.update(0.01, torch.zeros(3))
+    with pytest.raises(DataError, match="no valid measurement"):
+        init_from_measurements(torch.tensor([0.0]), torch.full((1, 7), float("nan")), CFG)
+    with pytest.raises(DataError, match="strictly increasing"):
+        init_from_measurements(torch.tensor([0.0, 0.0]), torch.tensor([[0, 0, 1, 1, 0, 0, 0.0]] * 2), CFG)
+    with pytest.raises(ConfigError, match="meas_pos_std must be a positive number, got 0"):
+        EKFConfig(meas_pos_std=0)
+    with pytest.raises(ConfigError, match="accel_noise_std must be a number >= 0"):
+        from_dict(EKFConfig, {"accel_noise_std": -1.0})
+    with pytest.raises(ConfigError, match="unknown key 'meas_std'"):
+        from_dict(EKFConfig, {"meas_std": 0.1})
+    with pytest.raises(ConfigError, match="needs a jacobian"):
+        PoseEKF(lambda z: z[:, :7], CFG)

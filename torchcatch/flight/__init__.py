@@ -1,0 +1,33 @@
+"""Object flight: learned dynamics (paper eq. 1-3), RK4 forecasting, EKF tracking, physics baselines."""
+
+from torchcatch.flight.baselines import BallisticModel, RigidBodyModel, quat_accel
+from torchcatch.flight.dynamics import (
+    ACC_DIM,
+    STATE_DIM,
+    AccelerationModel,
+    FunctionModel,
+    ObjectDynamics,
+    Regressor,
+    register_regressor,
+)
+from torchcatch.flight.ekf import EKFConfig, PoseEKF, init_from_measurements
+from torchcatch.flight.forecast import Forecast, forecast, rk4_step
+
+__all__ = [
+    "STATE_DIM",
+    "ACC_DIM",
+    "AccelerationModel",
+    "Regressor",
+    "FunctionModel",
+    "ObjectDynamics",
+    "register_regressor",
+    "Forecast",
+    "forecast",
+    "rk4_step",
+    "BallisticModel",
+    "RigidBodyModel",
+    "quat_accel",
+    "EKFConfig",
+    "PoseEKF",
+    "init_from_measurements",
+]

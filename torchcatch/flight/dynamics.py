@@ -1,0 +1,411 @@
+"""Learned object dynamics: xi_ddot = f(xi, xi_dot), one regressor per output (paper eq. 1-3).
+
+State layout used by the whole ``flight`` package (all in the robot base frame, SI units)::
+
+    zeta = [p (3), q (4), p_dot (3), q_dot (4)]      (B, 14)   q = (w, x, y, z)
+    xi_ddot = [p_ddot (3), q_ddot (4)]               (B, 7)
+
+Anything with ``model(zeta) -> xi_ddot`` and ``model.jacobian(zeta) -> (B, 7, 14)`` is an
+*acceleration model* (:class:`AccelerationModel`); forecasting and the EKF accept any of them:
+:class:`ObjectDynamics` (learned), and the baselines in :mod:`torchcatch.flight.baselines`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+import torch
+from torch import Tensor, nn
+
+from torchcatch.exceptions import ConfigError, DataError, ModelFileError, ShapeError, TorchcatchError
+from torchcatch.io import load_model, save_model
+
+__all__ = [
+    "STATE_DIM",
+    "ACC_DIM",
+    "AccelerationModel",
+    "Regressor",
+    "FunctionModel",
+    "ObjectDynamics",
+    "register_regressor",
+    "check_state",
+    "autograd_jacobian",
+]
+
+STATE_DIM = 14
+ACC_DIM = 7
+KIND = "object_dynamics"
+
+
+@runtime_checkable
+class AccelerationModel(Protocol):
+    """What forecasting and the EKF need from a dynamics model."""
+
+    def __call__(self, zeta: Tensor) -> Tensor:
+        """``zeta: (B, 14) -> xi_ddot: (B, 7)``."""
+        ...
+
+    def jacobian(self, zeta: Tensor) -> Tensor:
+        """``zeta: (B, 14) -> d xi_ddot / d zeta: (B, 7, 14)``."""
+        ...
+
+
+@runtime_checkable
+class Regressor(Protocol):
+    """A multi-output regressor as :class:`ObjectDynamics` uses it (``KernelSVR`` is one).
+
+    ``fit(X, Y)`` is only needed by :meth:`ObjectDynamics.fit`; ``jacobian`` is optional (autograd
+    through ``predict`` is the fallback).
+    """
+
+    def predict(self, X: Tensor) -> Tensor:
+        """``X: (M, d) -> (M, D)``."""
+        ...
+
+
+def check_state(zeta: Any, name: str = "zeta", allow_single: bool = True) -> Tensor:
+    """Check a state batch: a tensor of shape ``(B, 14)`` (or ``(14,)`` if ``allow_single``), finite.
+
+    Returns:
+        ``(B, 14)`` tensor (a single state gets a batch dimension; floating dtype kept, else float64).
+
+    Raises:
+        ShapeError: wrong shape.  DataError: NaN or infinite values, or a zero quaternion.
+    """
+    zeta = torch.as_tensor(zeta)
+    if not zeta.is_floating_point():
+        zeta = zeta.to(torch.float64)
+    if allow_single and zeta.ndim == 1:
+        zeta = zeta.unsqueeze(0)
+    if zeta.ndim != 2 or zeta.shape[1] != STATE_DIM:
+        allowed = "(B, 14) or (14,)" if allow_single else "(B, 14)"
+        raise ShapeError(f"{name}: expected shape {allowed}, got {tuple(zeta.shape)}")
+    if not bool(torch.isfinite(zeta).all()):
+        raise DataError(f"{name}: contains NaN or infinite values")
+    if bool((zeta[:, 3:7].norm(dim=1) < 1e-12).any()):
+        raise DataError(f"{name}: quaternion zeta[:, 3:7] has zero norm")
+    return zeta
+
+
+def autograd_jacobian(fn: Callable[[Tensor], Tensor], x: Tensor) -> Tensor:
+    """Jacobian of a row-wise function by autograd, one backward pass per output.
+
+    ``fn`` must treat rows independently (row i of the output depends on row i of the input only),
+    which holds for every acceleration model; then the gradient of the column sum is the per-row Jacobian.
+
+    Args:
+        fn: ``(B, d) -> (B, D)``.
+        x: ``(B, d)``.
+
+    Returns:
+        ``(B, D, d)``.
+    """
+    with torch.enable_grad():
+        xg = x.detach().requires_grad_(True)
+        y = fn(xg)
+        rows = [
+            torch.autograd.grad(y[:, i].sum(), xg, retain_graph=i + 1 < y.shape[1], allow_unused=True)[0]
+            for i in range(y.shape[1])
+        ]
+    rows = [torch.zeros_like(x) if r is None else r for r in rows]
+    return torch.stack(rows, dim=1).detach()
+
+
+class FunctionModel(nn.Module):
+    """Adapter: a torch callable ``fn(X: (M, d)) -> (M, D)`` as a :class:`Regressor`.
+
+    Used for known dynamics in tests and for quick experiments. ``jacobian`` is the given closed form,
+    or autograd through ``fn``. It wraps Python code, so it cannot be saved to a model file.
+
+    Args:
+        fn: row-wise differentiable function.
+        jacobian: optional closed form ``(M, d) -> (M, D, d)``.
+    """
+
+    def __init__(self, fn: Callable[[Tensor], Tensor], jacobian: Callable[[Tensor], Tensor] | None = None):
+        super().__init__()
+        if not callable(fn):
+            raise ConfigError(f"FunctionModel: fn must be callable, got {type(fn).__name__}")
+        self.fn = fn
+        self._jacobian = jacobian
+
+    def predict(self, X: Tensor) -> Tensor:
+        return self.fn(X)
+
+    def forward(self, X: Tensor) -> Tensor:
+        return self.fn(X)
+
+    def jacobian(self, X: Tensor) -> Tensor:
+        if self._jacobian is not None:
+            return self._jacobian(X)
+        return autograd_jacobian(self.fn, X)
+
+
+_REGRESSORS: dict[str, type] = {}
+
+
+def register_regressor(cls: type, name: str | None = None) -> type:
+    """Make a regressor class loadable from model files (``KernelSVR`` is known without registering).
+
+    The class must be an ``nn.Module`` built by ``cls(**hparams)`` whose fitted state is its
+    ``state_dict``. Usable as a decorator.
+    """
+    _REGRESSORS[name or cls.__name__] = cls
+    return cls
+
+
+def _regressor_class(name: str) -> type:
+    if name == "KernelSVR" and name not in _REGRESSORS:
+        from torchcatch.kernels import KernelSVR  # late: kernels is optional for baselines-only use
+
+        register_regressor(KernelSVR)
+    if name not in _REGRESSORS:
+        raise ModelFileError(f"model file needs regressor {name!r}; known: {', '.join(sorted(_REGRESSORS))}")
+    return _REGRESSORS[name]
+
+
+def _load_into(module: nn.Module, state: Mapping[str, Tensor]) -> None:
+    """``load_state_dict`` that first gives buffers the saved shapes (support-vector counts vary)."""
+    try:
+        module.load_state_dict(state, strict=True)
+        return
+    except RuntimeError:
+        pass
+    for key, value in state.items():
+        owner_path, _, leaf = key.rpartition(".")
+        owner = module.get_submodule(owner_path) if owner_path else module
+        current = getattr(owner, leaf, None)
+        if isinstance(current, nn.Parameter):
+            setattr(owner, leaf, nn.Parameter(torch.empty_like(value), requires_grad=current.requires_grad))
+        elif current is None or isinstance(current, Tensor):
+            if leaf in owner._buffers or current is None:
+                owner.register_buffer(leaf, torch.empty_like(value))
+    module.load_state_dict(state, strict=True)
+
+
+class ObjectDynamics(nn.Module):
+    r"""Learned flight dynamics of one object, paper eq. (1)-(3).
+
+    .. math::
+        \ddot\xi = f(\zeta), \quad \zeta = [\xi; \dot\xi] \in \mathbb{R}^{14}, \quad
+        f(\zeta) = \mu_a + \sigma_a \odot g\big((\zeta - \mu_\zeta) / \sigma_\zeta\big)
+
+    where ``g`` holds the D = 7 regressors (eq. 2; with ``KernelSVR`` each output is
+    :math:`\sum_m \alpha_m K(\zeta, \zeta_m) + b`, eq. 3) fitted on standardized inputs and outputs.
+    Standardization makes one RBF width ``gamma`` sensible for positions (m), quaternions (unitless)
+    and their rates, and makes ``epsilon`` a fraction of each output's standard deviation.
+
+    Args:
+        regressor: fitted regressor, ``predict(X: (M, 14)) -> (M, 7)``, optionally ``jacobian``.
+        zeta_mean, zeta_std: ``(14,)`` input scaling (default 0 and 1).
+        acc_mean, acc_std: ``(7,)`` output scaling (default 0 and 1).
+        hparams: what ``type(regressor)(**hparams)`` needs to rebuild it when loading a file.
+        dtype: dtype of the scaling buffers; inputs are cast to it and outputs cast back.
+        object_name: the object the model is for (set by :meth:`load`).
+    """
+
+    def __init__(
+        self,
+        regressor: Regressor,
+        zeta_mean: Tensor | None = None,
+        zeta_std: Tensor | None = None,
+        acc_mean: Tensor | None = None,
+        acc_std: Tensor | None = None,
+        hparams: Mapping[str, Any] | None = None,
+        dtype: torch.dtype = torch.float64,
+        object_name: str | None = None,
+    ):
+        super().__init__()
+        if not callable(getattr(regressor, "predict", None)):
+            raise ConfigError(
+                f"ObjectDynamics: regressor must have predict(X), got {type(regressor).__name__}"
+            )
+        self.regressor = regressor
+        self.hparams = dict(hparams or {})
+        self.object_name = object_name
+
+        def vec(value: Tensor | None, n: int, fill: float, name: str) -> Tensor:
+            out = (
+                torch.full((n,), fill, dtype=dtype) if value is None else torch.as_tensor(value, dtype=dtype)
+            )
+            if out.shape != (n,):
+                raise ShapeError(f"ObjectDynamics: {name} must have shape ({n},), got {tuple(out.shape)}")
+            if not bool(torch.isfinite(out).all()):
+                raise DataError(f"ObjectDynamics: {name} contains NaN or infinite values")
+            if name.endswith("std") and not bool((out > 0).all()):
+                raise DataError(f"ObjectDynamics: {name} must be positive, got {out.tolist()}")
+            return out.clone()
+
+        self.register_buffer("zeta_mean", vec(zeta_mean, STATE_DIM, 0.0, "zeta_mean"))
+        self.register_buffer("zeta_std", vec(zeta_std, STATE_DIM, 1.0, "zeta_std"))
+        self.register_buffer("acc_mean", vec(acc_mean, ACC_DIM, 0.0, "acc_mean"))
+        self.register_buffer("acc_std", vec(acc_std, ACC_DIM, 1.0, "acc_std"))
+        # Derived once so that the hot path (4 calls per RK4 step) is two fused multiply-adds.
+        self.register_buffer("_in_scale", 1.0 / self.zeta_std, persistent=False)
+        self.register_buffer("_in_shift", -self.zeta_mean / self.zeta_std, persistent=False)
+        self.register_load_state_dict_post_hook(lambda module, keys: module._refresh())
+
+    def _refresh(self) -> None:
+        self._in_scale = 1.0 / self.zeta_std
+        self._in_shift = -self.zeta_mean / self.zeta_std
+
+    def standardize(self, zeta: Tensor) -> Tensor:
+        """``zeta: (B, 14)`` -> the regressor's input ``(B, 14)``."""
+        return torch.addcmul(self._in_shift, zeta.to(self._in_scale.dtype), self._in_scale)
+
+    def forward(self, zeta: Tensor) -> Tensor:
+        """Acceleration ``xi_ddot: (B, 7)`` at states ``zeta: (B, 14)``."""
+        if zeta.ndim != 2 or zeta.shape[-1] != STATE_DIM:
+            raise ShapeError(f"ObjectDynamics: zeta must have shape (B, 14), got {tuple(zeta.shape)}")
+        y = self.regressor.predict(self.standardize(zeta))
+        return torch.addcmul(self.acc_mean, y, self.acc_std).to(zeta.dtype)
+
+    def jacobian(self, zeta: Tensor) -> Tensor:
+        """``d xi_ddot / d zeta: (B, 7, 14)`` at ``zeta: (B, 14)``.
+
+        Closed form through the regressor's own ``jacobian`` and the scaling (chain rule:
+        ``J = diag(sigma_a) J_g diag(1 / sigma_zeta)``); autograd through ``forward`` if it has none.
+        """
+        if zeta.ndim != 2 or zeta.shape[-1] != STATE_DIM:
+            raise ShapeError(f"ObjectDynamics: zeta must have shape (B, 14), got {tuple(zeta.shape)}")
+        reg_jac = getattr(self.regressor, "jacobian", None)
+        if reg_jac is None:
+            return autograd_jacobian(self.forward, zeta)
+        jac = reg_jac(self.standardize(zeta))
+        if jac.shape != (zeta.shape[0], ACC_DIM, STATE_DIM):
+            raise ShapeError(
+                f"ObjectDynamics: regressor jacobian must have shape (B, 7, 14), got {tuple(jac.shape)}"
+            )
+        return (jac * (self.acc_std[:, None] * self._in_scale[None, :])).to(zeta.dtype)
+
+    @classmethod
+    def fit(
+        cls,
+        zeta: Tensor,
+        xi_ddot: Tensor,
+        C: float,
+        gamma: float,
+        epsilon: float,
+        regressor_factory: Callable[..., Any] | None = None,
+    ) -> ObjectDynamics:
+        """Standardize the data, then fit one regressor per output (``KernelSVR`` by default).
+
+        Args:
+            zeta: ``(N, 14)`` states from all training throws.
+            xi_ddot: ``(N, 7)`` accelerations at those states.
+            C: SVR box constraint (> 0), for standardized outputs.
+            gamma: RBF width (> 0) on standardized inputs.
+            epsilon: tube half-width (>= 0) in units of each output's standard deviation.
+            regressor_factory: ``factory(C=, gamma=, epsilon=)`` returning an unfitted regressor with
+                ``fit(X, Y)``; default ``torchcatch.kernels.KernelSVR``.
+
+        Returns:
+            A fitted model (float64 scaling).
+
+        Raises:
+            ShapeError, DataError, ConfigError: bad shapes, non-finite data, bad hyperparameters.
+        """
+        zeta = torch.as_tensor(zeta, dtype=torch.float64)
+        xi_ddot = torch.as_tensor(xi_ddot, dtype=torch.float64)
+        if zeta.ndim != 2 or zeta.shape[1] != STATE_DIM:
+            raise ShapeError(f"ObjectDynamics.fit: zeta must have shape (N, 14), got {tuple(zeta.shape)}")
+        if xi_ddot.ndim != 2 or xi_ddot.shape[1] != ACC_DIM:
+            raise ShapeError(
+                f"ObjectDynamics.fit: xi_ddot must have shape (N, 7), got {tuple(xi_ddot.shape)}"
+            )
+        if zeta.shape[0] != xi_ddot.shape[0]:
+            raise ShapeError(
+                f"ObjectDynamics.fit: zeta has {zeta.shape[0]} rows but xi_ddot has {xi_ddot.shape[0]}"
+            )
+        if zeta.shape[0] < 2:
+            raise DataError(f"ObjectDynamics.fit: need at least 2 samples, got {zeta.shape[0]}")
+        for name, value in (("zeta", zeta), ("xi_ddot", xi_ddot)):
+            if not bool(torch.isfinite(value).all()):
+                raise DataError(f"ObjectDynamics.fit: {name} contains NaN or infinite values")
+        for name, value, low in (("C", C, 0.0), ("gamma", gamma, 0.0)):
+            if not value > low:
+                raise ConfigError(f"ObjectDynamics.fit: {name} must be positive, got {value!r}")
+        if not epsilon >= 0:
+            raise ConfigError(f"ObjectDynamics.fit: epsilon must be >= 0, got {epsilon!r}")
+
+        def scaling(x: Tensor) -> tuple[Tensor, Tensor]:
+            mean, std = x.mean(0), x.std(0)
+            # A coordinate that never varies (e.g. a quaternion component of a non-spinning object)
+            # keeps unit scale instead of blowing rounding noise up to order one.
+            return mean, torch.where(std > 1e-9 * (1.0 + mean.abs()), std, torch.ones_like(std))
+
+        z_mean, z_std = scaling(zeta)
+        a_mean, a_std = scaling(xi_ddot)
+        if regressor_factory is None:
+            from torchcatch.kernels import KernelSVR  # late: baselines must work without kernels
+
+            regressor_factory = KernelSVR
+        hparams = {"C": float(C), "gamma": float(gamma), "epsilon": float(epsilon)}
+        regressor = regressor_factory(**hparams)
+        regressor.fit((zeta - z_mean) / z_std, (xi_ddot - a_mean) / a_std)
+        return cls(regressor, z_mean, z_std, a_mean, a_std, hparams=hparams)
+
+    def save(self, path: str | Path, object_name: str, config: Mapping[str, Any] | None = None) -> Path:
+        """Write the model (scaling and regressor state) as a safetensors model file.
+
+        Args:
+            path: destination ``.safetensors`` file (written atomically).
+            object_name: the object the model was learned for; checked by :meth:`load`.
+            config: the config that produced the model, stored in the file.
+
+        Raises:
+            ModelFileError: the regressor is not an ``nn.Module`` of a loadable class.
+        """
+        if not isinstance(object_name, str) or not object_name:
+            raise ConfigError(
+                f"ObjectDynamics.save: object_name must be a non-empty str, got {object_name!r}"
+            )
+        reg = self.regressor
+        if isinstance(reg, FunctionModel) or not isinstance(reg, nn.Module):
+            raise ModelFileError(
+                f"cannot save a model whose regressor is a {type(reg).__name__}: only nn.Module regressors "
+                "built from hyperparameters (e.g. KernelSVR) can be written to a file"
+            )
+        tensors = {name: getattr(self, name) for name in ("zeta_mean", "zeta_std", "acc_mean", "acc_std")}
+        tensors.update({f"regressor.{k}": v for k, v in reg.state_dict().items()})
+        meta = {"object": object_name, "regressor": type(reg).__name__, "hparams": self.hparams}
+        return save_model(path, tensors, KIND, config=config, meta=meta)
+
+    @classmethod
+    def load(cls, path: str | Path, object_name: str | None = None) -> ObjectDynamics:
+        """Read a model written by :meth:`save`.
+
+        Args:
+            path: the model file.
+            object_name: if given, the file must be for this object; ``model.object_name`` tells which it is.
+
+        Raises:
+            ModelFileError: missing file, another kind or format version, another object, or a
+                regressor state that does not load.
+        """
+        tensors, header = load_model(
+            path, KIND, expect=None if object_name is None else {"object": object_name}
+        )
+        meta = header["meta"]
+        reg_cls = _regressor_class(meta.get("regressor", ""))
+        try:
+            regressor = reg_cls(**meta.get("hparams", {}))
+            state = {k[len("regressor.") :]: v for k, v in tensors.items() if k.startswith("regressor.")}
+            _load_into(regressor, state)
+            model = cls(
+                regressor,
+                tensors["zeta_mean"],
+                tensors["zeta_std"],
+                tensors["acc_mean"],
+                tensors["acc_std"],
+                hparams=meta.get("hparams"),
+                dtype=tensors["zeta_mean"].dtype,
+                object_name=meta["object"],
+            )
+        except (KeyError, RuntimeError, TypeError, TorchcatchError) as err:
+            raise ModelFileError(
+                f"{path}: could not rebuild the {meta.get('regressor')} model: {err}"
+            ) from err
+        return model

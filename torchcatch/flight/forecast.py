@@ -1,0 +1,165 @@
+"""Forecasting a flight by integrating an acceleration model with classic RK4.
+
+The quaternion is renormalized after every step and its rate projected onto the tangent space
+(``q_dot ⊥ q``), so that a long forecast neither drifts off the unit sphere nor accumulates a
+norm-changing rate. Forecasts are batched over starting states and run without autograd.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from torchcatch.exceptions import ConfigError
+from torchcatch.flight.dynamics import AccelerationModel, check_state
+from torchcatch.geometry import pose9_from_pR, quat_rate_to_angular_velocity, quat_to_matrix
+
+__all__ = ["Forecast", "forecast", "rk4_step", "project_quaternion_"]
+
+
+@dataclass(frozen=True)
+class Forecast:
+    """A batch of forecast trajectories.
+
+    Attributes:
+        t: ``(T,)`` times (s) of the slices; ``t[0]`` is the start time.
+        zeta: ``(B, T, 14)`` states ``[p, q, p_dot, q_dot]`` at those times.
+    """
+
+    t: Tensor
+    zeta: Tensor
+
+    @property
+    def position(self) -> Tensor:
+        """``(B, T, 3)`` position of the object frame (m)."""
+        return self.zeta[..., 0:3]
+
+    @property
+    def quaternion(self) -> Tensor:
+        """``(B, T, 4)`` unit orientation quaternion (w, x, y, z)."""
+        return self.zeta[..., 3:7]
+
+    @property
+    def velocity(self) -> Tensor:
+        """``(B, T, 3)`` linear velocity (m/s)."""
+        return self.zeta[..., 7:10]
+
+    @property
+    def quat_rate(self) -> Tensor:
+        """``(B, T, 4)`` quaternion time derivative (1/s)."""
+        return self.zeta[..., 10:14]
+
+    @property
+    def rotation(self) -> Tensor:
+        """``(B, T, 3, 3)`` rotation matrix ``R_base_obj``."""
+        return quat_to_matrix(self.quaternion)
+
+    @property
+    def angular_velocity(self) -> Tensor:
+        """``(B, T, 3)`` angular velocity in the base frame (rad/s)."""
+        return quat_rate_to_angular_velocity(self.quaternion, self.quat_rate, frame="world")
+
+    @property
+    def eta(self) -> Tensor:
+        """``(B, T, 9)`` pose vector ``[p; R[:, 0]; R[:, 1]]`` as the catch planner uses it."""
+        return pose9_from_pR(self.position, self.rotation)
+
+
+def project_quaternion_(zeta: Tensor) -> Tensor:
+    """In place: ``q <- q / |q|`` and ``q_dot <- (I - q q^T) q_dot / |q|``, the rate of ``q / |q|``.
+
+    Args:
+        zeta: ``(B, 14)`` states, modified in place.
+
+    Returns:
+        ``zeta``.
+    """
+    q, q_dot = zeta[:, 3:7], zeta[:, 10:14]
+    norm = torch.linalg.vector_norm(q, dim=1, keepdim=True)
+    q.div_(norm)
+    q_dot.addcmul_(q, (q * q_dot).sum(dim=1, keepdim=True), value=-1.0).div_(norm)
+    return zeta
+
+
+def rk4_step(model: AccelerationModel, zeta: Tensor, h: float, out: Tensor | None = None) -> Tensor:
+    """One classic RK4 step of ``zeta_dot = [xi_dot; f(zeta)]``, then :func:`project_quaternion_`.
+
+    Written in the Runge-Kutta-Nystrom form of the same method (identical results for a second-order
+    system, about half the tensor operations), because forecasting calls it hundreds of times per plan.
+
+    Args:
+        model: acceleration model, ``(B, 14) -> (B, 7)``.
+        zeta: ``(B, 14)`` state at the start of the step (not modified).
+        h: step (s).
+        out: optional ``(B, 14)`` tensor to write the result into (must not alias ``zeta``).
+
+    Returns:
+        ``(B, 14)`` state after the step.
+    """
+    x, v = zeta[:, :7], zeta[:, 7:]
+    stage = torch.empty_like(zeta)
+    sx, sv = stage[:, :7], stage[:, 7:]
+    a1 = model(zeta)
+    torch.add(x, v, alpha=0.5 * h, out=sx)
+    torch.add(v, a1, alpha=0.5 * h, out=sv)
+    a2 = model(stage)
+    sx.add_(a1, alpha=0.25 * h * h)
+    torch.add(v, a2, alpha=0.5 * h, out=sv)
+    a3 = model(stage)
+    torch.add(x, v, alpha=h, out=sx).add_(a2, alpha=0.5 * h * h)
+    torch.add(v, a3, alpha=h, out=sv)
+    a4 = model(stage)
+    out = torch.empty_like(zeta) if out is None else out
+    a23 = a2 + a3
+    torch.add(x, v, alpha=h, out=out[:, :7]).add_(a1 + a23, alpha=h * h / 6.0)
+    torch.add(v, a1 + a4, alpha=h / 6.0, out=out[:, 7:]).add_(a23, alpha=h / 3.0)
+    return project_quaternion_(out)
+
+
+def _steps(horizon: float, dt: float) -> list[float]:
+    """Step sizes covering ``horizon``: full ``dt`` steps, the last one shortened to land on it."""
+    n = max(0, math.ceil(horizon / dt - 1e-9))
+    if n == 0:
+        return []
+    last = horizon - (n - 1) * dt
+    return [dt] * (n - 1) + [last]
+
+
+@torch.no_grad()
+def forecast(
+    model: AccelerationModel, zeta0: Tensor, horizon: float, dt: float = 0.01, t0: float = 0.0
+) -> Forecast:
+    """Integrate the flight from each starting state for ``horizon`` seconds with RK4.
+
+    Args:
+        model: any acceleration model (:class:`~torchcatch.flight.ObjectDynamics`, a baseline).
+        zeta0: ``(B, 14)`` (or ``(14,)``) starting states; the quaternion need not be unit, it is
+            normalized (and its rate projected) first.
+        horizon: how far ahead (s), >= 0. If it is not a multiple of ``dt`` the last step is shorter.
+        dt: RK4 step (s), > 0; 10 ms by default.
+        t0: time of the starting states (s); ``Forecast.t`` starts there.
+
+    Returns:
+        :class:`Forecast` with ``t: (T,)`` and ``zeta: (B, T, 14)``, ``T = ceil(horizon / dt) + 1``.
+
+    Raises:
+        ShapeError, DataError: bad ``zeta0``.  ConfigError: ``horizon < 0`` or ``dt <= 0`` or not finite.
+    """
+    if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+        raise ConfigError(f"forecast: dt must be a positive finite number of seconds, got {dt!r}")
+    if not (isinstance(horizon, (int, float)) and math.isfinite(horizon) and horizon >= 0):
+        raise ConfigError(f"forecast: horizon must be a finite number of seconds >= 0, got {horizon!r}")
+    zeta0 = check_state(zeta0, "zeta0")
+    steps = _steps(float(horizon), float(dt))
+    # Time-major buffer: each step reads slice k and writes slice k + 1 with no copies.
+    traj = torch.empty((len(steps) + 1, *zeta0.shape), dtype=zeta0.dtype, device=zeta0.device)
+    project_quaternion_(traj[0].copy_(zeta0))
+    for k, h in enumerate(steps):
+        rk4_step(model, traj[k], h, out=traj[k + 1])
+    times = torch.tensor([0.0, *steps], dtype=zeta0.dtype, device=zeta0.device).cumsum(0) + t0
+    if steps:
+        times[-1] = t0 + horizon  # exact end time, no accumulated rounding
+    return Forecast(t=times, zeta=traj.transpose(0, 1).contiguous())
