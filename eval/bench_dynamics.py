@@ -1,0 +1,143 @@
+"""Benchmark of the object-dynamics stage: KernelSVR against sklearn's SVR (libsvm) on flight-like data.
+
+``python -m eval.bench_dynamics --n_samples 2000`` fits seven RBF machines (14-D state -> 7-D acceleration,
+the paper's eq. 1-3) with both solvers on the same standardized data and hyperparameters, in the same run,
+on one thread, and writes ``metrics.json`` (see :func:`run`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+import torch
+
+from eval.common import emit_metrics, median, time_ms
+from torchcatch.config import parse_cli
+
+
+@dataclasses.dataclass
+class BenchDynamicsConfig:
+    seed: int = 0
+    n_samples: int = 2000
+    C: float = 10.0
+    gamma: float = 0.1
+    epsilon: float = 0.1
+    repeats: int = 3
+    out_dir: str = "runs/bench_dynamics"
+
+
+def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return np.array(
+        [
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ]
+    )
+
+
+def flight_like_data(n_samples: int, seed: int, rate: float = 100.0, per_throw: int = 100):
+    """States ``[p, q, p_dot, q_dot]`` (N, 14) and accelerations ``[p_ddot, q_ddot]`` (N, 7) of free flights.
+
+    A torque-free rigid body (inertia of a bottle-like cylinder) with gravity and quadratic drag, thrown
+    with random position, velocity, orientation and body rate, sampled at ``rate`` Hz; a stand-in for
+    recorded throws until the flight-data module provides them.
+    """
+    rng = np.random.default_rng(seed)
+    inertia = np.array([0.02, 0.02, 0.005])
+    drag, g = 0.05, np.array([0.0, 0.0, -9.81])
+    sub = 10
+    h = 1.0 / rate / sub
+    X, Y = [], []
+    for _ in range(int(np.ceil(n_samples / per_throw))):
+        p = rng.uniform([-0.5, -0.5, 1.0], [0.5, 0.5, 1.5])
+        v = rng.uniform([-1, 3, 2], [1, 6, 5])
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        w = rng.uniform(-8, 8, 3)
+        for _ in range(per_throw):
+            a = g - drag * np.linalg.norm(v) * v
+            w_dot = -np.cross(w, inertia * w) / inertia
+            q_dot = 0.5 * _quat_mul(q, np.r_[0.0, w])
+            q_ddot = 0.5 * (_quat_mul(q_dot, np.r_[0.0, w]) + _quat_mul(q, np.r_[0.0, w_dot]))
+            X.append(np.r_[p, q, v, q_dot])
+            Y.append(np.r_[a, q_ddot])
+            for _ in range(sub):  # explicit Euler substeps; accuracy is not the point of this data
+                a = g - drag * np.linalg.norm(v) * v
+                w_dot = -np.cross(w, inertia * w) / inertia
+                p, v, w = p + h * v, v + h * a, w + h * w_dot
+                q = q + h * 0.5 * _quat_mul(q, np.r_[0.0, w])
+                q /= np.linalg.norm(q)
+    return np.array(X)[:n_samples], np.array(Y)[:n_samples]
+
+
+def run(cfg: BenchDynamicsConfig) -> dict:
+    """Measure fit time, support vectors and prediction latency of KernelSVR and sklearn's SVR.
+
+    Returns:
+        The metrics written to ``metrics.json``: ``fit_time_ratio`` (KernelSVR / sklearn, medians),
+        ``fit_s_median``, ``fit_s_sklearn_median``, ``n_support``, ``n_support_sklearn``,
+        ``predict_single_ms_median``, ``predict_batch_ms_median`` (1000 states), ``predict_single_ms_sklearn``,
+        ``max_abs_pred_diff_over_std`` and the iteration counts.
+    """
+    from sklearn.svm import SVR  # a reference for benchmarks only
+
+    from torchcatch.kernels import KernelSVR
+
+    torch.set_num_threads(1)
+    X, Y = flight_like_data(cfg.n_samples, cfg.seed)
+    X = (X - X.mean(0)) / X.std(0)
+    hyper = {"C": cfg.C, "gamma": cfg.gamma, "epsilon": cfg.epsilon}
+
+    fit_s, fit_sk, model, refs = [], [], None, None
+    for _ in range(cfg.repeats):
+        t0 = time.perf_counter()
+        model = KernelSVR(**hyper, tol=1e-3).fit(X, Y)
+        fit_s.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        refs = [SVR(kernel="rbf", tol=1e-3, **hyper).fit(X, Y[:, k]) for k in range(Y.shape[1])]
+        fit_sk.append(time.perf_counter() - t0)
+
+    Xq = torch.as_tensor(X[:1000])
+    ours = model.predict(Xq).numpy()
+    diff = max(
+        float(np.abs(ours[:, k] - r.predict(X[:1000])).max() / Y[:, k].std()) for k, r in enumerate(refs)
+    )
+    x1 = Xq[:1].clone()
+    with torch.no_grad():
+        single = time_ms(lambda: model.predict(x1), repeats=200, warmup=20)
+        batch = time_ms(lambda: model.predict(Xq), repeats=20, warmup=3)
+    single_sk = time_ms(lambda: [r.predict(X[:1]) for r in refs], repeats=50, warmup=5)
+
+    metrics = {
+        "n_samples": cfg.n_samples,
+        **hyper,
+        "fit_time_ratio": median(fit_s) / median(fit_sk),
+        "fit_s_median": median(fit_s),
+        "fit_s_sklearn_median": median(fit_sk),
+        "n_support": model.n_support_.tolist(),
+        "n_support_sklearn": [int(r.n_support_[0]) for r in refs],
+        "iterations": model.fit_info.iterations,
+        "iterations_sklearn": [int(np.ravel(r.n_iter_)[0]) for r in refs],
+        "max_abs_pred_diff_over_std": diff,
+        "predict_single_ms_median": median(single),
+        "predict_batch_ms_median": median(batch),
+        "predict_single_ms_sklearn": median(single_sk),
+        # grid_time_ratio and forecast_ms_median: added once torchcatch.flight and the grid search exist
+    }
+    emit_metrics(cfg.out_dir, metrics)
+    return metrics
+
+
+def main(argv: list[str] | None = None) -> dict:
+    cfg = parse_cli(BenchDynamicsConfig, argv, prog="python -m eval.bench_dynamics", description=__doc__)
+    return run(cfg)
+
+
+if __name__ == "__main__":
+    main()

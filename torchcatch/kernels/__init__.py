@@ -1,0 +1,6 @@
+"""Kernel machines: :class:`KernelSVR`, epsilon-SVR with an RBF kernel and support-vector selection."""
+
+from torchcatch.kernels.solver import SolverInfo, SVRSolver, rbf_kernel
+from torchcatch.kernels.svr import KernelSVR
+
+__all__ = ["KernelSVR", "SVRSolver", "SolverInfo", "rbf_kernel"]
