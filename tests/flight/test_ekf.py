@@ -122,8 +122,10 @@ def test_measured_quaternion_sign_changes_nothing(drag_model, flight):
     b, _ = _started(drag_model, flight)
     flipped = meas[4].clone()
     flipped[3:7] = -flipped[3:7]
-    torch.testing.assert_close(a.update(4 * DT, meas[4]), b.update(4 * DT, flipped), rtol=0, atol=1e-15)
-    torch.testing.assert_close(a.covariance, b.covariance, rtol=0, atol=1e-15)
+    torch.testing.assert_close(
+        a.update(4 * DT, meas[4]), b.update(4 * DT, flipped), rtol=0, atol=1e-12
+    )  # flipping q then back rounds at ~1e-15
+    torch.testing.assert_close(a.covariance, b.covariance, rtol=0, atol=1e-12)
 
 
 def test_variable_time_steps_and_long_gaps(drag_model, flight):
