@@ -2,7 +2,10 @@
 
 ``python -m eval.bench_dynamics --n_samples 2000`` fits seven RBF machines (14-D state -> 7-D acceleration,
 the paper's eq. 1-3) with both solvers on the same standardized data and hyperparameters, in the same run,
-on one thread, and writes ``metrics.json`` (see :func:`run`).
+on one thread, then runs the grouped cross-validated grid search (:func:`torchcatch.kernels.grid.grid_search_cv`)
+against sklearn's SVR looped over the same candidates, folds and outputs, and writes ``metrics.json``
+(see :func:`run`). ``--grid_samples 300 --grid_Cs "[1, 10]"`` etc. shrink the grid part for a quick run;
+``--grid_samples 0`` skips it.
 """
 
 from __future__ import annotations
@@ -25,6 +28,12 @@ class BenchDynamicsConfig:
     gamma: float = 0.1
     epsilon: float = 0.1
     repeats: int = 3
+    # grid search: the issue's 12 candidates x 5 folds x 7 outputs on grid_samples samples (0 skips it)
+    grid_samples: int = 2000
+    grid_Cs: list[float] = dataclasses.field(default_factory=lambda: [1.0, 10.0, 100.0])
+    grid_gammas: list[float] = dataclasses.field(default_factory=lambda: [0.05, 0.1])
+    grid_epsilons: list[float] = dataclasses.field(default_factory=lambda: [0.05, 0.1])
+    grid_folds: int = 5
     out_dir: str = "runs/bench_dynamics"
 
 
@@ -76,6 +85,50 @@ def flight_like_data(n_samples: int, seed: int, rate: float = 100.0, per_throw: 
     return np.array(X)[:n_samples], np.array(Y)[:n_samples]
 
 
+def grid_benchmark(cfg: BenchDynamicsConfig) -> dict:
+    """Time :func:`grid_search_cv` against sklearn's SVR over the same grid, grouped folds and outputs.
+
+    The data are ``cfg.grid_samples`` flight-like samples, 100 per throw; the folds are the ones
+    :func:`grid_search_cv` draws, so both score the same splits. One run each (a full grid takes minutes).
+    """
+    from sklearn.svm import SVR
+
+    from torchcatch.kernels.grid import grid_search_cv
+
+    X, Y = flight_like_data(cfg.grid_samples, cfg.seed + 1)
+    X = (X - X.mean(0)) / X.std(0)
+    groups = np.arange(len(X)) // 100
+    grid = {"Cs": cfg.grid_Cs, "gammas": cfg.grid_gammas, "epsilons": cfg.grid_epsilons}
+    t0 = time.perf_counter()
+    res = grid_search_cv(X, Y, groups, n_folds=cfg.grid_folds, tol=1e-3, seed=cfg.seed, **grid)
+    ours = time.perf_counter() - t0
+    folds = res.folds.numpy()
+    sk_mse = np.zeros((len(res.candidates), Y.shape[1]))
+    t0 = time.perf_counter()
+    for k, cand in enumerate(res.candidates):
+        for f in range(cfg.grid_folds):
+            tr, va = folds != f, folds == f
+            for d in range(Y.shape[1]):
+                ref = SVR(kernel="rbf", tol=1e-3, **cand).fit(X[tr], Y[tr, d])
+                sk_mse[k, d] += ((ref.predict(X[va]) - Y[va, d]) ** 2).sum()
+    theirs = time.perf_counter() - t0
+    sk_mse /= len(X)
+    rel = np.abs(res.val_mse.numpy() - sk_mse) / np.maximum(sk_mse, 1e-12)
+    return {
+        "grid_time_ratio": ours / theirs,
+        "grid_s": ours,
+        "grid_s_sklearn": theirs,
+        "grid_s_per_gamma": res.seconds_per_gamma,
+        "grid_iterations": res.iterations,
+        "grid_samples": len(X),
+        "grid_candidates": len(res.candidates),
+        "grid_folds": cfg.grid_folds,
+        "grid_best": res.best,
+        "grid_best_sklearn": res.candidates[int(sk_mse.mean(1).argmin())],
+        "grid_max_rel_mse_diff": float(rel.max()),
+    }
+
+
 def run(cfg: BenchDynamicsConfig) -> dict:
     """Measure fit time, support vectors and prediction latency of KernelSVR and sklearn's SVR.
 
@@ -83,7 +136,9 @@ def run(cfg: BenchDynamicsConfig) -> dict:
         The metrics written to ``metrics.json``: ``fit_time_ratio`` (KernelSVR / sklearn, medians),
         ``fit_s_median``, ``fit_s_sklearn_median``, ``n_support``, ``n_support_sklearn``,
         ``predict_single_ms_median``, ``predict_batch_ms_median`` (1000 states), ``predict_single_ms_sklearn``,
-        ``max_abs_pred_diff_over_std`` and the iteration counts.
+        ``max_abs_pred_diff_over_std`` and the iteration counts; with ``grid_samples > 0`` also
+        ``grid_time_ratio`` (our grid search / sklearn's loop), both times, the best candidates of both and
+        ``grid_max_rel_mse_diff`` (largest relative difference of a candidate's validation MSE).
     """
     from sklearn.svm import SVR  # a reference for benchmarks only
 
@@ -128,8 +183,10 @@ def run(cfg: BenchDynamicsConfig) -> dict:
         "predict_single_ms_median": median(single),
         "predict_batch_ms_median": median(batch),
         "predict_single_ms_sklearn": median(single_sk),
-        # grid_time_ratio and forecast_ms_median: added once torchcatch.flight and the grid search exist
+        # forecast_ms_median: left for the lead (torchcatch.flight forecasting)
     }
+    if cfg.grid_samples > 0:
+        metrics.update(grid_benchmark(cfg))
     emit_metrics(cfg.out_dir, metrics)
     return metrics
 
