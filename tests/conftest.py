@@ -7,6 +7,9 @@ import torch
 # Offscreen rendering on the CPU (llvmpipe); must be set before mujoco is imported anywhere.
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+# The library's work is many small tensor ops; on 2 shared cores a second thread makes them up to 10-50x slower.
+torch.set_num_threads(1)
+
 
 @pytest.fixture
 def seed() -> int:
