@@ -1,0 +1,339 @@
+"""Tests of the catch planner (issue 7): eq. 5-12, against references, invariants and the NumPy search."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import torch
+from scipy.stats import multivariate_normal
+from threadpoolctl import threadpool_limits
+
+from eval.bench_planner import handle_mixture, log_threshold, numpy_plan, pose_error, reach_mixture, throw
+from torchcatch.catching import (
+    CatchPlanner,
+    PlannerConfig,
+    RawMixture,
+    joint_gradient,
+    joint_log_prob,
+    product_mixture,
+    project_palm,
+    transform_pose_mixture,
+)
+from torchcatch.exceptions import ConfigError, DataError, ShapeError
+from torchcatch.geometry import axis_angle_to_matrix, gram_schmidt
+from torchcatch.mixtures import GaussianMixture, MixtureParams
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_blas_thread():
+    # NumPy's BLAS threads contend badly on the shared 2-core machines (40x slower batched linalg).
+    with threadpool_limits(1):
+        yield
+
+
+def _problem(seed: int, K: int = 4, L: int = 5, T: int = 12):
+    rng = np.random.default_rng(seed)
+    grasp, reach = handle_mixture(K, rng), reach_mixture(L, rng)
+    thr = (log_threshold(grasp, rng, 1000), log_threshold(reach, rng, 1000))
+    return grasp, reach, thr, throw(T, rng)
+
+
+def _planner(grasp, reach, thr, **kw) -> CatchPlanner:
+    cfg = PlannerConfig(grasp_log_threshold=thr[0], reach_log_threshold=thr[1], threshold_samples=500, **kw)
+    return CatchPlanner(grasp, reach, cfg)
+
+
+def _plan(planner: CatchPlanner, pr: dict):
+    return planner.plan(pr["t"], pr["p"], pr["R"], pr["v"], pr["hand"])
+
+
+def _omega(R: np.ndarray) -> np.ndarray:
+    W = np.zeros((9, 9))
+    for i in range(3):
+        W[3 * i : 3 * i + 3, 3 * i : 3 * i + 3] = R
+    return W
+
+
+# ---------------------------------------------------------------------- eq. 5-11 building blocks
+def test_transform_and_product_agree_with_mixtures_module() -> None:
+    grasp, reach, _, pr = _problem(0, K=3, L=4, T=3)
+    R, p = torch.as_tensor(pr["R"]), torch.as_tensor(pr["p"])
+    moved = transform_pose_mixture(grasp, R, p)
+    ref = MixtureParams.from_covariances(*grasp).transformed(R, p)
+    torch.testing.assert_close(moved.means, ref.means)
+    torch.testing.assert_close(moved.covariances, ref.covariances)
+    prod, log_z = product_mixture(moved, reach)
+    ref_prod = ref.product(MixtureParams.from_covariances(*reach))
+    torch.testing.assert_close(prod.weights, ref_prod.mixture.weights)
+    torch.testing.assert_close(prod.means, ref_prod.mixture.means)
+    torch.testing.assert_close(prod.covariances, ref_prod.mixture.covariances, rtol=1e-6, atol=1e-10)
+    torch.testing.assert_close(log_z, ref_prod.log_normalizer)
+
+
+def test_product_density_is_the_product_of_densities(rng: np.random.Generator) -> None:
+    grasp, reach, _, pr = _problem(1, K=3, L=4, T=2)
+    moved = transform_pose_mixture(grasp, torch.as_tensor(pr["R"]), torch.as_tensor(pr["p"]))
+    prod, log_z = product_mixture(moved, reach)
+    x = prod.means[:, :5] + 0.01 * torch.as_tensor(rng.standard_normal((2, 5, 9)))
+    lhs = joint_log_prob(moved, x.transpose(0, 1)) + joint_log_prob(reach, x.transpose(0, 1))
+    rhs = log_z + joint_log_prob(prod, x.transpose(0, 1))
+    torch.testing.assert_close(lhs, rhs, rtol=1e-9, atol=1e-8)
+
+
+def test_eq11_gradient_matches_finite_differences_and_autograd(rng: np.random.Generator) -> None:
+    grasp, reach, _, pr = _problem(2, K=2, L=3, T=1)
+    moved = transform_pose_mixture(grasp, torch.as_tensor(pr["R"]), torch.as_tensor(pr["p"]))
+    prod, _ = product_mixture(moved, reach)
+    prod = RawMixture(prod.weights[0], prod.means[0], prod.covariances[0])
+    eta = prod.means[0] + 0.002 * torch.as_tensor(rng.standard_normal(9))
+    grad = joint_gradient(prod, eta)
+    dens = lambda e: joint_log_prob(prod, e).exp()  # noqa: E731
+    h = 1e-7
+    fd = torch.stack(
+        [(dens(eta + h * e) - dens(eta - h * e)) / (2 * h) for e in torch.eye(9, dtype=eta.dtype)]
+    )
+    x = eta.clone().requires_grad_(True)
+    (auto,) = torch.autograd.grad(dens(x), x)
+    # not at a stationary point (a 1 cm step changes the density by > 1%), so the comparison means something
+    assert 0.01 * float(grad.abs().max()) > 0.01 * float(dens(eta))
+    torch.testing.assert_close(grad, auto, rtol=1e-7, atol=1e-9)
+    torch.testing.assert_close(grad, fd, rtol=1e-4, atol=1e-6 * float(grad.abs().max()))
+
+
+def test_planner_accepts_gaussian_mixture_and_reads_its_threshold() -> None:
+    grasp, reach, thr, pr = _problem(3, K=3, L=4, T=6)
+    g = GaussianMixture.from_parameters(*grasp)
+    r = GaussianMixture.from_parameters(*reach)
+    g.log_threshold.fill_(thr[0])
+    r.log_threshold.fill_(thr[1])
+    a = _plan(CatchPlanner(g, r, PlannerConfig(dtype="float64", threshold_samples=500)), pr)
+    b = _plan(_planner(grasp, reach, thr, dtype="float64"), pr)
+    assert a.index == b.index and a.feasible == b.feasible
+    torch.testing.assert_close(a.eta, b.eta)
+    with pytest.raises(ConfigError, match="no reach likelihood threshold"):
+        CatchPlanner(g, GaussianMixture.from_parameters(*reach), PlannerConfig(threshold_samples=500))
+
+
+# ---------------------------------------------------------------------- the search
+def test_factored_ascent_equals_explicit_product_reference() -> None:
+    # With every product component short-listed the start is the same as the NumPy search's, so the
+    # factored fixed point (K + L Gaussians) must retrace the explicit J = K x L one step by step.
+    for seed in range(3):
+        grasp, reach, thr, pr = _problem(10 + seed, K=3, L=4, T=10)
+        cfg = PlannerConfig(
+            grasp_log_threshold=thr[0],
+            reach_log_threshold=thr[1],
+            candidates=12,
+            keep_top=12,
+            dtype="float64",
+            steps=8,
+        )
+        got = _plan(CatchPlanner(grasp, reach, dataclasses.replace(cfg, threshold_samples=500)), pr)
+        ref = numpy_plan(grasp, reach, cfg, thr, pr, steps=8)
+        np.testing.assert_allclose(got.slice_eta.numpy(), ref["slice_eta"], atol=1e-6)
+        assert got.index == ref["index"] and got.feasible == ref["feasible"]
+
+
+def test_optimum_matches_dense_search(rng: np.random.Generator) -> None:
+    grasp, reach, thr, pr = _problem(4, K=2, L=2, T=12)
+    pr = {k: (v if k == "hand" else v[-3:-2]) for k, v in pr.items()}  # one slice near the robot
+    pr["v"] = np.zeros((1, 3))  # no velocity: the palm constraint is void
+    R, p = torch.as_tensor(pr["R"]), torch.as_tensor(pr["p"])
+    moved = transform_pose_mixture(grasp, R, p)
+    prod, _ = product_mixture(moved, reach)
+    prod = RawMixture(prod.weights[0], prod.means[0], prod.covariances[0])
+    # Dense search: 50k valid poses drawn around the product components, then a local dense refinement.
+    n = 50_000
+    comp = torch.multinomial(prod.weights, n, replacement=True)
+    L = torch.linalg.cholesky(prod.covariances[comp])
+    x = prod.means[comp] + (L @ torch.as_tensor(rng.standard_normal((n, 9, 1)))).squeeze(-1)
+    x = torch.cat([x[:, :3], gram_schmidt(x[:, 3:6], x[:, 6:9])[..., :2].mT.reshape(n, 6)], dim=-1)
+    ll = joint_log_prob(RawMixture(moved.weights[0], moved.means[0], moved.covariances[0]), x)
+    ll = ll + joint_log_prob(reach, x)
+    best = x[ll.argmax()]
+    hand = best.clone()
+    planner = _planner(grasp, reach, thr, dtype="float64", steps=6)
+    got = planner.plan(pr["t"], pr["p"], pr["R"], pr["v"], hand)
+    assert got.log_likelihood >= float(ll.max()) - 1e-6
+    cm, deg = pose_error(got.eta.numpy(), best.numpy())
+    assert cm * 100 < 1.0 and deg < 5.0
+    # ... and no pose in a small neighbourhood of the result is better.
+    m = 5_000
+    dR = axis_angle_to_matrix(torch.as_tensor(rng.normal(0, 0.03, (m, 3))))
+    Rg = gram_schmidt(got.eta[3:6], got.eta[6:9])
+    Rn = Rg @ dR
+    pn = got.eta[:3] + torch.as_tensor(rng.normal(0, 0.003, (m, 3)))
+    xn = torch.cat([pn, Rn[..., :, 0], Rn[..., :, 1]], dim=-1)
+    lln = joint_log_prob(RawMixture(moved.weights[0], moved.means[0], moved.covariances[0]), xn)
+    lln = lln + joint_log_prob(reach, xn)
+    assert float(lln.max()) <= got.log_likelihood + 1e-4
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_rigid_motion_of_object_and_robot_moves_the_plan(seed: int) -> None:
+    grasp, reach, thr, pr = _problem(20 + seed, T=15)
+    rng = np.random.default_rng(seed)
+    Rg = axis_angle_to_matrix(torch.as_tensor(rng.normal(size=3))).numpy()
+    tg = rng.normal(size=3)
+    W = _omega(Rg)
+    moved_reach = transform_pose_mixture(reach, torch.as_tensor(Rg)[None], torch.as_tensor(tg)[None])
+    moved_reach = RawMixture(moved_reach.weights[0], moved_reach.means[0], moved_reach.covariances[0])
+    P = np.concatenate([tg, np.zeros(6)])
+    moved_pr = {
+        "t": pr["t"],
+        "p": pr["p"] @ Rg.T + tg,
+        "R": Rg @ pr["R"],
+        "v": pr["v"] @ Rg.T,
+        "hand": W @ pr["hand"] + P,
+    }
+    a = _plan(_planner(grasp, reach, thr, dtype="float64"), pr)
+    b = _plan(_planner(grasp, moved_reach, thr, dtype="float64"), moved_pr)
+    assert a.index == b.index and a.feasible == b.feasible
+    np.testing.assert_allclose(b.slice_eta.numpy(), a.slice_eta.numpy() @ W.T + P, atol=1e-6)
+    np.testing.assert_allclose(b.slice_log_likelihood.numpy(), a.slice_log_likelihood.numpy(), atol=1e-6)
+
+
+@pytest.mark.parametrize("axis", ["-x", "+y", "-z"])
+def test_palm_constraint_holds_in_every_slice(axis: str) -> None:
+    grasp, reach, thr, _ = _problem(5, T=20)
+    rng = np.random.default_rng(7)
+    planner = _planner(grasp, reach, thr, palm_axis=axis)
+    col, sign = "xyz".index(axis[1]), (-1.0 if axis[0] == "-" else 1.0)
+    n_feasible = 0
+    for _ in range(4):
+        pr = throw(20, rng)
+        res = _plan(planner, pr)
+        R = gram_schmidt(res.slice_eta[:, 3:6].double(), res.slice_eta[:, 6:9].double()).numpy()
+        inc = -pr["v"] / np.linalg.norm(pr["v"], axis=-1, keepdims=True)
+        cos = (sign * R[:, :, col] * inc).sum(-1)
+        assert (cos >= planner.cfg.palm_d - 1e-5).all()  # every slice is projected, feasible or not
+        np.testing.assert_allclose(res.slice_palm_cos.numpy(), cos, atol=1e-5)
+        n_feasible += int(res.slice_feasible.sum())
+        if res.feasible:
+            assert float(res.slice_palm_cos[res.index]) >= planner.cfg.palm_d
+    if axis == "-x":  # the handle grasps are made with the -x palm; other axes only test the projection
+        assert n_feasible > 0
+
+
+def test_project_palm_is_the_smallest_rotation() -> None:
+    g = torch.Generator().manual_seed(0)
+    R = axis_angle_to_matrix(torch.randn(500, 3, generator=g, dtype=torch.float64))
+    u = torch.nn.functional.normalize(torch.randn(500, 3, generator=g, dtype=torch.float64), dim=-1)
+    out = project_palm(R, u, 0.5, "-x")
+    n_in, n_out = -R[..., :, 0], -out[..., :, 0]
+    cos_in, cos_out = (n_in * u).sum(-1), (n_out * u).sum(-1)
+    torch.testing.assert_close(out.mT @ out, torch.eye(3, dtype=R.dtype).expand_as(R), atol=1e-12, rtol=0)
+    assert (torch.linalg.det(out) > 0).all() and (cos_out >= 0.5).all()
+    untouched = cos_in >= 0.5 + 1e-4
+    torch.testing.assert_close(out[untouched], R[untouched])
+    moved = ~untouched
+    angle = torch.acos(((R.mT @ out).diagonal(dim1=-2, dim2=-1).sum(-1).clamp(-1, 3) - 1) / 2)
+    need = torch.acos(cos_in.clamp(-1, 1)) - math.acos(0.5 + 1e-4)
+    torch.testing.assert_close(angle[moved], need[moved], atol=1e-6, rtol=0)
+
+
+def test_nothing_feasible_gives_infeasible_result_without_nan() -> None:
+    grasp, reach, thr, pr = _problem(6)
+    res = _plan(_planner(grasp, reach, (thr[0] + 1e3, thr[1])), pr)
+    assert not res.feasible and not res.slice_feasible.any()
+    assert torch.isfinite(res.eta).all() and math.isfinite(res.log_likelihood)
+    assert res.index == int(res.slice_log_likelihood.argmax())
+    far = dict(pr, p=pr["p"] + np.array([100.0, 0.0, 0.0]))  # the object never comes near the robot
+    res = _plan(_planner(grasp, reach, thr), far)
+    assert not res.feasible
+    for x in (res.slice_eta, res.slice_log_likelihood, res.slice_palm_cos):
+        assert torch.isfinite(x).all()
+
+
+def test_batched_slices_equal_per_slice_loop() -> None:
+    grasp, reach, thr, pr = _problem(7, T=8)
+    planner = _planner(grasp, reach, thr, dtype="float64")
+    res = _plan(planner, pr)
+    for t in range(8):
+        one = {k: (v[t : t + 1] if k != "hand" else v) for k, v in pr.items()}
+        r1 = _plan(planner, one)
+        torch.testing.assert_close(r1.slice_eta[0], res.slice_eta[t], atol=1e-9, rtol=0)
+        torch.testing.assert_close(r1.slice_log_likelihood[0], res.slice_log_likelihood[t])
+
+
+def test_float32_agrees_with_float64() -> None:
+    for seed in range(4):
+        grasp, reach, thr, pr = _problem(30 + seed, K=6, L=8, T=25)
+        a = _plan(_planner(grasp, reach, thr, dtype="float32"), pr)
+        b = _plan(_planner(grasp, reach, thr, dtype="float64"), pr)
+        assert a.index == b.index and a.feasible == b.feasible
+        cm, deg = pose_error(a.eta.double().numpy(), b.eta.numpy())
+        assert cm < 0.1 and deg < 0.5
+        assert abs(a.log_likelihood - b.log_likelihood) < 1e-2
+
+
+def test_selection_earliest_feasible() -> None:
+    for seed in range(8, 30):
+        grasp, reach, thr, pr = _problem(seed, T=30)
+        best = _plan(_planner(grasp, reach, thr), pr)
+        if best.feasible and int(best.slice_feasible.sum()) > 1:
+            break
+    early = _plan(_planner(grasp, reach, thr, selection="earliest_feasible"), pr)
+    assert best.feasible and early.feasible
+    assert early.index == int(torch.nonzero(early.slice_feasible)[0, 0])
+    assert early.index <= best.index
+    assert best.log_likelihood == float(best.slice_log_likelihood[best.slice_feasible].max())
+
+
+def test_input_validation_messages() -> None:
+    grasp, reach, thr, pr = _problem(9, T=5)
+    planner = _planner(grasp, reach, thr)
+    with pytest.raises(ShapeError, match=r"obj_R must be \(5, 3, 3\)"):
+        planner.plan(pr["t"], pr["p"], pr["R"][:4], pr["v"], pr["hand"])
+    with pytest.raises(DataError, match="obj_v contains NaN"):
+        planner.plan(pr["t"], pr["p"], pr["R"], pr["v"] * np.nan, pr["hand"])
+    with pytest.raises(DataError, match="obj_R must be rotation matrices"):
+        planner.plan(pr["t"], pr["p"], 2 * pr["R"], pr["v"], pr["hand"])
+    with pytest.raises(ConfigError, match="unknown palm axis 'x'; known"):
+        PlannerConfig(palm_axis="x")
+    with pytest.raises(ConfigError, match="key 'steps'"):
+        PlannerConfig(steps=0)
+    with pytest.raises(ShapeError, match=r"grasp mixture must have weights \(K,\), means \(K, 9\)"):
+        CatchPlanner((grasp.weights, grasp.means[:, :3], grasp.covariances), reach, planner.cfg)
+
+
+# ---------------------------------------------------------------------- conditional queries
+def test_position_reachability_is_the_position_marginal(rng: np.random.Generator) -> None:
+    grasp, reach, thr, _ = _problem(11)
+    planner = _planner(grasp, reach, thr)
+    x = rng.uniform(-0.8, 0.8, (50, 3)) + np.array([0.4, 0.0, 0.5])
+    ref = np.log(
+        sum(
+            w * multivariate_normal(m[:3], c[:3, :3]).pdf(x)
+            for w, m, c in zip(
+                reach.weights.numpy(), reach.means.numpy(), reach.covariances.numpy(), strict=True
+            )
+        )
+    )
+    out = planner.position_reachability(torch.as_tensor(x))
+    np.testing.assert_allclose(out.log_density.numpy(), ref, rtol=1e-9)
+    assert (out.reachable.numpy() == (ref >= planner.position_log_threshold)).all()
+    assert out.reachable.any() and not out.reachable.all()
+
+
+@pytest.mark.parametrize("with_object", [False, True])
+def test_best_orientation_beats_dense_orientation_search(with_object: bool, rng: np.random.Generator) -> None:
+    grasp, reach, thr, pr = _problem(12, K=3, L=4, T=20)
+    planner = _planner(grasp, reach, thr, dtype="float64", steps=30)
+    t = 15
+    pos = torch.as_tensor(pr["p"][t] + np.array([0.03, 0.0, 0.0])) if with_object else reach.means[0, :3]
+    kw = {"obj_p": pr["p"][t], "obj_R": pr["R"][t]} if with_object else {}
+    res = planner.best_orientation(pos, **kw)
+    torch.testing.assert_close(res.eta[:3], pos.double())
+    Rr = axis_angle_to_matrix(torch.as_tensor(rng.normal(size=(50_000, 3)) * 2.0))
+    x = torch.cat([pos.double().expand(50_000, 3), Rr[..., :, 0], Rr[..., :, 1]], dim=-1)
+    ll = joint_log_prob(reach, x)
+    if with_object:
+        moved = transform_pose_mixture(
+            grasp, torch.as_tensor(pr["R"][t : t + 1]), torch.as_tensor(pr["p"][t : t + 1])
+        )
+        ll = ll + joint_log_prob(RawMixture(moved.weights[0], moved.means[0], moved.covariances[0]), x)
+    assert float(res.log_likelihood) >= float(ll.max()) - 1e-6

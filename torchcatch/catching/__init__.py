@@ -1,0 +1,33 @@
+"""Catching: the catch planner (paper, section II-B3) and the replanning policy of the online loop."""
+
+from torchcatch.catching.planner import (
+    CatchPlanner,
+    OrientationResult,
+    PlannerConfig,
+    PlanResult,
+    RawMixture,
+    Reachability,
+    joint_gradient,
+    joint_log_prob,
+    product_mixture,
+    project_palm,
+    transform_pose_mixture,
+)
+from torchcatch.catching.replanning import ReplanConfig, ReplanningPolicy, should_replan
+
+__all__ = [
+    "CatchPlanner",
+    "PlannerConfig",
+    "PlanResult",
+    "OrientationResult",
+    "Reachability",
+    "RawMixture",
+    "transform_pose_mixture",
+    "product_mixture",
+    "joint_log_prob",
+    "joint_gradient",
+    "project_palm",
+    "ReplanConfig",
+    "ReplanningPolicy",
+    "should_replan",
+]
