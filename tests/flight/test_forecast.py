@@ -124,3 +124,20 @@ def test_bad_states(random_states):
     bad[0, 3:7] = 0.0
     with pytest.raises(DataError, match="zero norm"):
         forecast(BallisticModel(), bad, 0.5)
+
+
+def test_fused_svr_forecast_matches_the_generic_integrator():
+    from torchcatch.flight.forecast import rbf_expansion
+
+    g = torch.Generator().manual_seed(3)
+    zeta = torch.randn(150, 14, generator=g, dtype=torch.float64) * 0.3
+    zeta[:, 3] += 1.0
+    acc = torch.tanh(zeta[:, :7] @ torch.randn(7, 7, generator=g, dtype=torch.float64)) * 2.0
+    acc[:, 2] -= 9.81
+    model = ObjectDynamics.fit(zeta, acc, C=10.0, gamma=0.1, epsilon=0.05)
+    assert rbf_expansion(model, torch.float64) is not None
+    z0 = zeta[:4].clone()
+    generic = forecast(model, z0, 0.5, 0.01, fused=False)
+    fused = forecast(model, z0, 0.5, 0.01, fused=True)
+    torch.testing.assert_close(fused.zeta, generic.zeta, rtol=0, atol=1e-12)
+    torch.testing.assert_close(fused.t, generic.t)

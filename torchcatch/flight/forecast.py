@@ -17,7 +17,7 @@ from torchcatch.exceptions import ConfigError
 from torchcatch.flight.dynamics import AccelerationModel, check_state
 from torchcatch.geometry import pose9_from_pR, quat_rate_to_angular_velocity, quat_to_matrix
 
-__all__ = ["Forecast", "forecast", "rk4_step", "project_quaternion_"]
+__all__ = ["Forecast", "forecast", "rk4_step", "project_quaternion_", "rbf_expansion"]
 
 
 @dataclass(frozen=True)
@@ -119,6 +119,107 @@ def rk4_step(model: AccelerationModel, zeta: Tensor, h: float, out: Tensor | Non
     return project_quaternion_(out)
 
 
+def rbf_expansion(model: object, dtype: torch.dtype) -> tuple[Tensor, ...] | None:
+    """The learned dynamics as one RBF expansion in raw state units, or ``None`` if it is not one.
+
+    For an :class:`~torchcatch.flight.ObjectDynamics` wrapping a fitted multi-output
+    :class:`~torchcatch.kernels.KernelSVR`, ``f(zeta) = b' + exp(2g u S^T - g|S|^2 - g|u|^2) A'`` with
+    ``u = zeta * scale + shift`` (the input standardization) and the output scaling folded into ``A'`` and
+    ``b'``. Returns ``(S_t, s_term, A, b, scale, shift, gamma)`` with ``S_t = 2 g S^T``,
+    ``s_term = -g |S|^2``, cast to ``dtype``; cached on the model.
+    """
+    regressor = getattr(model, "regressor", None)
+    needed = ("support_vectors", "dual_coef", "intercept", "gamma", "vector_output")
+    if regressor is None or not all(hasattr(regressor, n) for n in needed):
+        return None
+    # vector_output is 1 for a model fitted on 1-D targets; the dynamics have D = 7 outputs
+    if int(regressor.vector_output) != 0 or regressor.support_vectors.numel() == 0:
+        return None
+    key = (dtype, regressor.support_vectors.data_ptr(), model.acc_std.data_ptr(), model.zeta_std.data_ptr())
+    cache = getattr(model, "_rbf_expansion_cache", None)
+    if cache is not None and cache[0] == key:
+        return cache[1]
+    g = float(regressor.gamma)
+    S = regressor.support_vectors.to(torch.float64)
+    A = regressor.dual_coef.to(torch.float64).T * model.acc_std.to(torch.float64)
+    b = model.acc_mean.to(torch.float64) + model.acc_std.to(torch.float64) * regressor.intercept.to(
+        torch.float64
+    )
+    scale = 1.0 / model.zeta_std.to(torch.float64)
+    shift = -model.zeta_mean.to(torch.float64) * scale
+    out = tuple(
+        t.to(dtype).contiguous()
+        for t in (
+            2.0 * g * S.T,
+            -g * (S * S).sum(1),
+            A,
+            b,
+            scale,
+            shift,
+            torch.tensor(g, dtype=torch.float64),
+        )
+    )
+    object.__setattr__(model, "_rbf_expansion_cache", (key, out))
+    return out
+
+
+@torch.jit.script
+def _rbf_accel(
+    z: Tensor, S_t: Tensor, s_term: Tensor, A: Tensor, b: Tensor, scale: Tensor, shift: Tensor, gamma: float
+) -> Tensor:
+    u = torch.addcmul(shift, z, scale)
+    arg = torch.addmm(s_term, u, S_t).sub_((u * u).sum(1, keepdim=True).mul_(gamma))
+    return torch.addmm(b, torch.exp_(arg), A)
+
+
+@torch.jit.script
+def _rbf_rk4(
+    traj: Tensor,
+    hs: list[float],
+    S_t: Tensor,
+    s_term: Tensor,
+    A: Tensor,
+    b: Tensor,
+    scale: Tensor,
+    shift: Tensor,
+    gamma: float,
+) -> Tensor:
+    # The same Runge-Kutta-Nystrom form and quaternion projection as rk4_step, in one TorchScript loop:
+    # a forecast is ~100 steps of ~40 tiny ops, where Python's per-op overhead would dominate.
+    for k in range(len(hs)):
+        h = hs[k]
+        z = traj[k]
+        x = z[:, :7]
+        v = z[:, 7:]
+        a1 = _rbf_accel(z, S_t, s_term, A, b, scale, shift, gamma)
+        a2 = _rbf_accel(
+            torch.cat([x + (0.5 * h) * v, v + (0.5 * h) * a1], 1), S_t, s_term, A, b, scale, shift, gamma
+        )
+        a3 = _rbf_accel(
+            torch.cat([x + (0.5 * h) * v + (0.25 * h * h) * a1, v + (0.5 * h) * a2], 1),
+            S_t,
+            s_term,
+            A,
+            b,
+            scale,
+            shift,
+            gamma,
+        )
+        a4 = _rbf_accel(
+            torch.cat([x + h * v + (0.5 * h * h) * a2, v + h * a3], 1), S_t, s_term, A, b, scale, shift, gamma
+        )
+        a23 = a2 + a3
+        out = traj[k + 1]
+        out[:, :7] = x + h * v + (h * h / 6.0) * (a1 + a23)
+        out[:, 7:] = v + (h / 6.0) * (a1 + a4) + (h / 3.0) * a23
+        q = out[:, 3:7]
+        qd = out[:, 10:14]
+        norm = (q * q).sum(1, keepdim=True).sqrt()
+        q.div_(norm)
+        qd.sub_(q * (q * qd).sum(1, keepdim=True)).div_(norm)
+    return traj
+
+
 def _steps(horizon: float, dt: float) -> list[float]:
     """Step sizes covering ``horizon``: full ``dt`` steps, the last one shortened to land on it."""
     n = max(0, math.ceil(horizon / dt - 1e-9))
@@ -130,7 +231,12 @@ def _steps(horizon: float, dt: float) -> list[float]:
 
 @torch.no_grad()
 def forecast(
-    model: AccelerationModel, zeta0: Tensor, horizon: float, dt: float = 0.01, t0: float = 0.0
+    model: AccelerationModel,
+    zeta0: Tensor,
+    horizon: float,
+    dt: float = 0.01,
+    t0: float = 0.0,
+    fused: bool = True,
 ) -> Forecast:
     """Integrate the flight from each starting state for ``horizon`` seconds with RK4.
 
@@ -141,6 +247,8 @@ def forecast(
         horizon: how far ahead (s), >= 0. If it is not a multiple of ``dt`` the last step is shorter.
         dt: RK4 step (s), > 0; 10 ms by default.
         t0: time of the starting states (s); ``Forecast.t`` starts there.
+        fused: when the model is an SVR-based :class:`~torchcatch.flight.ObjectDynamics`, integrate it as one
+            RBF expansion in a TorchScript loop (same method and numbers as the generic path, ~2-4x faster).
 
     Returns:
         :class:`Forecast` with ``t: (T,)`` and ``zeta: (B, T, 14)``, ``T = ceil(horizon / dt) + 1``.
@@ -157,8 +265,13 @@ def forecast(
     # Time-major buffer: each step reads slice k and writes slice k + 1 with no copies.
     traj = torch.empty((len(steps) + 1, *zeta0.shape), dtype=zeta0.dtype, device=zeta0.device)
     project_quaternion_(traj[0].copy_(zeta0))
-    for k, h in enumerate(steps):
-        rk4_step(model, traj[k], h, out=traj[k + 1])
+    expansion = rbf_expansion(model, zeta0.dtype) if fused else None
+    if expansion is not None and steps:
+        *tensors, gamma = expansion
+        _rbf_rk4(traj, steps, *tensors, float(gamma))
+    else:
+        for k, h in enumerate(steps):
+            rk4_step(model, traj[k], h, out=traj[k + 1])
     times = torch.tensor([0.0, *steps], dtype=zeta0.dtype, device=zeta0.device).cumsum(0) + t0
     if steps:
         times[-1] = t0 + horizon  # exact end time, no accumulated rounding
