@@ -1,0 +1,23 @@
+# Dynamics of the bottle (paper sec. II-A, eq. 1-3): python -m train.dynamics --config configs/dynamics/bottle.yaml
+# The dataset data/bottle is generated from configs/data/bottle.yaml if it is missing.
+object: bottle
+seed: 0
+data_dir: data
+data_config: configs/data/{object}.yaml
+max_train_throws: 0      # 0: all training throws
+max_samples: 1200        # the stride is raised until the SVR problem has at most this many samples
+stride: 1
+model_dir: models/dynamics
+grid:                    # standardized inputs and outputs; epsilon in output standard deviations
+  C: [1.0, 10.0]
+  gamma: [0.01, 0.03]
+  epsilon: [0.05, 0.1]
+  folds: 3               # grouped by throw
+  tol: 1.0e-3
+  max_iter: 200000
+trainer:
+  iters_per_step: 200    # SMO iterations per Lightning step
+  max_iter: 1000000
+  tol: 1.0e-3
+  log_dir: runs
+  progress_bar: true

@@ -1,0 +1,27 @@
+# Forecast accuracy of the learned dynamics vs ballistic and rigid-body baselines (paper Fig. 12, 13).
+# python -m eval.prediction --config configs/eval/prediction.yaml
+seed: 0
+objects: [bottle, water_bottle, racket, box, hammer]
+model_dir: models/dynamics         # <object>.safetensors from python -m train.dynamics
+data_dir: data                     # test throws of data/<object> (generated if missing)
+data_config: configs/data/{object}.yaml
+n_test: 10                         # the paper tests ten trajectories per object
+horizons: [0.1, 0.2, 0.3, 0.5]     # s before the catch
+curve_lead_s: 0.5
+curve_step_frames: 6               # Fig. 12 curve every 6 frames (25 ms at 240 Hz)
+catch_center: [0.0, 0.0, 0.5]      # catch time = closest approach of the true flight to this point (m)
+init_measurements: 3
+forecast_dt: 0.01
+ekf:                               # same filter for every process model
+  meas_pos_std: 0.001              # the recordings' noise: 1 mm, 1 deg (quaternion ~ half the angle)
+  meas_quat_std: 0.009
+  accel_noise_std: 0.5
+  quat_accel_noise_std: 1.0
+  init_vel_std: 3.0
+  init_quat_rate_std: 5.0
+  max_step: 0.01
+train_throws: [20, 50, 100]        # scaling study at the shipped hyperparameters
+scaling_data_dir: data/scaling
+plot_object: water_bottle
+fig13_lead_s: 0.5
+out_dir: runs/eval_prediction

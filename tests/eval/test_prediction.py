@@ -1,0 +1,110 @@
+"""eval.prediction on a tiny dataset: documented metric keys, figures, and bad model files."""
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+from safetensors import safe_open
+from safetensors.torch import load_file, save_file
+
+from eval.prediction import MODELS, PredictionEvalConfig, run
+from torchcatch.config import from_dict
+from torchcatch.exceptions import ModelFileError
+from torchcatch.flight import ObjectDynamics
+from train.dynamics import DynamicsConfig, load_samples
+
+TINY_DATA = {
+    "object": "bottle",
+    "seed": 5,
+    "n_train": 3,
+    "n_test": 2,
+    "progress": False,
+    "throw": {"preset": "table1", "max_time": 1.0},
+    "recording": {"rate_hz": 100.0},
+}
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    root = tmp_path_factory.mktemp("pred")
+    (root / "data.yaml").write_text(yaml.safe_dump(TINY_DATA))
+    dcfg = DynamicsConfig(object="bottle", data_dir=str(root / "data"), data_config=str(root / "data.yaml"),
+                          max_samples=150)  # fmt: skip
+    s = load_samples(dcfg)
+    model = ObjectDynamics.fit(s.zeta, s.target, C=1.0, gamma=0.05, epsilon=0.1)
+    model.save(root / "models" / "bottle.safetensors", "bottle", config={"max_samples": 150})
+    cfg = {
+        "objects": ["bottle"],
+        "plot_object": "bottle",
+        "model_dir": str(root / "models"),
+        "data_dir": str(root / "data"),
+        "data_config": str(root / "data.yaml"),
+        "n_test": 1,
+        "horizons": [0.1, 0.2],
+        "curve_lead_s": 0.2,
+        "curve_step_frames": 10,
+        "train_throws": [],
+        "out_dir": str(root / "out"),
+    }
+    return root, cfg
+
+
+@pytest.mark.slow
+def test_metrics_have_documented_keys(setup):
+    root, raw = setup
+    metrics = run(from_dict(PredictionEvalConfig, raw))
+    on_disk = json.loads((root / "out" / "metrics.json").read_text())
+    for m in MODELS:
+        for key, bound in (("pos_err_m", 5.0), ("ori_err_deg", 180.0)):  # metres and degrees
+            assert set(on_disk["bottle"][m][key]) == {"0.1", "0.2"}
+            values = list(metrics["bottle"][m][key].values())
+            assert all(0 <= v <= bound for v in values)
+        assert on_disk["bottle"][m]["n_throws"]["0.1"] == 1
+    assert (root / "out" / "fig12_prediction_error.png").stat().st_size > 0
+    assert (root / "out" / "fig13_bottle.png").stat().st_size > 0
+    assert "svr_beats_baselines_every_horizon" in on_disk["targets"]
+
+
+def _small_model() -> ObjectDynamics:
+    gen = torch.Generator().manual_seed(0)
+    zeta = torch.randn(30, 14, generator=gen, dtype=torch.float64)
+    return ObjectDynamics.fit(zeta, torch.randn(30, 7, generator=gen, dtype=torch.float64), 1.0, 0.1, 0.1)
+
+
+def _raw(tmp_path: Path) -> dict:
+    return {
+        "objects": ["bottle"],
+        "plot_object": "bottle",
+        "model_dir": str(tmp_path),
+        "out_dir": str(tmp_path / "o"),
+    }
+
+
+def test_model_for_another_object_is_rejected_before_writing(tmp_path):
+    _small_model().save(tmp_path / "bottle.safetensors", "racket")  # a racket model under the bottle's name
+    cfg = from_dict(PredictionEvalConfig, _raw(tmp_path))
+    with pytest.raises(ModelFileError, match="made for object 'racket', expected 'bottle'"):
+        run(cfg)
+    assert not (tmp_path / "o").exists()
+
+
+def test_model_of_another_format_version_is_rejected_before_writing(tmp_path):
+    src = _small_model().save(tmp_path / "src.safetensors", "bottle")
+    with safe_open(str(src), framework="pt") as f:
+        meta = f.metadata()
+    header = json.loads(meta["torchcatch"])
+    header["format_version"] = 99
+    save_file(
+        load_file(str(src)), str(tmp_path / "bottle.safetensors"), metadata={"torchcatch": json.dumps(header)}
+    )
+    cfg = from_dict(PredictionEvalConfig, _raw(tmp_path))
+    with pytest.raises(ModelFileError, match="format version 99"):
+        run(cfg)
+    assert not (tmp_path / "o").exists()
+
+
+def test_bad_config_names_the_problem():
+    with pytest.raises(Exception, match="plot_object 'box' is not one of the evaluated objects"):
+        PredictionEvalConfig(objects=["bottle"], plot_object="box")
