@@ -14,8 +14,8 @@ throw:
   viscosity: 1.8e-5
 recording:
   rate_hz: 100.0
-  position_noise_m: 0.001
-  orientation_noise_deg: 1.0
+  position_noise_m: 0.0002    # OptiTrack-like: 0.2 mm per axis
+  orientation_noise_deg: 0.3  # three markers ~10 cm apart
   dropout_prob: 0.01
   dropout_max_frames: 5
   visibility_range_m: 3.5

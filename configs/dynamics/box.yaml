@@ -9,9 +9,9 @@ max_samples: 1200        # the stride is raised until the SVR problem has at mos
 stride: 1
 model_dir: models/dynamics
 grid:                    # standardized inputs and outputs; epsilon in output standard deviations
-  C: [1.0, 10.0]
-  gamma: [0.01, 0.03]
-  epsilon: [0.05, 0.1]
+  C: [3.0, 10.0, 30.0]
+  gamma: [0.01, 0.03, 0.1]
+  epsilon: [0.1]
   folds: 3               # grouped by throw
   tol: 1.0e-3
   max_iter: 200000

@@ -9,12 +9,12 @@ n_test: 10                         # the paper tests ten trajectories per object
 horizons: [0.1, 0.2, 0.3, 0.5]     # s before the catch
 curve_lead_s: 0.5
 curve_step_frames: 6               # Fig. 12 curve every 6 frames (25 ms at 240 Hz)
-catch_center: [0.0, 0.0, 0.5]      # catch time = closest approach of the true flight to this point (m)
+catch_center: [-0.55, 0.0, 0.79]   # the home palm position; catch time = closest approach of the true flight (m)
 init_measurements: 3
 forecast_dt: 0.01
 ekf:                               # same filter for every process model
-  meas_pos_std: 0.001              # the recordings' noise: 1 mm, 1 deg (quaternion ~ half the angle)
-  meas_quat_std: 0.009
+  meas_pos_std: 0.0002             # the recordings' noise: 0.2 mm, 0.3 deg (quaternion ~ half the angle)
+  meas_quat_std: 0.0026
   accel_noise_std: 0.5
   quat_accel_noise_std: 1.0
   init_vel_std: 3.0

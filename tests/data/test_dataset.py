@@ -110,7 +110,7 @@ def test_generator_is_seeded_and_writes_the_manifest(tmp_path: Path) -> None:
     assert not np.array_equal(ra[0].pos[:5], ra[1].pos[:5])  # different throws
     manifest = json.loads((tmp_path / "a" / "hammer" / "manifest.json").read_text())
     assert manifest["format_version"] == 1 and manifest["object"] == "hammer" and manifest["rate_hz"] == 100.0
-    assert manifest["noise"]["position_m"] == 0.001 and manifest["seed"] == 0
+    assert manifest["noise"]["position_m"] == RecordingConfig().position_noise_m and manifest["seed"] == 0
     assert manifest["config"]["throw"]["preset"] == "paper_sim" and manifest["sim_timestep_s"] == 0.002
 
 

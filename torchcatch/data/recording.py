@@ -47,8 +47,8 @@ class RecordingConfig:
     """
 
     rate_hz: float = 240.0
-    position_noise_m: float = 0.001
-    orientation_noise_deg: float = 1.0
+    position_noise_m: float = 0.0002  # OptiTrack-like motion capture: about 0.2 mm per axis
+    orientation_noise_deg: float = 0.3  # from three markers about 10 cm apart
     dropout_prob: float = 0.01
     dropout_max_frames: int = 5
     visibility_range_m: float = 3.5
