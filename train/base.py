@@ -87,12 +87,15 @@ class SolverModule(L.LightningModule):
         prefix: TensorBoard tag prefix, e.g. ``"svr/"`` or ``"em/K=12/"``.
     """
 
-    def __init__(self, model: torch.nn.Module, step: Callable[[], Any], prefix: str = "") -> None:
+    def __init__(
+        self, model: torch.nn.Module, step: Callable[[], Any], prefix: str = "", max_steps: int | None = None
+    ) -> None:
         super().__init__()
         self.automatic_optimization = False
         self.model = model
         self._step = step
         self._prefix = prefix
+        self._max_steps = max_steps
         self.last_info: Any = None
         self.history: list[dict[str, float]] = []
 
@@ -104,7 +107,11 @@ class SolverModule(L.LightningModule):
         if logged:
             self.log_dict(logged, on_step=True, prog_bar=False, batch_size=1)
         converged = info.get("converged") if isinstance(info, Mapping) else getattr(info, "converged", False)
-        if bool(torch.as_tensor(converged).all()):
+        # Lightning counts optimizer steps toward Trainer(max_steps); a solver loop has no optimizer, so the
+        # module counts its own steps.
+        if bool(torch.as_tensor(converged).all()) or (
+            self._max_steps is not None and len(self.history) >= self._max_steps
+        ):
             self.trainer.should_stop = True
 
     def configure_optimizers(self) -> None:  # the solver owns its updates
@@ -125,7 +132,7 @@ def _quiet_lightning() -> None:
     for pattern in [
         ".*does not have many workers.*",
         ".*`training_step` returned `None`.*",
-        ".*`configure_optimizers` returned `None`.*",
+        ".*configure_optimizers` returned `None`.*",
         ".*LeafSpec.*",
     ]:
         warnings.filterwarnings("ignore", message=pattern)
@@ -165,7 +172,7 @@ def fit_solver(
         callbacks=callbacks,
         num_sanity_val_steps=0,
     )
-    module = SolverModule(model, step, prefix)
+    module = SolverModule(model, step, prefix, max_steps=max_steps or cfg.max_steps)
     trainer.fit(module)
     return module
 

@@ -32,6 +32,15 @@ def test_model_file_checks(tmp_path):
         load_model(tmp_path / "junk.safetensors", kind="demo")
 
 
+def test_written_files_have_ordinary_permissions(tmp_path):
+    import os
+
+    path = write_json(tmp_path / "x.json", {"a": 1})
+    umask = os.umask(0)
+    os.umask(umask)
+    assert path.stat().st_mode & 0o777 == 0o666 & ~umask
+
+
 def test_failed_write_keeps_old_file(tmp_path):
     path = tmp_path / "metrics.json"
     write_json(path, {"ok": 1})

@@ -48,3 +48,15 @@ def test_solver_loop_converges_and_logs(tmp_path: Path):
 def test_scalars_flattens_and_skips():
     out = scalars({"a": 1, "b": torch.tensor([1.0, 2.0]), "c": "text", "d": float("nan"), "e": True}, "p/")
     assert out == {"p/a": 1.0, "p/b/0": 1.0, "p/b/1": 2.0, "p/e": 1.0}
+
+
+def test_max_steps_stops_a_solver_that_never_converges(tmp_path: Path):
+    calls = []
+
+    def step() -> dict:
+        calls.append(1)
+        return {"objective": float(len(calls)), "converged": False}
+
+    cfg = TrainerConfig(max_steps=5, log_dir=tmp_path, progress_bar=False)
+    module = fit_solver(torch.nn.Identity(), step, cfg, logger=None)
+    assert len(calls) == 5 and len(module.history) == 5
