@@ -22,6 +22,14 @@ from torchcatch.catching import (
     project_palm,
     transform_pose_mixture,
 )
+from torchcatch.catching.planner import (
+    _PALM_MARGIN,
+    _frame_map,
+    _incoming,
+    _jacobian_map,
+    _palm_spec,
+    _retract,
+)
 from torchcatch.exceptions import ConfigError, DataError, ShapeError
 from torchcatch.geometry import axis_angle_to_matrix, gram_schmidt
 from torchcatch.mixtures import GaussianMixture, MixtureParams
@@ -337,3 +345,66 @@ def test_best_orientation_beats_dense_orientation_search(with_object: bool, rng:
         )
         ll = ll + joint_log_prob(RawMixture(moved.weights[0], moved.means[0], moved.covariances[0]), x)
     assert float(res.log_likelihood) >= float(ll.max()) - 1e-6
+
+
+# ---------------------------------------------------------------------- the fast search's pieces
+@pytest.mark.parametrize("axis", ["-x", "+y", "-z"])
+def test_fast_retraction_equals_gram_schmidt_then_project_palm(axis: str) -> None:
+    # The search retracts with plain arithmetic (no trigonometry); it must be the same map as the
+    # public building blocks, on random non-orthonormal columns and incoming directions (some zero).
+    g = torch.Generator().manual_seed(1)
+    T = 400
+    eta = torch.randn(T, 10, generator=g, dtype=torch.float64)
+    eta[:, 9] = 1.0
+    v = torch.randn(T, 3, generator=g, dtype=torch.float64)
+    v[::7] = 0.0
+    u = _incoming(v)
+    moving = u.abs().sum(-1, keepdim=True) > 0
+    d = 0.5
+    cos_t = d + _PALM_MARGIN
+    thr = torch.where(moving, cos_t, -2.0)
+    col, sign = _palm_spec(axis)
+    got = _retract(eta, u, thr, col, sign, cos_t, math.sqrt(1 - cos_t**2))
+    R = project_palm(gram_schmidt(eta[:, 3:6], eta[:, 6:9]), u, d, axis)
+    torch.testing.assert_close(got[:, 3:6], R[..., :, 0], atol=1e-12, rtol=0)
+    torch.testing.assert_close(got[:, 6:9], R[..., :, 1], atol=1e-12, rtol=0)
+    torch.testing.assert_close(got[:, :3], eta[:, :3])
+    assert (got[:, 9] == 1).all()
+    palm = sign * gram_schmidt(got[:, 3:6], got[:, 6:9])[..., :, col]
+    assert ((palm * u).sum(-1)[moving[:, 0]] >= d).all()
+
+
+def test_fast_jacobian_map_is_the_tangent_basis(rng: np.random.Generator) -> None:
+    # [J | eta~] = (eta~ @ E).view(10, 7): J d moves the position by dp and r_i by omega x r_i.
+    eta = torch.as_tensor(np.concatenate([rng.standard_normal((5, 9)), np.ones((5, 1))], -1))
+    JX = (eta @ _jacobian_map()).view(5, 10, 7)
+    dp, w = torch.as_tensor(rng.standard_normal((5, 3))), torch.as_tensor(rng.standard_normal((5, 3)))
+    moved = (JX[:, :, :6] @ torch.cat([dp, w], -1).unsqueeze(-1)).squeeze(-1)
+    expect = torch.cat(
+        [dp, torch.linalg.cross(w, eta[:, 3:6]), torch.linalg.cross(w, eta[:, 6:9]), torch.zeros(5, 1)], -1
+    )
+    torch.testing.assert_close(moved, expect)
+    torch.testing.assert_close(JX[:, :, 6], eta)
+
+
+def test_fast_frame_map_moves_poses_to_the_object_frame(rng: np.random.Generator) -> None:
+    R = axis_angle_to_matrix(torch.as_tensor(rng.normal(size=(6, 3))))
+    p = torch.as_tensor(rng.normal(size=(6, 3)))
+    F, f0 = _frame_map()
+    Rtp = (R.mT @ p.unsqueeze(-1)).squeeze(-1)
+    M = (torch.cat([R.reshape(6, 9), Rtp], -1) @ F + f0).view(6, 10, 10)
+    eta = torch.as_tensor(rng.normal(size=(6, 9)))
+    got = (M @ torch.cat([eta, torch.ones(6, 1, dtype=eta.dtype)], -1).unsqueeze(-1)).squeeze(-1)
+    expect = ((eta - torch.cat([p, torch.zeros(6, 6, dtype=p.dtype)], -1)).view(6, 3, 3) @ R).view(6, 9)
+    torch.testing.assert_close(got[:, :9], expect)
+    torch.testing.assert_close(got[:, 9], torch.ones(6, dtype=eta.dtype))
+
+
+def test_early_stop_changes_nothing_beyond_tolerance() -> None:
+    grasp, reach, thr, pr = _problem(13, T=10)
+    a = _plan(_planner(grasp, reach, thr, dtype="float64", steps=60, tol=1e-10), pr)
+    b = _plan(_planner(grasp, reach, thr, dtype="float64", steps=60, tol=0.0), pr)
+    torch.testing.assert_close(a.slice_eta, b.slice_eta, atol=1e-8, rtol=0)
+    assert a.index == b.index
+    with pytest.raises(ConfigError, match="key 'tol'"):
+        PlannerConfig(tol=-1.0)

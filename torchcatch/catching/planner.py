@@ -21,6 +21,16 @@ How the work is kept small (the planner runs at every new measurement):
   constrained optimum with the anisotropic precisions of 9-D pose data.
   The grasp Gaussians are evaluated in the object frame (``Lambda'_k = Omega Lambda_k Omega^T``), so
   their precisions and Cholesky factors are computed once, never per slice.
+- Per call the cost is the number of small torch ops, not flops (T x (K + L) x 9 is tiny), so the
+  search (:func:`_search`) is written as few large ones: each step is one GEMM to build the
+  tangent basis J (its entries are linear in [eta; 1]), one batched 10 x 10 product into the object
+  frame (the augmented map ``M = [[Omega^T, -Omega^T P], [0, 1]]``, built once per call), four
+  GEMMs for the K + L log-densities, two for the mean-shift sums (kept as augmented quadratics
+  ``[[Lambda, -Lambda mu], [., 0]]``, so ``M^T Q M`` moves them to the robot frame), four batched
+  products giving ``J^T A J`` and ``J^T (A eta - b)`` together, one 6 x 6 solve, and Gram-Schmidt
+  plus the palm projection in plain arithmetic (:func:`_retract`, no trigonometry). Input checks
+  and the final choice run in NumPy on views of the tensors. The ascent stops early when no slice
+  moves by more than ``tol``.
 - Product components are formed explicitly (eq. 8-10, one 9 x 9 Cholesky each) only to choose the
   start of the ascent. Pruning keeps, per slice, the ``keep_top`` heaviest product components
   (exact eq. 10 weights), minus any lighter than ``prune_ratio`` times the heaviest; the start is
@@ -45,6 +55,7 @@ import math
 from dataclasses import dataclass
 from typing import Any, Literal, NamedTuple
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -94,6 +105,7 @@ class PlannerConfig:
     reach_log_threshold: float | None = None  # None: the reach model's own threshold
     position_log_threshold: float | None = None  # None: 1% quantile of reach-mixture samples
     threshold_samples: int = 4096  # samples for the default position threshold
+    tol: float = 1e-8  # stop the ascent when no slice moves more (m, rad); floored at 50 eps of dtype
 
     def __post_init__(self) -> None:
         for key in ("steps", "candidates", "keep_top", "threshold_samples"):
@@ -106,6 +118,8 @@ class PlannerConfig:
             )
         if not 0.0 < self.step_size <= 1.0:
             raise ConfigError(f"key 'step_size': expected a value in (0, 1], got {self.step_size!r}")
+        if not self.tol >= 0.0:
+            raise ConfigError(f"key 'tol': expected a value >= 0, got {self.tol!r}")
         if not 0.0 < self.prune_ratio < 1.0:
             raise ConfigError(f"key 'prune_ratio': expected a value in (0, 1), got {self.prune_ratio!r}")
         if not -1.0 < self.palm_d < 1.0:
@@ -401,6 +415,252 @@ def tangent_step(eta: Tensor, A: Tensor, b: Tensor, orientation_only: bool = Fal
     return eta + (J @ d).squeeze(-1)
 
 
+# ---------------------------------------------------------------------- the fast search (plan)
+class _FastTerms(NamedTuple):
+    """Everything slice-independent that :func:`_search` needs, computed once per planner.
+
+    Gaussians are evaluated as ``log pi_k - 1/2 |x P_k - mu_k P_k|^2 + log det P_k - 9/2 log 2 pi``
+    with ``P_k P_k^T = Lambda_k``: one GEMM for the K (or L) ``z`` blocks and one GEMM with the
+    0/-1/2 group matrix for the sums of squares. The mean-shift terms are kept as the augmented
+    quadratic ``Q_k = [[Lambda_k, -Lambda_k mu_k], [-(Lambda_k mu_k)^T, 0]]`` (10 x 10), so that
+    ``sum_k r_k Q_k`` is one GEMM and the grasp terms move to the robot frame as ``M^T Q M``.
+    """
+
+    Pg: Tensor  # (9, K*9)
+    mg: Tensor  # (K*9,) -mu_k^T P_k
+    Gg: Tensor  # (K*9, K) -1/2 on each component's 9 rows
+    bg: Tensor  # (K,) log pi_k + log det P_k - 9/2 log 2 pi
+    Pr: Tensor  # (9, L*9), and the same for the reach mixture
+    mr: Tensor
+    Gr: Tensor
+    br: Tensor
+    Qg: Tensor  # (K, 100) augmented quadratics, object frame
+    Qr: Tensor  # (L, 100) robot frame
+    EJ: Tensor  # (10, 70): [J | eta~] = (eta~ @ EJ).view(10, 7), see _jacobian_map
+    F: Tensor  # (12, 100), f0 (100,): M = [vec R, R^T p] @ F + f0, see _frame_map
+    f0: Tensor
+    mu_g: Tensor  # (K, 9) grasp means, object frame
+    cov_g: Tensor  # (K, 3, 3, 3, 3) grasp covariances as 3 x 3 blocks [i, c, j, d]
+    mu_r: Tensor  # (L, 9)
+    cov_r: Tensor  # (L, 9, 9)
+    log_wk: Tensor  # (K,) log pi_k
+    log_wkl: Tensor  # (K*L,) log pi_k + log pi_l, index k * L + l
+
+
+def _jacobian_map() -> Tensor:
+    """E (10, 70) with (eta~ @ E).view(10, 7) = [J | eta~] for eta~ = [eta; 1].
+
+    J (9 x 6) maps d = [dp; omega] to d eta: the identity on the position (through the trailing 1)
+    and ``d r_i = omega x r_i = -[r_i]x omega`` on the two orientation columns; its entries are
+    linear in eta~, so building it is one GEMM.
+    """
+    E = torch.zeros(10, 10, 7, dtype=torch.float64)
+    for a in range(3):
+        E[9, a, a] = 1.0
+    minus_skew = (
+        (0, 1, 2, 1.0),
+        (0, 2, 1, -1.0),
+        (1, 0, 2, -1.0),
+        (1, 2, 0, 1.0),
+        (2, 0, 1, 1.0),
+        (2, 1, 0, -1.0),
+    )
+    for base in (3, 6):
+        for a, b, src, s in minus_skew:
+            E[base + src, base + a, 3 + b] = s
+    for r in range(10):
+        E[r, r, 6] = 1.0
+    return E.reshape(10, 70)
+
+
+def _frame_map() -> tuple[Tensor, Tensor]:
+    """F (12, 100), f0 (100,): M = [vec(R) (row-major), R^T p] @ F + f0, the augmented object-frame map.
+
+    ``M = [[Omega^T, -Omega^T P], [0, 1]]`` (10 x 10) sends [eta; 1] to [Omega^T (eta - P); 1].
+    """
+    F = torch.zeros(12, 10, 10, dtype=torch.float64)
+    for i in range(3):
+        for a in range(3):
+            for c in range(3):
+                F[3 * c + a, 3 * i + a, 3 * i + c] = 1.0  # Omega^T[3i+a, 3i+c] = R[c, a]
+    for a in range(3):
+        F[9 + a, a, 9] = -1.0
+    f0 = torch.zeros(10, 10, dtype=torch.float64)
+    f0[9, 9] = 1.0
+    return F.reshape(12, 100), f0.reshape(100)
+
+
+def _fast_terms(grasp: RawMixture, reach: RawMixture, dtype: torch.dtype) -> _FastTerms:
+    def parts(mix: RawMixture) -> tuple[Tensor, ...]:
+        g = _gaussians(mix, torch.float64)
+        C = mix.weights.shape[0]
+        group = torch.zeros(C, 9, C, dtype=torch.float64)
+        group[torch.arange(C), :, torch.arange(C)] = -0.5
+        lam, h = g.info[:, :81].view(C, 9, 9), g.info[:, 81:]
+        Q = torch.zeros(C, 10, 10, dtype=torch.float64)
+        Q[:, :9, :9] = lam
+        Q[:, :9, 9] = -h
+        Q[:, 9, :9] = -h
+        return g.P_cat, -g.muP, group.view(C * 9, C), g.log_const, Q.view(C, 100)
+
+    Pg, mg, Gg, bg, Qg = parts(grasp)
+    Pr, mr, Gr, br, Qr = parts(reach)
+    F, f0 = _frame_map()
+    K, L = grasp.weights.shape[0], reach.weights.shape[0]
+    log_wk, log_wl = torch.log(grasp.weights), torch.log(reach.weights)
+    out = _FastTerms(
+        Pg, mg, Gg, bg, Pr, mr, Gr, br, Qg, Qr, _jacobian_map(), F, f0,
+        grasp.means, grasp.covariances.view(K, 3, 3, 3, 3), reach.means, reach.covariances,
+        log_wk, (log_wk.unsqueeze(-1) + log_wl).reshape(K * L),
+    )  # fmt: skip
+    return _FastTerms(*(x.to(dtype).contiguous() for x in out))
+
+
+def _log_terms(x_obj: Tensor, eta: Tensor, f: _FastTerms) -> tuple[Tensor, Tensor]:
+    """log pi_k N(x_obj | mu_k, Sigma_k) (T, K) and log pi_l N(eta | mu_l, Sigma_l) (T, L): four GEMMs."""
+    zg = torch.addmm(f.mg, x_obj, f.Pg)
+    zr = torch.addmm(f.mr, eta, f.Pr)
+    return torch.addmm(f.bg, zg * zg, f.Gg), torch.addmm(f.br, zr * zr, f.Gr)
+
+
+def _retract(
+    eta: Tensor, u: Tensor, palm_thr: Tensor, palm_col: int, palm_sign: float, cos_t: float, sin_t: float
+) -> Tensor:
+    """Gram-Schmidt on the orientation columns, then the palm-cone projection, in plain arithmetic.
+
+    eta: (T, 10) augmented poses; u: (T, 3) incoming directions; palm_thr: (T, 1) the cone's cosine
+    where the object moves and -2 (never violated) where it does not. A violating palm normal n is
+    sent to the cone boundary ``n' = cos_t u + sin_t (n - (n.u) u) / |...|`` and the frame turned by
+    the rotation taking n to n' in their plane, ``v -> v - (m.v) / (1 + n.n') m + 2 (n.v) n'`` with
+    ``m = n + n'`` (the composition of two reflections): the same smallest rotation as
+    :func:`project_palm`, without trigonometric calls.
+    """
+    x, y = eta[:, 3:6], eta[:, 6:9]
+    e1 = x * torch.rsqrt((x * x).sum(-1, keepdim=True).clamp_min(1e-24))
+    y = y - (e1 * y).sum(-1, keepdim=True) * e1
+    e2 = y * torch.rsqrt((y * y).sum(-1, keepdim=True).clamp_min(1e-24))
+    n = (e1, e2, torch.linalg.cross(e1, e2, dim=-1) if palm_col == 2 else e1)[palm_col] * palm_sign
+    c = (n * u).sum(-1, keepdim=True)
+    perp = n - c * u
+    s2 = (perp * perp).sum(-1, keepdim=True)
+    # n antiparallel to u: every direction perpendicular to n leads to the cone; another column is one.
+    other = e2 if palm_col == 0 else e1
+    perp = torch.where(s2 > 1e-12, perp * torch.rsqrt(s2.clamp_min(1e-30)), other)
+    n_new = torch.where(c < palm_thr, cos_t * u + sin_t * perp, n)
+    m = n + n_new
+    k = m / (1.0 + (n * n_new).sum(-1, keepdim=True))
+    if palm_col == 0:
+        e1, e2 = palm_sign * n_new, e2 - (k * e2).sum(-1, keepdim=True) * m
+    elif palm_col == 1:
+        e1, e2 = e1 - (k * e1).sum(-1, keepdim=True) * m, palm_sign * n_new
+    else:
+        e1, e2 = e1 - (k * e1).sum(-1, keepdim=True) * m, e2 - (k * e2).sum(-1, keepdim=True) * m
+    return torch.cat([eta[:, :3], e1, e2, eta[:, 9:]], dim=-1)
+
+
+def _search(
+    p: Tensor,
+    R: Tensor,
+    v: Tensor,
+    hand: Tensor,
+    *terms: Tensor,
+    n_cand: int,
+    n_keep: int,
+    steps: int,
+    step_size: float,
+    log_ratio: float,
+    position_only: bool,
+    palm_col: int,
+    palm_sign: float,
+    palm_d: float,
+    tol: float,
+) -> tuple[Tensor, ...]:
+    """The search of :meth:`CatchPlanner.plan` over all T slices: start, ascent, final densities.
+
+    p (T, 3), R (T, 3, 3), v (T, 3), hand (9,); ``terms`` are the fields of :class:`_FastTerms`.
+    Returns eta (T, 9), start (T, 9), log_g (T,), log_r (T,), palm_cos (T,), kept (T,). ``tol`` > 0
+    stops the ascent once no slice moves by more than it (m or rad); 0 runs all ``steps``.
+    """
+    f = _FastTerms(*terms)
+    T, K, L = p.shape[0], f.mu_g.shape[0], f.mu_r.shape[0]
+    speed2 = (v * v).sum(-1, keepdim=True)
+    moving = speed2 > _TINY_SPEED**2
+    u = torch.where(moving, v * -torch.rsqrt(speed2.clamp_min(_TINY_SPEED**2)), 0.0)
+    cos_t = min(palm_d + _PALM_MARGIN, 1.0)
+    sin_t = math.sqrt(1.0 - cos_t * cos_t)
+    palm_thr = torch.where(moving, cos_t, -2.0)
+    Rtp = (R * p.unsqueeze(-1)).sum(-2)
+    M = torch.addmm(f.f0, torch.cat([R.reshape(T, 9), Rtp], dim=-1), f.F).view(T, 10, 10)
+
+    # Start (eq. 8-10): short-list pairs by log pi_k pi_l N(mu'_k | mu_l, Sigma_l), exact weights for those.
+    Rc = R.permute(2, 0, 1).reshape(3, T * 3)  # [c, (t, a)] = R[t, a, c]
+    mu_m = (f.mu_g.view(K * 3, 3) @ Rc).view(K, 3, T, 3).permute(2, 0, 1, 3).reshape(T, K, 9)
+    mu_m[..., :3] += p.unsqueeze(1)  # eq. 5: Omega mu_k + P
+    z = torch.addmm(f.mr, mu_m.view(T * K, 9), f.Pr)
+    score = torch.addmm(f.br, z * z, f.Gr).view(T, K, L) + f.log_wk.unsqueeze(-1)
+    idx = torch.topk(score.view(T, K * L), n_cand, dim=-1).indices
+    k_idx = torch.div(idx, L, rounding_mode="floor")
+    l_idx = idx - k_idx * L
+    cov_m = torch.einsum("tac,kicjd,tbd->tkiajb", R, f.cov_g, R).reshape(T * K, 9, 9)  # eq. 6
+    flat = torch.arange(T).unsqueeze(-1) * K + k_idx
+    delta = mu_m.view(T * K, 9)[flat] - f.mu_r[l_idx]
+    chol = torch.linalg.cholesky_ex(cov_m[flat] + f.cov_r[l_idx]).L
+    x = torch.cholesky_solve(delta.unsqueeze(-1), chol).squeeze(-1)
+    log_det = 2.0 * torch.log(torch.diagonal(chol, dim1=-2, dim2=-1)).sum(-1)
+    log_w = f.log_wkl[idx] - 0.5 * (9 * _LOG_2PI + log_det + (delta * x).sum(-1))  # eq. 10
+    top = torch.topk(log_w, n_keep, dim=-1)
+    l_sel = l_idx.gather(1, top.indices)
+    x_sel = x.gather(1, top.indices.unsqueeze(-1).expand(T, n_keep, 9))
+    means = f.mu_r[l_sel] + (f.cov_r[l_sel] @ x_sel.unsqueeze(-1)).squeeze(-1)  # eq. 9
+    kept = top.values >= top.values[:, :1] + log_ratio
+    diff = means - hand
+    if position_only:
+        diff = diff[..., :3]
+    dist = torch.where(kept, (diff * diff).sum(-1), math.inf)
+    start = means.gather(1, dist.argmin(-1).view(T, 1, 1).expand(T, 1, 9)).squeeze(1)
+    eta = _retract(
+        torch.cat([start, torch.ones_like(start[:, :1])], dim=-1),
+        u,
+        palm_thr,
+        palm_col,
+        palm_sign,
+        cos_t,
+        sin_t,
+    )
+    start = eta
+
+    # Ascent (eq. 11): Gauss-Newton on the mean-shift quadratic in the tangent space, 6 x 6 per slice.
+    for _ in range(steps):
+        JX = (eta @ f.EJ).view(T, 10, 7)
+        KX = torch.bmm(M, JX)  # object frame: [M J | x_obj~]
+        lg, lr = _log_terms(KX[:, :9, 6], eta[:, :9], f)
+        Sg = (torch.softmax(lg, dim=-1) @ f.Qg).view(T, 10, 10)
+        Sr = (torch.softmax(lr, dim=-1) @ f.Qr).view(T, 10, 10)
+        # [J eta~]^T Q [J eta~]: the 6 x 6 J^T A J and, in its last column, J^T (A eta - b)
+        Y = torch.baddbmm(torch.bmm(KX.mT, torch.bmm(Sg, KX)), JX.mT, torch.bmm(Sr, JX))
+        d = torch.linalg.solve(Y[:, :6, :6], Y[:, :6, 6:])
+        prev = eta
+        eta = torch.baddbmm(eta.unsqueeze(-1), JX[:, :, :6], d, alpha=-step_size).squeeze(-1)
+        eta = _retract(eta, u, palm_thr, palm_col, palm_sign, cos_t, sin_t)
+        # The palm projection can undo most of a step (d stays large on the cone): watch eta itself.
+        if tol > 0.0 and float((eta - prev).abs().amax()) < tol:
+            break
+
+    x_obj = torch.bmm(M, eta.unsqueeze(-1))[:, :9, 0]
+    lg, lr = _log_terms(x_obj, eta[:, :9], f)
+    e1, e2 = eta[:, 3:6], eta[:, 6:9]
+    n = (e1, e2, torch.linalg.cross(e1, e2, dim=-1) if palm_col == 2 else e1)[palm_col] * palm_sign
+    palm_cos = torch.where(moving.squeeze(-1), (n * u).sum(-1), 1.0)
+    return (
+        eta[:, :9],
+        start[:, :9],
+        torch.logsumexp(lg, dim=-1),
+        torch.logsumexp(lr, dim=-1),
+        palm_cos,
+        kept.sum(-1),
+    )
+
+
 # ---------------------------------------------------------------------- the planner
 class _Gaussians(NamedTuple):
     """Precomputed evaluation terms of one mixture in its own frame (sklearn's precision Cholesky)."""
@@ -466,20 +726,20 @@ class CatchPlanner:
         self.reach, reach_thr = as_raw_mixture(reach, "reach")
         self.grasp_log_threshold = _threshold(cfg.grasp_log_threshold, grasp_thr, "grasp")
         self.reach_log_threshold = _threshold(cfg.reach_log_threshold, reach_thr, "reach")
-        self.dtype = _DTYPES[cfg.dtype]
+        self.dtype = dt = _DTYPES[cfg.dtype]
         self._palm_col, self._palm_sign = _palm_spec(cfg.palm_axis)
-        self._g = _gaussians(self.grasp, self.dtype)
-        self._r = _gaussians(self.reach, self.dtype)
+        self._g = _gaussians(self.grasp, dt)
+        self._r = _gaussians(self.reach, dt)
         K, L = self.n_grasp, self.n_reach
-        dt = self.dtype
         self._grasp_means = self.grasp.means.to(dt)
         self._grasp_cov = self.grasp.covariances.to(dt)
         self._reach_means = self.reach.means.to(dt)
         self._reach_cov = self.reach.covariances.to(dt)
-        # Short-list score log pi_k + log pi_l + log N(mu'_k | mu_l, Sigma_l): log pi_k plus reach terms.
-        self._log_wk = torch.log(self.grasp.weights).to(dt)
         self._n_cand = min(cfg.candidates, K * L)
         self._n_keep = min(cfg.keep_top, self._n_cand)
+        self._fast = _fast_terms(self.grasp, self.reach, dt)
+        # A step smaller than this (m, rad) is rounding noise: the ascent has converged.
+        self._tol = max(cfg.tol, 50.0 * torch.finfo(dt).eps)
         pos = RawMixture(self.reach.weights, self.reach.means[:, :3], self.reach.covariances[:, :3, :3])
         self._pos = _gaussians(pos, torch.float64)
         self.position_log_threshold = cfg.position_log_threshold
@@ -505,21 +765,25 @@ class CatchPlanner:
         if ts.ndim != 1 or ts.shape[0] < 1:
             raise ShapeError(f"forecast_t must be (T,) with T >= 1, got shape {tuple(ts.shape)}")
         T = ts.shape[0]
-        for name, x, shape in (
-            ("obj_p", p, (T, 3)),
-            ("obj_R", R, (T, 3, 3)),
-            ("obj_v", v, (T, 3)),
-            ("hand_eta", hand, (9,)),
-        ):
+        named = (("forecast_t", ts, (T,)), ("obj_p", p, (T, 3)), ("obj_R", R, (T, 3, 3)))
+        named += (("obj_v", v, (T, 3)), ("hand_eta", hand, (9,)))
+        for name, x, shape in named[1:]:
             if tuple(x.shape) != shape:
                 raise ShapeError(f"{name} must be {shape} for T = {T} slices, got shape {tuple(x.shape)}")
-        for name, x in (("forecast_t", ts), ("obj_p", p), ("obj_R", R), ("obj_v", v), ("hand_eta", hand)):
-            if not torch.isfinite(x).all():
-                raise DataError(f"{name} contains NaN or infinite values")
-        err = (R.mT @ R - torch.eye(3, dtype=dt)).abs().amax()
-        if err > 1e-3 or (torch.linalg.det(R) < 0).any():
+        # The checks run in NumPy on views of the inputs: a few microseconds instead of a dozen torch ops.
+        arrays = [x.detach().numpy() for _, x, _ in named]
+        if not np.isfinite(np.concatenate([a.reshape(-1) for a in arrays])).all():
+            bad = next(
+                name for (name, _, _), a in zip(named, arrays, strict=True) if not np.isfinite(a).all()
+            )
+            raise DataError(f"{bad} contains NaN or infinite values")
+        Rn = arrays[2]
+        err = float(np.abs(np.swapaxes(Rn, -1, -2) @ Rn - np.eye(3)).max())
+        # det(R) = e3 . (e1 x e2) is -1 for a reflection; with orthonormal columns, e3 - e1 x e2 tells them apart.
+        flip = float(np.abs(Rn[..., :, 2] - np.cross(Rn[..., :, 0], Rn[..., :, 1])).max())
+        if err > 1e-3 or flip > 1.0:
             raise DataError(
-                f"obj_R must be rotation matrices (max |R^T R - I| <= 1e-3, det +1), got error {float(err):.3g}"
+                f"obj_R must be rotation matrices (max |R^T R - I| <= 1e-3, det +1), got error {err:.3g}"
             )
         return ts, p, R, v, hand
 
@@ -542,78 +806,56 @@ class CatchPlanner:
         """
         ts, p, R, v, hand = self._inputs(forecast_t, obj_p, obj_R, obj_v, hand_eta)
         with torch.no_grad():
-            out = self._search(p, R, v, hand)
+            out = _search(p, R, v, hand, *self._fast, **self._search_options())
         return self._select(ts, out)
 
-    def _search(self, p: Tensor, R: Tensor, v: Tensor, hand: Tensor) -> dict[str, Tensor]:
+    def _search_options(self) -> dict[str, Any]:
         cfg = self.cfg
-        T = p.shape[0]
-        K, L, M = self.n_grasp, self.n_reach, self._n_cand
-        W = _omega(R)  # (T, 9, 9)
-        u = _incoming(v)  # (T, 3)
-        P_obj = torch.cat([(p.unsqueeze(-2) @ R).squeeze(-2), p.new_zeros(T, 6)], dim=-1)  # Omega^T P
+        return {
+            "n_cand": self._n_cand,
+            "n_keep": self._n_keep,
+            "steps": cfg.steps,
+            "step_size": cfg.step_size,
+            "log_ratio": math.log(cfg.prune_ratio),
+            "position_only": cfg.init_distance == "position",
+            "palm_col": self._palm_col,
+            "palm_sign": self._palm_sign,
+            "palm_d": cfg.palm_d,
+            "tol": self._tol,
+        }
 
-        # Start: short-list pairs by the reach density at the moved grasp means, then exact eq. 8-10.
-        mu_g = _move_means(self._grasp_means, R, p)  # (T, K, 9)
-        score = (_component_log_probs(self._r, mu_g) + self._log_wk.unsqueeze(-1)).reshape(T, K * L)
-        idx = torch.topk(score, M, dim=-1).indices  # (T, M)
-        k_idx, l_idx = idx // L, idx % L
-        cov_g = W.unsqueeze(1) @ self._grasp_cov[k_idx] @ W.mT.unsqueeze(1)  # (T, M, 9, 9)
-        cov_r = self._reach_cov[l_idx]
-        mean_r = self._reach_means[l_idx]
-        delta = torch.gather(mu_g, 1, k_idx.unsqueeze(-1).expand(T, M, 9)) - mean_r
-        chol, _ = torch.linalg.cholesky_ex(cov_g + cov_r)
-        x = torch.cholesky_solve(delta.unsqueeze(-1), chol)
-        means = mean_r + (cov_r @ x).squeeze(-1)  # eq. 9 as mu_l + Sigma_l S^-1 (mu'_k - mu_l)
-        log_det = 2.0 * torch.log(torch.diagonal(chol, dim1=-2, dim2=-1)).sum(-1)
-        log_w = (  # eq. 10 exactly: log pi_k + log pi_l + log N(mu'_k | mu_l, Sigma'_k + Sigma_l)
-            self._log_wk[k_idx]
-            + torch.log(self.reach.weights.to(self.dtype))[l_idx]
-            - 0.5 * (9 * _LOG_2PI + log_det + (delta.unsqueeze(-1) * x).sum((-2, -1)))
-        )
-        top = torch.topk(log_w, self._n_keep, dim=-1)
-        log_w = top.values  # sorted, the heaviest first
-        means = torch.gather(means, 1, top.indices.unsqueeze(-1).expand(T, self._n_keep, 9))
-        kept = log_w >= log_w[:, :1] + math.log(cfg.prune_ratio)
-        diff = means - hand
-        if cfg.init_distance == "position":
-            diff = diff[..., :3]
-        dist = torch.where(kept, diff.square().sum(-1), torch.full_like(log_w, math.inf))
-        start = torch.gather(means, 1, dist.argmin(-1).view(T, 1, 1).expand(T, 1, 9)).squeeze(1)
-
-        eta = self._project(start, u)
-        start = eta
-        for _ in range(cfg.steps):
-            eta_new = self._step(eta, W, R, p, P_obj)
-            if cfg.step_size != 1.0:
-                eta_new = eta + cfg.step_size * (eta_new - eta)
-            eta = self._project(eta_new, u)
-        log_g, log_r = self._log_probs(eta, R, p)
-        n = self._palm_sign * eta[:, 3:6] if self._palm_col == 0 else self._palm_normal(eta)
-        palm_cos = torch.where(u.abs().sum(-1) > 0, (n * u).sum(-1), torch.ones_like(log_g))
+    def _select(self, ts: Tensor, out: tuple[Tensor, ...]) -> PlanResult:
+        eta, start, log_g, log_r, palm_cos, kept = out
+        joint = log_g + log_r
         feasible = (
             (log_g >= self.grasp_log_threshold)
             & (log_r >= self.reach_log_threshold)
-            & (palm_cos >= cfg.palm_d)
+            & (palm_cos >= self.cfg.palm_d)
         )
-        return {
-            "eta": eta,
-            "start": start,
-            "log_g": log_g,
-            "log_r": log_r,
-            "palm_cos": palm_cos,
-            "feasible": feasible,
-            "kept": kept.sum(-1),
-        }
-
-    def _palm_normal(self, eta: Tensor) -> Tensor:
-        R = gram_schmidt(eta[..., 3:6], eta[..., 6:9])
-        return self._palm_sign * R[..., :, self._palm_col]
-
-    def _project(self, eta: Tensor, u: Tensor) -> Tensor:
-        """Gram-Schmidt on the orientation columns, then the palm-cone projection."""
-        R = project_palm(gram_schmidt(eta[..., 3:6], eta[..., 6:9]), u, self.cfg.palm_d, self.cfg.palm_axis)
-        return torch.cat([eta[..., :3], R[..., :, 0], R[..., :, 1]], dim=-1)
+        # The choice itself is a handful of scalar decisions: NumPy on views of the tensors is cheapest.
+        f, j = feasible.numpy(), joint.numpy()
+        any_feasible = bool(f.any())
+        if any_feasible and self.cfg.selection == "earliest_feasible":
+            index = int(f.argmax())
+        elif any_feasible:
+            index = int(np.where(f, j, -np.inf).argmax())
+        else:
+            index = int(j.argmax())
+        return PlanResult(
+            eta=eta[index],
+            t=float(ts[index]),
+            log_likelihood=float(j[index]),
+            index=index,
+            feasible=any_feasible,
+            slice_eta=eta,
+            slice_start=start,
+            slice_log_likelihood=joint,
+            slice_grasp_log_prob=log_g,
+            slice_reach_log_prob=log_r,
+            slice_palm_cos=palm_cos,
+            slice_feasible=feasible,
+            slice_kept=kept,
+        )
 
     def _to_object(self, eta: Tensor, R: Tensor, p: Tensor) -> Tensor:
         """Omega^T (eta - P): eta (T, ..., 9) in each slice's object frame."""
@@ -627,47 +869,6 @@ class CatchPlanner:
         lg = torch.logsumexp(_component_log_probs(self._g, self._to_object(eta, R, p)), dim=-1)
         lr = torch.logsumexp(_component_log_probs(self._r, eta), dim=-1)
         return lg, lr
-
-    def _step(self, eta: Tensor, W: Tensor, R: Tensor, p: Tensor, P_obj: Tensor) -> Tensor:
-        """One ascent step of the joint density: mean-shift quadratic (eq. 11), maximized on the manifold.
-
-        eta (T, 9) -> (T, 9); W = Omega (T, 9, 9), P_obj = Omega^T P (T, 9).
-        """
-        rg = torch.softmax(_component_log_probs(self._g, self._to_object(eta, R, p)), dim=-1)
-        rr = torch.softmax(_component_log_probs(self._r, eta), dim=-1)
-        ig = rg @ self._g.info  # object frame: [sum r_k Lambda_k, sum r_k Lambda_k mu_k]
-        ir = rr @ self._r.info
-        Ag = ig[:, :81].view(-1, 9, 9)
-        # robot frame: Lambda'_k = Omega Lambda_k Omega^T, Lambda'_k mu'_k = Omega (Lambda_k mu_k + Lambda_k Omega^T P)
-        A = W @ Ag @ W.mT + ir[:, :81].view(-1, 9, 9)
-        b = (W @ (ig[:, 81:] + (Ag @ P_obj.unsqueeze(-1)).squeeze(-1)).unsqueeze(-1)).squeeze(-1) + ir[:, 81:]
-        return tangent_step(eta, A, b)
-
-    def _select(self, ts: Tensor, out: dict[str, Tensor]) -> PlanResult:
-        joint = out["log_g"] + out["log_r"]
-        feasible = out["feasible"]
-        any_feasible = bool(feasible.any())
-        if any_feasible and self.cfg.selection == "earliest_feasible":
-            index = int(torch.nonzero(feasible)[0, 0])
-        elif any_feasible:
-            index = int(torch.where(feasible, joint, torch.full_like(joint, -math.inf)).argmax())
-        else:
-            index = int(joint.argmax())
-        return PlanResult(
-            eta=out["eta"][index],
-            t=float(ts[index]),
-            log_likelihood=float(joint[index]),
-            index=index,
-            feasible=any_feasible,
-            slice_eta=out["eta"],
-            slice_start=out["start"],
-            slice_log_likelihood=joint,
-            slice_grasp_log_prob=out["log_g"],
-            slice_reach_log_prob=out["log_r"],
-            slice_palm_cos=out["palm_cos"],
-            slice_feasible=feasible,
-            slice_kept=out["kept"],
-        )
 
     # ------------------------------------------------------------------ conditional queries
     def position_reachability(self, position: Tensor) -> Reachability:
