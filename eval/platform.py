@@ -7,12 +7,19 @@
 * ``ik_success_rate``, ``ik_median_pos_err_m``, ``ik_median_rot_err_deg``, ``ik_ms_per_target``: DLS IK on the
   palm poses of random configurations within the limits, started from the home configuration (restarts from
   seeded random configurations for the targets the start from home does not solve);
-* ``hold_success`` and the scene PNG: from the simulator (see :func:`_hold_and_render`).
+* ``hold_success``: object -> fraction of ``hold_trials`` trials in which the object, placed in its nominal
+  grasp inside the open hand, is still held after the hand closed and the arm moved for 2 s at 1 rad/s
+  (:func:`torchcatch.sim.hold.hold_success_rate`), with ``hold_max_slip_m``; and ``scene.png``, the arm
+  holding an object, rendered offscreen (``MUJOCO_GL=egl``).
 """
 
 from __future__ import annotations
 
-import sys
+import os
+
+# Offscreen rendering of the scene PNG on the CPU: mujoco picks its GL backend when first imported.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -43,6 +50,11 @@ class PlatformConfig:
         ik: IK solver options.
         hold: run the simulator's hold trials and render the scene PNG.
         hold_trials: trials per object.
+        hold_duration: arm motion per hold trial, s.
+        hold_arm_speed: peak joint speed during a hold trial, rad/s.
+        scene_png: write ``scene.png`` (the arm at home holding ``scene_object``; EGL offscreen).
+        scene_object: the object in the hand in that picture.
+        scene_size: (width, height) of the picture, pixels.
         out_dir: where ``metrics.json`` (and the PNG) go.
         seed: seed of the random configurations.
     """
@@ -55,6 +67,11 @@ class PlatformConfig:
     ik: IKConfig = field(default_factory=IKConfig)
     hold: bool = True
     hold_trials: int = 20
+    hold_duration: float = 2.0
+    hold_arm_speed: float = 1.0
+    scene_png: bool = True
+    scene_object: str = "hammer"
+    scene_size: tuple[int, int] = (640, 480)
     out_dir: Path = Path("runs/eval/platform")
     seed: int = 0
 
@@ -67,28 +84,72 @@ def _robot_config(cfg: PlatformConfig) -> RobotConfig:
     return config.load(RobotConfig, path, overrides)
 
 
-def _hold_and_render(cfg: PlatformConfig, robot: RobotConfig) -> dict[str, Any]:
-    """``hold_success`` (object -> fraction held) and the scene PNG, from the simulator helper's code.
+def _render_scene(path: Path, object_name: str, width: int, height: int) -> Path:
+    """A PNG of the arm at home holding ``object_name`` in its nominal grasp (fingers closed on it)."""
+    import imageio.v2 as imageio
+    import mujoco
+    import numpy as np
 
-    LEAD: call site for ``torchcatch.sim.hold`` (issue 3, item 5). Expected there: a function running
-    ``hold_trials`` trials per object (object placed in a grasp pose in the open hand, hand closes,
-    arm moves at 1 rad/s for 2 s) that returns the fraction held, and a scene render to PNG. Until
-    that module exists this returns ``hold_success: None`` with the reason.
+    from torchcatch.sim.hand import set_synergy
+    from torchcatch.sim.hold import HoldRig, nominal_grasp_pose
+    from torchcatch.sim.robot import HOME_QPOS, JointPositionServo
+
+    rig = HoldRig.for_object(object_name)
+    rig.place(nominal_grasp_pose(object_name))
+    m, d = rig.scene.model, rig.scene.data
+    servo = JointPositionServo(rig.scene)
+    set_synergy(m, d, 1.0)
+    qadr = m.jnt_qposadr[m.body_jntadr[rig.root]]
+    held = d.qpos[qadr : qadr + 7].copy()
+    for _ in range(100):  # 0.2 s: the fingers close around the object, held still as in a hold trial
+        servo.command(HOME_QPOS)
+        mujoco.mj_step(m, d)
+        d.qpos[qadr : qadr + 7] = held
+    mujoco.mj_forward(m, d)
+    cam = mujoco.MjvCamera()
+    cam.lookat[:] = 0.7 * d.site_xpos[rig.scene.palm_site] + 0.3 * np.array([0.0, 0.0, 0.6])
+    cam.distance, cam.azimuth, cam.elevation = 1.6, 150.0, -15.0
+    with mujoco.Renderer(m, height=height, width=width) as renderer:
+        renderer.update_scene(d, camera=cam)
+        image = renderer.render()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    imageio.imwrite(path, image)
+    return path
+
+
+def _hold_and_render(cfg: PlatformConfig, robot: RobotConfig) -> dict[str, Any]:
+    """``hold_success`` (object -> fraction held, issue 3) and the scene PNG.
+
+    Each of ``hold_trials`` trials per object places the object in its nominal grasp inside the open
+    hand (:func:`torchcatch.sim.hold.nominal_grasp_pose`), closes the hand and moves the arm for
+    ``hold_duration`` s at ``hold_arm_speed`` rad/s with its own seed (:func:`hold_success_rate`).
     """
-    try:
-        from torchcatch.sim import hold  # noqa: F401  (written by the simulator helper)
-    except ImportError as err:
-        print(f"hold_success skipped: {err}", file=sys.stderr)
-        return {"hold_success": None, "hold_status": f"torchcatch.sim.hold unavailable: {err}"}
-    # LEAD: wire the real calls here. torchcatch.sim.hold currently offers a per-trial API,
-    # hold_trial(object_name, grasp_pose, seed) -> HoldResult and power_grasp_pose(part, ...); e.g.
-    #   rates = {name: mean(hold_trial(name, grasp_for(name), seed=cfg.seed + k).held
-    #                       for k in range(cfg.hold_trials)) for name in OBJECT_NAMES}
-    #   plus a render of build_scene(...) to cfg.out_dir / "scene.png" (MUJOCO_GL=egl).
-    return {
-        "hold_success": None,
-        "hold_status": "torchcatch.sim.hold exists but is not wired in eval/platform.py",
+    from torchcatch.sim.hold import hold_success_rate
+    from torchcatch.sim.objects import object_names
+
+    if robot.robot != "iiwa" or robot.hand != "torchcatch_hand":
+        return {
+            "hold_success": None,
+            "hold_status": f"hold trials need iiwa + torchcatch_hand, got {robot.robot} + {robot.hand}",
+        }
+    rates: dict[str, float] = {}
+    slips: dict[str, float] = {}
+    t0 = time.perf_counter()
+    for name in object_names():
+        rate, results = hold_success_rate(
+            name, cfg.hold_trials, seed=cfg.seed, duration=cfg.hold_duration, arm_speed=cfg.hold_arm_speed
+        )
+        rates[name] = rate
+        slips[name] = max(r.slip for r in results)
+    out: dict[str, Any] = {
+        "hold_success": rates,
+        "hold_max_slip_m": slips,
+        "hold_trials": cfg.hold_trials,
+        "hold_s": time.perf_counter() - t0,
     }
+    if cfg.scene_png:
+        out["scene_png"] = str(_render_scene(cfg.out_dir / "scene.png", cfg.scene_object, *cfg.scene_size))
+    return out
 
 
 def run(cfg: PlatformConfig) -> dict[str, Any]:

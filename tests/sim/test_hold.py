@@ -4,7 +4,16 @@ import numpy as np
 import pytest
 
 from torchcatch.exceptions import ConfigError, DataError, ShapeError, UnknownNameError
-from torchcatch.sim.hold import grasp_pose_to_matrix, hold_trial, hold_trial_body, power_grasp_pose
+from torchcatch.sim.hold import (
+    HoldRig,
+    grasp_pose_to_matrix,
+    hold_success_rate,
+    hold_trial,
+    hold_trial_body,
+    nominal_grasp_pose,
+    power_grasp_pose,
+)
+from torchcatch.sim.objects import get_object, object_names
 
 # 3 cm diameter, 10 cm long, 150 g: a handle.
 CYLINDER = """<body name="cyl"><freejoint name="cyl_free"/>
@@ -72,14 +81,47 @@ def test_object_outside_the_hand_is_not_held():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    "name, along", [("hammer", 0.5), ("racket", 0.5), ("bottle", 0.7), ("water_bottle", 0.7)]
-)
-def test_shipped_objects_held(name, along):
-    from torchcatch.sim.objects import get_object
+@pytest.mark.parametrize("name", object_names())
+def test_shipped_objects_held_in_their_nominal_grasp(name):
+    assert hold_trial(name, nominal_grasp_pose(name), seed=0)
 
-    T = power_grasp_pose(get_object(name).graspable_part, along=along)
-    assert hold_trial(name, T, seed=0)
+
+@pytest.mark.parametrize("name", object_names())
+def test_nominal_grasps_start_clear_of_the_hand(name):
+    assert HoldRig.for_object(name).place(nominal_grasp_pose(name)) <= 1e-3
+
+
+def test_low_bottle_neck_grasp_starts_inside_the_shoulder_and_is_not_simulated():
+    rig = HoldRig.for_object("bottle")
+    T = power_grasp_pose(get_object("bottle").graspable_part, along=0.3)
+    assert rig.place(T) > 0.01  # the 9 cm palm plate overlaps the 8 cm shoulder by centimetres
+    result = rig.trial(T, seed=0, duration=0.1, max_start_penetration=1e-3)
+    assert not result.held and not result.simulated and result.slip == float("inf")
+
+
+def test_rig_reuse_gives_the_fresh_scene_result():
+    T = power_grasp_pose(_Part(), around=0.4, roll=0.2)
+    fresh = hold_trial_body(CYLINDER, "cyl", T, seed=4, duration=0.1)
+    rig = HoldRig(CYLINDER, "cyl")
+    rig.trial(power_grasp_pose(_Part(), gap=0.15), seed=1, duration=0.1)  # a different trial first
+    again = rig.trial(T, seed=4, duration=0.1)
+    assert again == fresh
+
+
+def test_slab_grasp_geometry():
+    part = get_object("box").graspable_part
+    T = power_grasp_pose(part, along=0.5, gap=0.015, palm_offset=0.005)
+    R, p = T[:3, :3], T[:3, 3]
+    np.testing.assert_allclose(R[:, 0], [-1.0, 0.0, 0.0], atol=1e-12)  # palm against the +x end face
+    np.testing.assert_allclose(R[:, 1], [0.0, 1.0, 0.0], atol=1e-12)  # the face midline across the palm
+    np.testing.assert_allclose(R[:, 2], [0.0, 0.0, -1.0], atol=1e-12)  # fingers across the thickness
+    np.testing.assert_allclose(p, [0.2 + 0.015, 0.075, 0.04 + 0.005], atol=1e-12)
+    flipped = power_grasp_pose(part, along=0.5, gap=0.015, palm_offset=0.005, flip=True)
+    np.testing.assert_allclose(flipped[:3, 2], [0.0, 0.0, 1.0], atol=1e-12)  # fingers the other way
+    # roll and tilt turn the hand about the grasp centre: it stays at palm coordinates (gap, 0, offset).
+    T2 = power_grasp_pose(part, along=0.5, gap=0.015, palm_offset=0.005, roll=0.3, tilt=-0.1)
+    centre = np.array([0.2, 0.075, 0.04])
+    np.testing.assert_allclose(T2[:3, :3].T @ (centre - T2[:3, 3]), [0.015, 0.0, 0.005], atol=1e-12)
 
 
 def test_hold_trial_bad_input():
@@ -94,5 +136,11 @@ def test_hold_trial_bad_input():
         )
     with pytest.raises(UnknownNameError, match="unknown object 'botle'; known: bottle, box"):
         hold_trial("botle", T, seed=0)
-    with pytest.raises(ConfigError, match="kind 'sphere' is not supported"):
+    with pytest.raises(
+        ConfigError, match="kind 'sphere' is not supported; valid kinds: 'cylinder', 'edge', 'slab'"
+    ):
         power_grasp_pose(type("P", (), {"kind": "sphere"})())
+    with pytest.raises(ConfigError, match="'n_trials' must be a positive integer"):
+        hold_success_rate("hammer", n_trials=0)
+    with pytest.raises(ConfigError, match="'max_start_penetration' must be >= 0"):
+        HoldRig(CYLINDER, "cyl").trial(T, seed=0, duration=0.1, max_start_penetration=-1.0)

@@ -75,7 +75,7 @@ def _lamina(m: float, half: np.ndarray, centre: np.ndarray) -> np.ndarray:
 
 def test_box_inertia_is_a_thin_cardboard_shell() -> None:
     # Six faces with mass in proportion to area, about the box centre: a hollow box, not a solid one.
-    half, m = np.array([0.15, 0.10, 0.075]), 0.15
+    half, m = np.array([0.10, 0.075, 0.04]), 0.064
     area = 8 * (half[1] * half[2] + half[0] * half[2] + half[0] * half[1])
     inertia = np.zeros((3, 3))
     for axis in range(3):
@@ -92,7 +92,8 @@ def test_box_inertia_is_a_thin_cardboard_shell() -> None:
         / 3
         * np.array([half[1] ** 2 + half[2] ** 2, half[0] ** 2 + half[2] ** 2, half[0] ** 2 + half[1] ** 2])
     )
-    assert (np.diag(inertia) > 1.5 * solid).all()
+    # A hollow box's moments exceed a solid one's: by 1.47-1.66x for these 20 x 15 x 8 cm proportions.
+    assert (np.diag(inertia) > 1.4 * solid).all()
 
 
 def test_racket_balance_and_swingweight_are_those_of_a_real_racket() -> None:
@@ -139,6 +140,16 @@ def test_graspable_part_lies_on_its_geoms(name: str) -> None:
         rel = pts - geom.pos
         assert np.allclose(np.cross(rel, axis), 0.0, atol=1e-12)
         assert (np.abs(rel @ axis) <= geom.size[1] + 1e-12).all()
+    elif part.kind == "slab":
+        (geom,) = geoms
+        assert geom.type[0] == mujoco.mjtGeom.mjGEOM_BOX
+        face, thickness = (np.array(n) for n in part.normals)
+        rel = pts - geom.pos
+        # The segment is the midline of the end face; the radius is half the box's thickness.
+        assert np.allclose(rel @ face, geom.size @ np.abs(face), atol=1e-12)
+        assert np.allclose(rel @ thickness, 0.0, atol=1e-12)
+        assert part.radius == pytest.approx(geom.size @ np.abs(thickness))
+        assert (np.abs(rel) <= geom.size + 1e-12).all()
     else:
         (geom,) = geoms
         assert geom.type[0] == mujoco.mjtGeom.mjGEOM_BOX

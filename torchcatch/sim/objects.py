@@ -42,20 +42,24 @@ class GraspablePart:
     The part is a segment from ``start`` to ``end`` (m). For ``kind="cylinder"`` (a handle, a neck)
     the surface is the cylinder of ``radius`` around that segment, and a power grasp may approach from
     any direction around the axis. For ``kind="edge"`` (a box edge) the segment is the edge itself
-    and the hand wraps it from the exterior quadrant between the two outward face ``normals``.
+    and the hand wraps it from the exterior quadrant between the two outward face ``normals``. For
+    ``kind="slab"`` (a flat box held across its thickness) the segment is the midline of the end face
+    the palm lies against, ``radius`` is half the thickness, ``normals`` are that face's outward normal
+    and the thickness direction: the fingers close on one of the two faces, the thumb on the other.
 
     Attributes:
         geoms: names of the geoms that make up the part (without the object prefix).
-        kind: "cylinder" or "edge".
+        kind: "cylinder", "edge" or "slab".
         start: (3,) one end of the axis segment, measurement frame (m).
         end: (3,) the other end (m).
-        radius: radius of the part around the segment (m); 0 for an edge.
-        normals: for an edge, the two outward unit normals of the faces that meet there; else empty.
+        radius: radius of the part around the segment (m); 0 for an edge; half the thickness for a slab.
+        normals: for an edge, the two outward unit normals of the faces that meet there; for a slab,
+            the end face's outward normal and the thickness direction; else empty.
         description: what a person would grasp.
     """
 
     geoms: tuple[str, ...]
-    kind: Literal["cylinder", "edge"]
+    kind: Literal["cylinder", "edge", "slab"]
     start: tuple[float, float, float]
     end: tuple[float, float, float]
     radius: float
@@ -256,15 +260,16 @@ OBJECTS: dict[str, ObjectSpec] = {
         ObjectSpec(
             name="box",
             xml_file="box.xml",
-            description="empty cardboard box, 0.30 x 0.20 x 0.15 m, 150 g",
-            nominal_mass=0.15,
+            description="empty cardboard box, 0.20 x 0.15 x 0.08 m, 64 g",
+            nominal_mass=0.064,
             graspable_part=GraspablePart(
                 geoms=("shell",),
-                kind="edge",
-                start=(0.3, 0.03, 0.15),
-                end=(0.3, 0.17, 0.15),
-                radius=0.0,
-                description="the top edge of the 0.20 m end face, wrapped from outside the box",
+                kind="slab",
+                start=(0.2, 0.03, 0.04),
+                end=(0.2, 0.12, 0.04),
+                radius=0.04,
+                description="the 8 cm thickness at the 0.15 m end: palm on the end face, fingers over one "
+                "0.20 x 0.15 m face, thumb on the other",
                 normals=((1.0, 0.0, 0.0), (0.0, 0.0, 1.0)),
             ),
         ),
