@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from tqdm import tqdm
 
 from eval.common import emit_metrics
 from torchcatch import config
@@ -90,6 +91,12 @@ class SpacesConfig:
     chunk_size: int = 10_000
     out_dir: Path = Path("runs/eval/spaces")
     seed: int = 12345
+    grasp_objects: list[str] = dataclasses.field(
+        default_factory=lambda: ["hammer", "racket", "bottle", "water_bottle", "box"]
+    )
+    grasp_config: str = "configs/grasp/{object}.yaml"
+    grasp_model: str = "models/grasp/{object}.safetensors"
+    grasp_false_accept: int = 100
 
     def __post_init__(self) -> None:
         for name in (
@@ -279,12 +286,40 @@ def em_timing(cfg: SpacesConfig, X: torch.Tensor) -> dict[str, Any]:
 
 
 def grasp_metrics(cfg: SpacesConfig) -> dict[str, Any]:
-    """Per-object graspable-space figures; ``None`` until the graspable stage exists.
+    """Per-object graspable-space figures: held-out acceptance and simulated false accepts.
 
-    LEAD: the graspable helper fills ``grasp_holdout_accept`` and ``grasp_false_accept_rate`` (object ->
-    fraction) here, with their own config keys.
+    The held-out grasps are the very ones ``train.graspable`` kept out of training: its config
+    (``configs/grasp/<object>.yaml``) gives the demonstration cache, the split fraction and the seed.
     """
-    return {"grasp_holdout_accept": None, "grasp_false_accept_rate": None}
+    from torchcatch.catching.graspable import collect_grasps
+    from torchcatch.catching.graspable import grasp_metrics as object_grasp_metrics
+    from train.graspable import GraspStageConfig, split_holdout
+
+    out: dict[str, dict[str, Any]] = {}
+    for obj in tqdm(cfg.grasp_objects, desc="grasp spaces", unit="object"):
+        stage = config.load(GraspStageConfig, _resolve(Path(str(cfg.grasp_config).format(object=obj))))
+        c = stage.collect
+        demos = collect_grasps(
+            obj,
+            n_accept=c.n_accept,
+            seed=stage.seed,
+            cache_dir=c.cache_dir,
+            sampling=stage.sampling,
+            trial=stage.trial,
+            workers=c.workers,
+            batch_size=c.batch_size,
+            max_trials=c.max_trials,
+            progress=False,
+        )
+        _, held_out = split_holdout(demos.accepted, stage.holdout_fraction, stage.seed)
+        model = _resolve(Path(str(cfg.grasp_model).format(object=obj)))
+        out[obj] = object_grasp_metrics(
+            obj, model, held_out, n_false_accept=cfg.grasp_false_accept, seed=cfg.seed, trial=stage.trial
+        )
+    keys = ("grasp_holdout_accept", "grasp_false_accept_rate")
+    result: dict[str, Any] = {k: {obj: m[k] for obj, m in out.items()} for k in keys}
+    result["grasp_details"] = out
+    return result
 
 
 def run(cfg: SpacesConfig) -> dict[str, Any]:

@@ -1,5 +1,5 @@
 # python -m eval.spaces --config configs/eval/spaces.yaml   (issue 6, item 6)
-# Reach part; the grasp keys stay null until the graspable stage exists.
+# Reach and grasp spaces: reach_outside_fraction, reach_false_accept_rate, grasp_holdout_accept, grasp_false_accept_rate, EM timing.
 reach_model: models/reach/iiwa.safetensors   # written by python -m train.reachable --config configs/reach/iiwa.yaml
 robot_config: configs/robot/iiwa.yaml        # home configuration = the IK's start
 reach_fresh: 1000000          # fresh uniform joint configurations; those passing the model's z/palm filter are scored
@@ -29,3 +29,8 @@ em_timing: true
 chunk_size: 10000
 out_dir: runs/eval/spaces
 seed: 12345                   # not the training seed: fresh configurations
+# Grasp part: held-out grasps are those train.graspable kept out (its config gives cache, split and seed).
+grasp_objects: [hammer, racket, bottle, water_bottle, box]
+grasp_config: "configs/grasp/{object}.yaml"
+grasp_model: "models/grasp/{object}.safetensors"
+grasp_false_accept: 100       # accepted model samples tried in simulation per object
