@@ -1,0 +1,116 @@
+# python -m eval.catching --config configs/eval/catching.yaml   (issue 9, item 4)
+# Closed-loop catching in robosuite (torchcatch.sim.catching_env.CatchingEnv) with the online loop
+# (torchcatch.catching.online.Catcher). Flags override any key: --object bottle --throws 50 --seed 1000 --workers 2.
+objects: [bottle, box, hammer, racket, water_bottle]
+object: null                 # set (or --object NAME) to throw only this object
+throws: 50                   # per object (issue 9 target: 50 held-out throws each)
+workers: 1                   # > 1: Lightning predict loop with strategy ddp_spawn on CPU processes
+seed: 1000                   # held-out seeds (training throws use other seeds)
+throw:
+  preset: paper_sim          # paper Sec. III-A ranges: x0 [-2.5+-0.5, 0.15+-0.3, 0.8+-0.3] m, v0 [5+-2, 0+-0.3, 3+-0.5] m/s, +-10 rad/s
+  position: null
+  velocity: null
+  angular_velocity: null
+  orientation_spread_deg: 30.0
+  timestep: 0.002            # unused by the env (robosuite's 2 ms step); kept for the flight simulator
+  max_time: 1.5
+  density: 1.2
+  viscosity: 1.8e-5
+catcher:
+  measurement:               # mocap-like, as the recorded training throws (torchcatch.data.recording)
+    rate_hz: 240.0           # OptiTrack rate of the paper
+    position_noise_m: 0.001
+    orientation_noise_deg: 1.0
+    dropout_prob: 0.01
+    dropout_max_frames: 5
+    visibility_range_m: 3.5  # seen only within 3.5 m of the robot base (paper Sec. III-B)
+    robot_base: [0.0, 0.0, 0.0]
+  ekf:
+    meas_pos_std: 0.002
+    meas_quat_std: 0.005
+    accel_noise_std: 0.5
+    quat_accel_noise_std: 1.0
+    init_vel_std: 3.0
+    init_quat_rate_std: 5.0
+    max_step: 0.01
+  ekf_init_frames: 3
+  forecast_dt: 0.01          # s; slice spacing of the planner
+  forecast_horizon: 1.0      # s past the measurement, cut where the object reaches floor_z
+  floor_z: 0.05
+  max_slice_distance: 1.5    # m from the base; farther slices cannot be reached
+  replan:
+    stop_before_contact: 0.09  # s (paper Fig. 16)
+  motion:
+    position_frame: base     # position DS input p - p* in base axes ("target": R*^T (p - p*))
+    reach_radius: 0.005
+    orientation_radius: 0.02
+    timing_gain: 1.0
+    boost_max: 50.0
+    timing_period: 5         # boost update every 5 ticks (100 Hz)
+    arrival_lead: 0.05       # s; aim the DS this much before t* (filter + servo lag)
+    close_lead: null         # null: fingers by CDS alone
+    ik_iters: 1
+    ik:
+      max_iters: 100
+      pos_tol: 1.0e-4
+      rot_tol: 1.0e-3
+      rot_weight: 0.2
+      damping: 1.0e-2
+      damping_min: 1.0e-4
+      damping_max: 1.0
+      max_step: 0.3
+      null_gain: 0.0
+      rest: null
+      restarts: 8
+      patience: 10
+      seed: 0
+    filter_omega: 60.0       # rad/s, critically damped joint filter
+  control_dt: 0.002          # 500 Hz
+  limits:
+    lower: [-2.87979, -2.00713, -2.87979, -2.00713, -2.87979, -2.00713, -2.96706]
+    upper: [2.87979, 2.00713, 2.87979, 2.00713, 2.87979, 2.00713, 2.96706]
+    velocity_preset: lwr4    # lwr4 (paper's LWR 4+, default) | lbr_iiwa14 (slower)
+    velocity: null
+    acceleration: null
+planner:
+  seed: 0
+  steps: 6
+  step_size: 1.0
+  candidates: 8
+  prune_ratio: 1.0e-3
+  palm_d: 0.5                # eq. 12: at most 60 deg between palm normal and -v
+  palm_axis: "+x"            # torchcatch hand: +x of the palm frame is the outward normal
+  selection: max_likelihood
+  init_distance: pose9
+  dtype: float32
+  grasp_log_threshold: null
+  reach_log_threshold: null
+  position_log_threshold: null
+  threshold_samples: 4096
+classify:
+  hold_time: 1.0             # s after t*: held = touching palm or fingers, not the floor
+  held_window: 0.02
+  late_position: 0.03        # m from the planned position at t*
+  late_angle_deg: 20.0
+  torque_steps: 5
+  max_time: 2.0
+models:
+  dynamics_dir: models/dynamics
+  grasp_dir: models/grasp
+  reach: models/reach/iiwa.safetensors
+  motion_dir: models/motion
+allow_stand_ins: false       # true: a missing model file is replaced by a stated stand-in (metrics.json "models" says which)
+stand_ins:
+  grasp_components: 6
+  grasp_samples: 600
+  motion_demos: 6
+  motion_components: 2
+  closing_distance: 0.1
+  seds_max_outer: 15
+  seds_max_inner: 40
+video_throws: 2
+video_fps: 25.0
+video_size: [320, 240]
+camera: frontview
+out_dir: runs/eval/catching
+progress_bar: true

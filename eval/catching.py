@@ -1,0 +1,491 @@
+"""Closed-loop catching in robosuite: success rate per object, failure classes and loop latencies (issue 9).
+
+``python -m eval.catching --config configs/eval/catching.yaml [--object bottle] [--throws 50] [--seed 1000]
+[--workers 2]`` throws objects at the IIWA + torchcatch hand in :class:`~torchcatch.sim.catching_env.CatchingEnv`
+and catches them with :class:`~torchcatch.catching.online.Catcher`. It writes to ``out_dir``:
+
+* ``metrics.json`` (also printed as the last stdout line): ``success_rate`` per object and
+  ``success_rate_overall`` (unreachable throws excluded, as in the paper), ``failures`` (counts per class,
+  per object and overall), ``excluded_unreachable``, ``plan_ms_median`` / ``plan_ms_p99`` (one
+  measurement: EKF + forecast + planner) and ``tick_ms_median`` / ``tick_ms_p99`` (one 500 Hz control
+  tick), the number of throws, the wall-clock time and which model files were used;
+* ``throws.jsonl``: one line per throw (seed, outcome, catch time, contacts, palm error at t*, ...);
+* TensorBoard scalars under ``out_dir/tb`` and ``catching.mp4``, ``video_throws`` throws rendered offscreen.
+
+Throw ``i`` of the object with index ``j`` in :func:`torchcatch.sim.objects.object_names` draws its initial
+state and its measurement noise from ``numpy.random.SeedSequence([seed, j, i])``: the same seed gives the
+same throws, whatever the number of workers. ``--workers N`` runs the throws through Lightning's predict
+loop with a DDP strategy on N CPU processes (a Dataset of throw seeds; ``predict_step`` runs one throw).
+
+Model files (``models``): the object's learned dynamics, its graspable space, the robot's reachable space
+and the motion models. ``allow_stand_ins: true`` replaces a missing file by a stated stand-in (ballistic
+dynamics, a grasp mixture fitted on nominal power grasps of the graspable part, SEDS fitted on IK
+reaching demonstrations) and says so in ``metrics.json`` under ``models``; ``false`` makes a missing file
+an error.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset
+
+from eval.common import emit_metrics, median
+from torchcatch import config
+from torchcatch.catching.online import FAILURE_CLASSES, CatcherConfig, ClassifyConfig
+from torchcatch.catching.planner import PlannerConfig
+from torchcatch.exceptions import ConfigError, ModelFileError, unknown
+from torchcatch.sim.throws import ThrowConfig
+
+_REPO = Path(__file__).resolve().parents[1]
+_ALL_OBJECTS = ["bottle", "box", "hammer", "racket", "water_bottle"]
+
+
+@dataclasses.dataclass
+class ModelPaths:
+    """Where the trained models are (relative paths: from the current directory, then the repository).
+
+    Attributes:
+        dynamics_dir: ``<dir>/<object>.safetensors``, :class:`~torchcatch.flight.ObjectDynamics` files.
+        grasp_dir: ``<dir>/<object>.safetensors``, graspable-space models.
+        reach: the robot's reachable-space model (:class:`~torchcatch.catching.reachable.ReachableSpace`).
+        motion_dir: ``position.safetensors`` and ``orientation.safetensors`` (SEDS files).
+    """
+
+    dynamics_dir: Path = Path("models/dynamics")
+    grasp_dir: Path = Path("models/grasp")
+    reach: Path = Path("models/reach/iiwa.safetensors")
+    motion_dir: Path = Path("models/motion")
+
+
+@dataclasses.dataclass
+class StandInConfig:
+    """Stand-ins for missing model files (used only with ``allow_stand_ins``).
+
+    Attributes:
+        grasp_components: Gaussians of the grasp mixture fitted on nominal power grasps.
+        grasp_samples: nominal power grasps drawn along and around the graspable part.
+        motion_demos: IK reaching demonstrations for the SEDS stand-ins.
+        motion_components: Gaussians of each SEDS stand-in.
+        closing_distance: the stand-in CDS closes the fingers within this hand-target distance, m.
+        seds_max_outer: augmented-Lagrangian iterations of each stand-in SEDS fit.
+        seds_max_inner: L-BFGS iterations per outer iteration.
+    """
+
+    grasp_components: int = 6
+    grasp_samples: int = 600
+    motion_demos: int = 6
+    motion_components: int = 2
+    closing_distance: float = 0.1
+    seds_max_outer: int = 15
+    seds_max_inner: int = 40
+
+
+@dataclasses.dataclass
+class CatchingEvalConfig:
+    """Options of the catching evaluation.
+
+    Attributes:
+        objects: objects to throw.
+        object: when set, only this object (the ``--object`` flag).
+        throws: throws per object.
+        workers: processes of the Lightning predict loop (DDP on CPU when > 1).
+        throw: throw ranges (``preset`` paper_sim or table1).
+        catcher: the online loop (measurement model, EKF, forecast, replanning, motion, joint limits).
+        planner: the catch planner.
+        classify: success rule and failure thresholds.
+        models: model files.
+        allow_stand_ins: replace missing model files by stand-ins (see the module docstring).
+        stand_ins: how the stand-ins are made.
+        video_throws: throws of the first object rendered into ``catching.mp4`` (0: no video).
+        video_fps: frames per second of the video (simulated time).
+        video_size: width and height of the video, pixels.
+        camera: robosuite camera of the video.
+        out_dir: output folder.
+        progress_bar: show a tqdm bar.
+        seed: seeds the throws and the measurement noise (held-out seeds: not the training ones).
+    """
+
+    objects: list[str] = dataclasses.field(default_factory=lambda: list(_ALL_OBJECTS))
+    object: str | None = None
+    throws: int = 50
+    workers: int = 1
+    throw: ThrowConfig = dataclasses.field(default_factory=ThrowConfig)
+    catcher: CatcherConfig = dataclasses.field(default_factory=CatcherConfig)
+    planner: PlannerConfig = dataclasses.field(default_factory=lambda: PlannerConfig(palm_axis="+x"))
+    classify: ClassifyConfig = dataclasses.field(default_factory=ClassifyConfig)
+    models: ModelPaths = dataclasses.field(default_factory=ModelPaths)
+    allow_stand_ins: bool = False
+    stand_ins: StandInConfig = dataclasses.field(default_factory=StandInConfig)
+    video_throws: int = 2
+    video_fps: float = 25.0
+    video_size: list[int] = dataclasses.field(default_factory=lambda: [320, 240])
+    camera: str = "frontview"
+    out_dir: Path = Path("runs/eval/catching")
+    progress_bar: bool = True
+    seed: int = 1000
+
+    def __post_init__(self) -> None:
+        for name in self.objects + ([self.object] if self.object is not None else []):
+            if name not in _ALL_OBJECTS:
+                raise ConfigError(str(unknown("object", name, _ALL_OBJECTS)))
+        if self.throws < 1 or self.workers < 1:
+            raise ConfigError(f"'throws' and 'workers' must be >= 1, got {self.throws} and {self.workers}")
+        if self.video_throws < 0 or len(self.video_size) != 2:
+            raise ConfigError("'video_throws' must be >= 0 and 'video_size' two integers (width, height)")
+
+    @property
+    def object_list(self) -> list[str]:
+        return [self.object] if self.object is not None else list(self.objects)
+
+
+def _resolve(path: Path) -> Path:
+    if not path.is_absolute() and not path.exists() and (_REPO / path).exists():
+        return _REPO / path
+    return path
+
+
+# ---------------------------------------------------------------------- models
+def _stand_in(cfg: CatchingEvalConfig, what: str, path: Path) -> None:
+    if not cfg.allow_stand_ins:
+        raise ModelFileError(
+            f"missing {what} model file {path} (set allow_stand_ins: true to use a stand-in)"
+        )
+    warnings.warn(f"{what}: {path} not found, using a stand-in", stacklevel=3)
+
+
+def _grasp_stand_in(name: str, sc: StandInConfig, seed: int) -> Any:
+    """A graspable-space mixture fitted on nominal power grasps of the object's graspable part."""
+    from torchcatch.geometry import pose9_from_pR
+    from torchcatch.mixtures import GaussianMixture
+    from torchcatch.sim.hold import power_grasp_pose
+    from torchcatch.sim.objects import get_object
+
+    part = get_object(name).graspable_part
+    rng = np.random.default_rng(seed)
+    poses = []
+    for _ in range(sc.grasp_samples):
+        around = rng.uniform(-math.pi, math.pi) if part.kind == "cylinder" else 0.0  # an edge: one quadrant
+        poses.append(
+            power_grasp_pose(part, along=rng.uniform(0.1, 0.9), around=around, flip=bool(rng.integers(2)))
+        )
+    T = torch.as_tensor(np.stack(poses))
+    eta = pose9_from_pR(T[:, :3, 3], T[:, :3, :3]) + 1e-3 * torch.randn(len(poses), 9, dtype=torch.float64)
+    gmm = GaussianMixture(sc.grasp_components, dim=9, seed=seed, reg_covar=1e-5)
+    gmm.fit(eta)
+    gmm.fit_threshold(eta, 0.01)
+    return gmm
+
+
+def _load_grasp(cfg: CatchingEvalConfig, name: str, used: dict[str, str]) -> Any:
+    path = _resolve(cfg.models.grasp_dir) / f"{name}.safetensors"
+    if path.is_file():
+        try:
+            from torchcatch.catching.graspable import GraspableSpace  # written by the grasp helper
+
+            model = GraspableSpace.load(path, object_name=name)
+            used[f"grasp/{name}"] = str(path)
+            return model
+        except (ImportError, ModelFileError):
+            from torchcatch.mixtures import GaussianMixture
+
+            used[f"grasp/{name}"] = str(path)
+            return GaussianMixture.load(path)
+    _stand_in(cfg, f"grasp/{name}", path)
+    used[f"grasp/{name}"] = "stand-in: GMM on nominal power grasps (torchcatch.sim.hold.power_grasp_pose)"
+    return _grasp_stand_in(name, cfg.stand_ins, cfg.seed)
+
+
+def _load_dynamics(cfg: CatchingEvalConfig, name: str, used: dict[str, str]) -> Any:
+    from torchcatch.flight import BallisticModel, ObjectDynamics
+
+    path = _resolve(cfg.models.dynamics_dir) / f"{name}.safetensors"
+    if path.is_file():
+        used[f"dynamics/{name}"] = str(path)
+        return ObjectDynamics.load(path, object_name=name)
+    _stand_in(cfg, f"dynamics/{name}", path)
+    used[f"dynamics/{name}"] = "stand-in: BallisticModel (gravity only)"
+    return BallisticModel()
+
+
+def _load_motion(cfg: CatchingEvalConfig, chain: Any, used: dict[str, str]) -> tuple[Any, Any, Any]:
+    from torchcatch.ds import SEDS
+
+    d = _resolve(cfg.models.motion_dir)
+    files = [
+        d / f"{n}.safetensors" for n in ("position", "orientation", "fingers_slave", "fingers_inference")
+    ]
+    if all(f.is_file() for f in files):
+        from train.motion import load_cds  # the motion stage's reader of its CDS files
+
+        used["motion"] = ", ".join(str(f) for f in files)
+        return SEDS.load(files[0]), SEDS.load(files[1]), load_cds(d)
+    from torchcatch.catching.online import fit_motion_models, reach_demonstrations
+
+    _stand_in(cfg, "motion", d)
+    sc = cfg.stand_ins
+    demos = reach_demonstrations(
+        chain, cfg.catcher.limits, n_demos=sc.motion_demos, n_samples=60, seed=cfg.seed
+    )
+    used["motion"] = (
+        f"stand-in: SEDS (K={sc.motion_components}) on {sc.motion_demos} IK minimum-jerk reaches; "
+        "CDS on synthetic hand-finger demonstrations"
+    )
+    return fit_motion_models(
+        demos, sc.motion_components, sc.motion_components, sc.closing_distance, cfg.catcher.control_dt, cfg.seed,
+        seds_options={"max_outer": sc.seds_max_outer, "max_inner": sc.seds_max_inner},
+    )  # fmt: skip
+
+
+class ThrowRunner:
+    """Builds the env and the catcher of each object once per process and runs throws by index."""
+
+    def __init__(self, cfg: CatchingEvalConfig) -> None:
+        self.cfg = cfg
+        self.used: dict[str, str] = {}
+        self._built: dict[tuple[str, bool], tuple[Any, Any]] = {}
+        self._shared: tuple[Any, ...] | None = None
+
+    def _shared_parts(self) -> tuple[Any, ...]:
+        if self._shared is None:
+            from torchcatch.catching.reachable import ReachableSpace
+            from torchcatch.robot import RobotChain
+
+            chain = RobotChain.from_name("iiwa", "torchcatch_hand")
+            path = _resolve(self.cfg.models.reach)
+            if not path.is_file():
+                raise ModelFileError(f"missing reachable-space model {path} (python -m train.reachable)")
+            reach = ReachableSpace.load(path, robot="iiwa", hand="torchcatch_hand")
+            self.used["reach"] = str(path)
+            self._shared = (chain, reach, *_load_motion(self.cfg, chain, self.used))
+        return self._shared
+
+    def parts(self, name: str, render: bool = False) -> tuple[Any, Any]:
+        key = (name, render)
+        if key not in self._built:
+            import robosuite as suite
+
+            import torchcatch.sim.catching_env  # noqa: F401  (registers CatchingEnv)
+            from torchcatch.catching import CatchPlanner
+            from torchcatch.catching.online import Catcher
+
+            chain, reach, pos, ori, cds = self._shared_parts()
+            planner = CatchPlanner(_load_grasp(self.cfg, name, self.used), reach.gmm, self.cfg.planner)
+            dynamics = _load_dynamics(self.cfg, name, self.used)
+            catcher = Catcher(chain, planner, dynamics, pos, ori, cds, self.cfg.catcher)
+            w, h = self.cfg.video_size
+            env = suite.make(
+                "CatchingEnv", object_name=name, throw=self.cfg.throw, has_offscreen_renderer=render,
+                camera_widths=w, camera_heights=h, seed=self.cfg.seed,
+            )  # fmt: skip
+            self._built[key] = (env, catcher)
+        return self._built[key]
+
+    def run(self, name: str, index: int, render_every: int = 0) -> tuple[dict[str, Any], Any]:
+        """Run throw ``index`` of object ``name``; returns its record and the :class:`ThrowResult`."""
+        from torchcatch.catching.online import run_throw
+        from torchcatch.sim.throws import sample_throw
+
+        env, catcher = self.parts(name, render=render_every > 0)
+        j = _ALL_OBJECTS.index(name)
+        ss = np.random.SeedSequence([self.cfg.seed, j, index])
+        throw_seed, noise_seed = (int(s.generate_state(1)[0]) for s in ss.spawn(2))
+        init = sample_throw(name, self.cfg.throw, np.random.default_rng(throw_seed))
+        t0 = time.perf_counter()
+        res = run_throw(
+            env, catcher, init, self.cfg.classify, seed=noise_seed, render_every=render_every,
+            render_size=tuple(self.cfg.video_size), camera=self.cfg.camera,
+        )  # fmt: skip
+        record = {"object": name, "index": index, **res.summary(), "wall_s": time.perf_counter() - t0,
+                  "init": init.to_dict(), "plan_ms": res.plan_ms, "tick_ms_median": _safe_median(res.tick_ms),
+                  "tick_ms_p99": _quantile(res.tick_ms, 0.99), "tick_ms_sample": res.tick_ms[::10]}  # fmt: skip
+        return record, res
+
+
+def _safe_median(xs: list[float]) -> float | None:
+    return median(xs) if xs else None
+
+
+def _quantile(xs: list[float], q: float) -> float | None:
+    return float(np.quantile(np.asarray(xs), q)) if xs else None
+
+
+# ---------------------------------------------------------------------- the Lightning predict loop
+class ThrowDataset(Dataset):
+    """The throws to run, by index into ``jobs`` (``(object, throw index)`` pairs)."""
+
+    def __init__(self, jobs: list[tuple[str, int]]) -> None:
+        self.jobs = jobs
+
+    def __len__(self) -> int:
+        return len(self.jobs)
+
+    def __getitem__(self, i: int) -> int:
+        return i
+
+
+class CatchModule(L.LightningModule):
+    """``predict_step`` runs one throw and writes its record to ``throw_dir/<object>_<index>.json``.
+
+    Module-level (not a closure) so that ``ddp_spawn`` can pickle it into the worker processes; each
+    process builds its envs and catchers once (:class:`ThrowRunner`).
+    """
+
+    def __init__(self, cfg: CatchingEvalConfig, jobs: list[tuple[str, int]], throw_dir: Path) -> None:
+        super().__init__()
+        self.cfg, self.jobs, self.throw_dir = cfg, jobs, throw_dir
+        self.runner: ThrowRunner | None = None
+
+    def predict_step(self, batch: Any, batch_idx: int) -> int:
+        # Lightning predicts under inference mode; stand-in fits need autograd.
+        with torch.inference_mode(False), torch.enable_grad():
+            return self._run(batch)
+
+    def _run(self, batch: Any) -> int:
+        torch.set_num_threads(1)
+        if self.runner is None:
+            self.runner = ThrowRunner(self.cfg)
+        for i in torch.as_tensor(batch).reshape(-1).tolist():
+            name, index = self.jobs[i]
+            path = self.throw_dir / f"{name}_{index:05d}.json"
+            if path.is_file():  # DistributedSampler pads with repeats: same seed, same result
+                continue
+            record, _ = self.runner.run(name, index)
+            record["models"] = self.runner.used
+            tmp = path.with_suffix(f".{os.getpid()}.tmp")
+            tmp.write_text(json.dumps(record))
+            tmp.replace(path)
+        return 0
+
+
+def _predict(cfg: CatchingEvalConfig, jobs: list[tuple[str, int]], throw_dir: Path) -> None:
+    """Run every job through ``L.Trainer.predict`` (DDP on CPU processes when ``workers > 1``)."""
+    trainer = L.Trainer(
+        accelerator="cpu",
+        devices=cfg.workers,
+        strategy="ddp_spawn" if cfg.workers > 1 else "auto",
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=cfg.progress_bar,
+        enable_model_summary=False,
+    )
+    loader = DataLoader(ThrowDataset(jobs), batch_size=1, shuffle=False)
+    trainer.predict(CatchModule(cfg, jobs, throw_dir), loader, return_predictions=False)
+
+
+# ---------------------------------------------------------------------- metrics
+def _metrics(cfg: CatchingEvalConfig, records: list[dict[str, Any]], wall: float) -> dict[str, Any]:
+    out: dict[str, Any] = {"objects": cfg.object_list, "throws_per_object": cfg.throws, "seed": cfg.seed}
+    rates, failures = {}, {}
+    total_ok = total_counted = 0
+    for name in cfg.object_list:
+        recs = [r for r in records if r["object"] == name]
+        counts = {c: sum(r["outcome"] == c for r in recs) for c in FAILURE_CLASSES}
+        ok = sum(r["outcome"] == "success" for r in recs)
+        counted = len(recs) - counts["unreachable"]
+        rates[name] = ok / counted if counted else None
+        failures[name] = counts
+        total_ok += ok
+        total_counted += counted
+    out["success_rate"] = rates
+    out["success_rate_overall"] = total_ok / total_counted if total_counted else None
+    out["successes"] = total_ok
+    out["counted_throws"] = total_counted
+    out["failures"] = {c: sum(f[c] for f in failures.values()) for c in FAILURE_CLASSES}
+    out["failures_per_object"] = failures
+    out["excluded_unreachable"] = out["failures"]["unreachable"]
+    plan = [x for r in records for x in r["plan_ms"]]
+    ticks = [x for r in records for x in r["tick_ms_sample"]]
+    out["plan_ms_median"] = _safe_median(plan)
+    out["plan_ms_p99"] = _quantile(plan, 0.99)
+    out["tick_ms_median"] = _safe_median(ticks)
+    out["tick_ms_p99"] = _quantile(ticks, 0.99)
+    out["velocity_preset"] = cfg.catcher.limits.velocity_preset
+    out["throw_preset"] = cfg.throw.preset
+    out["workers"] = cfg.workers
+    out["wall_s"] = wall
+    out["models"] = records[0].get("models", {}) if records else {}
+    out["warnings"] = sorted({w for r in records for w in r.get("warnings", {})})
+    return out
+
+
+def _tensorboard(cfg: CatchingEvalConfig, records: list[dict[str, Any]], metrics: dict[str, Any]) -> None:
+    from torch.utils.tensorboard import SummaryWriter
+
+    writer = SummaryWriter(str(cfg.out_dir / "tb"))
+    for k, r in enumerate(records):
+        writer.add_scalar(f"throw/{r['object']}/success", float(r["success"]), r["index"])
+        if r["plan_ms"]:
+            writer.add_scalar("latency/plan_ms_median", median(r["plan_ms"]), k)
+        if r["tick_ms_median"] is not None:
+            writer.add_scalar("latency/tick_ms_median", r["tick_ms_median"], k)
+    for name, rate in metrics["success_rate"].items():
+        if rate is not None:
+            writer.add_scalar(f"success_rate/{name}", rate, 0)
+    if metrics["success_rate_overall"] is not None:
+        writer.add_scalar("success_rate/overall", metrics["success_rate_overall"], 0)
+    for c, n in metrics["failures"].items():
+        writer.add_scalar(f"failures/{c}", n, 0)
+    writer.close()
+
+
+def _video(cfg: CatchingEvalConfig, runner: ThrowRunner) -> Path | None:
+    if cfg.video_throws == 0:
+        return None
+    import imageio.v2 as imageio
+
+    name = cfg.object_list[0]
+    every = max(1, int(round(1.0 / (cfg.video_fps * cfg.catcher.control_dt))))
+    path = cfg.out_dir / "catching.mp4"
+    with imageio.get_writer(path, fps=cfg.video_fps, macro_block_size=8) as writer:
+        for i in range(min(cfg.video_throws, cfg.throws)):
+            _, res = runner.run(name, i, render_every=every)
+            for frame in res.frames:
+                writer.append_data(frame)
+    return path
+
+
+def run(cfg: CatchingEvalConfig) -> dict[str, Any]:
+    """Run the evaluation of ``cfg``, write its outputs in ``cfg.out_dir`` and return the metrics."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    cfg.out_dir.mkdir(parents=True, exist_ok=True)
+    throw_dir = cfg.out_dir / "throws"
+    throw_dir.mkdir(exist_ok=True)
+    for old in throw_dir.glob("*.json"):
+        old.unlink()
+    jobs = [(name, i) for name in cfg.object_list for i in range(cfg.throws)]
+    _predict(cfg, jobs, throw_dir)
+    records = [json.loads((throw_dir / f"{n}_{i:05d}.json").read_text()) for n, i in jobs]
+    with open(cfg.out_dir / "throws.jsonl", "w") as f:
+        for r in records:
+            f.write(json.dumps({k: v for k, v in r.items() if k not in ("plan_ms", "tick_ms_sample")}) + "\n")
+    wall = time.perf_counter() - t0
+    metrics = _metrics(cfg, records, wall)
+    _tensorboard(cfg, records, metrics)
+    video = _video(cfg, ThrowRunner(cfg))
+    metrics["video"] = None if video is None else str(video)
+    emit_metrics(cfg.out_dir, metrics)
+    return metrics
+
+
+def main(argv: list[str] | None = None) -> None:
+    cfg = config.parse_cli(CatchingEvalConfig, argv, prog="python -m eval.catching", description=__doc__)
+    print(f"eval.catching: {len(cfg.object_list)} object(s) x {cfg.throws} throws", file=sys.stderr)
+    run(cfg)
+
+
+if __name__ == "__main__":
+    main()

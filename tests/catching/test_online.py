@@ -1,0 +1,222 @@
+"""The online catching loop: mocap model, frozen GMR, the Catcher's stages and the outcome classes."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from torchcatch.catching.online import (
+    ClassifyConfig,
+    FrozenGMR,
+    Mocap,
+    MotionConfig,
+    classify,
+)
+from torchcatch.data.recording import RecordingConfig
+from torchcatch.exceptions import ConfigError
+
+Q_ID = np.array([1.0, 0.0, 0.0, 0.0])
+
+
+# ---------------------------------------------------------------------- mocap
+def test_mocap_frames_come_at_240_hz_on_a_500_hz_clock():
+    mocap = Mocap(RecordingConfig(dropout_prob=0.0), np.random.default_rng(0))
+    times = []
+    for k in range(501):  # 1 s of 2 ms ticks
+        t = k * 0.002
+        if mocap.due(t):
+            assert mocap.measure(t, np.array([-1.0, 0.0, 1.0]), Q_ID) is not None
+            times.append(t)
+    assert len(times) == 241  # frames 0 .. 240 of the 1/240 s grid
+    gaps = np.diff(times)
+    assert gaps.min() >= 0.004 - 1e-9 and gaps.max() <= 0.006 + 1e-9  # 1/240 s rounded to 2 ms ticks
+
+
+def test_mocap_noise_matches_the_recording_model():
+    cfg = RecordingConfig(position_noise_m=0.003, orientation_noise_deg=2.0, dropout_prob=0.0)
+    mocap = Mocap(cfg, np.random.default_rng(1))
+    p = np.array([-1.0, 0.2, 1.0])
+    z = np.stack([mocap.measure(k / 240.0, p, Q_ID) for k in range(4000)])
+    assert np.std(z[:, :3] - p, axis=0) == pytest.approx([0.003] * 3, rel=0.06)
+    # q = q_true (x) exp(rotvec / 2): the vector part is sin(|r| / 2) r / |r| ~ r / 2 for small noise.
+    assert np.std(2 * z[:, 4:], axis=0) == pytest.approx([math.radians(2.0)] * 3, rel=0.06)
+    np.testing.assert_allclose(np.linalg.norm(z[:, 3:], axis=1), 1.0, atol=1e-12)
+
+
+def test_mocap_dropouts_and_visibility():
+    cfg = RecordingConfig(dropout_prob=0.05, dropout_max_frames=5, visibility_range_m=3.5)
+    mocap = Mocap(cfg, np.random.default_rng(2))
+    seen = [mocap.measure(k / 240.0, np.array([-1.0, 0.0, 1.0]), Q_ID) is not None for k in range(8000)]
+    # A dropout starts with p = 0.05 per frame and lasts 3 frames on average: 1 / (1 + 0.05 * 3) seen.
+    assert np.mean(seen) == pytest.approx(1 / 1.15, abs=0.03)
+    assert mocap.n_dropped + mocap.n_seen == mocap.n_frames
+    far = Mocap(RecordingConfig(dropout_prob=0.0), np.random.default_rng(0))
+    assert far.measure(0.0, np.array([-3.6, 0.0, 0.0]), Q_ID) is None
+    assert far.measure(1 / 240, np.array([-3.4, 0.0, 0.0]), Q_ID) is not None
+    assert far.n_invisible == 1
+
+
+def test_mocap_noise_rotation_is_the_geometry_modules():
+    from torchcatch.catching.online import _quat_mul_rotvec
+    from torchcatch.geometry import axis_angle_to_quat, quat_mul
+
+    rng = np.random.default_rng(3)
+    for scale in (1e-8, 0.02, 1.0):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        r = rng.normal(scale=scale, size=3)
+        ref = quat_mul(torch.as_tensor(q), axis_angle_to_quat(torch.as_tensor(r))).numpy()
+        np.testing.assert_allclose(_quat_mul_rotvec(q, r), ref, atol=1e-14)
+
+
+def test_mocap_is_seeded():
+    def run(seed):
+        m = Mocap(RecordingConfig(), np.random.default_rng(seed))
+        out = [m.measure(k / 240.0, np.zeros(3), Q_ID) for k in range(200)]
+        return np.stack([np.full(7, np.nan) if z is None else z for z in out])
+
+    np.testing.assert_array_equal(run(5), run(5))
+    assert not np.array_equal(run(5), run(6), equal_nan=True)
+
+
+# ---------------------------------------------------------------------- frozen GMR
+@pytest.fixture(scope="module")
+def seds():
+    from torchcatch.ds import SEDS
+
+    gen = torch.Generator().manual_seed(0)
+    A = torch.tensor([[-2.0, 0.5, 0.0], [-0.5, -1.0, 0.0], [0.0, 0.0, -3.0]], dtype=torch.float64)
+    demos, vels = [], []
+    for _ in range(3):  # rollouts of a linear stable DS
+        x = [torch.randn(3, generator=gen, dtype=torch.float64)]
+        for _ in range(30):
+            x.append(x[-1] + 0.1 * (A @ x[-1]))
+        x = torch.stack(x)
+        demos.append(x - x[-1])
+        vels.append(demos[-1] @ A.T)
+    model = SEDS(2, max_outer=6, max_inner=20, seed=0)
+    model.fit(demos, vels, attractor=torch.zeros(3, dtype=torch.float64))
+    return model
+
+
+def test_frozen_gmr_equals_the_module(seds):
+    frozen = FrozenGMR(seds)
+    x = torch.randn(50, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        ref = seds(x)
+    torch.testing.assert_close(frozen(x), ref, atol=1e-12, rtol=1e-12)
+    torch.testing.assert_close(frozen(x[0]), ref[0], atol=1e-12, rtol=1e-12)
+    np.testing.assert_allclose(frozen.numpy(np.zeros(3)), 0.0, atol=1e-15)  # the attractor
+
+
+# ---------------------------------------------------------------------- outcome classes
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [
+        ((False, True, True, False, 0.0, 0.0), "unreachable"),
+        ((True, True, True, True, 0.5, 90.0), "success"),
+        ((True, False, True, True, 0.5, 90.0), "bounced"),
+        ((True, False, False, True, 0.0, 0.0), "limits"),
+        ((True, False, False, False, 0.10, 0.0), "late"),
+        ((True, False, False, False, 0.01, 45.0), "late"),
+        ((True, False, False, False, None, None), "late"),
+        ((True, False, False, False, 0.01, 5.0), "other"),
+    ],
+)
+def test_classify_order(args, expected):
+    assert classify(*args, cfg=ClassifyConfig()) == expected
+
+
+def test_bad_motion_config_names_the_key():
+    with pytest.raises(ConfigError, match="key 'position_frame': unknown choice 'world'"):
+        MotionConfig(position_frame="world")
+    with pytest.raises(ConfigError, match="key 'timing_period'"):
+        MotionConfig(timing_period=0)
+
+
+# ---------------------------------------------------------------------- the Catcher on a real flight
+@pytest.fixture(scope="module")
+def parts(seds):
+    """Real stages, small: chain, a reach GMM from FK samples, a grasp GMM, ballistic dynamics, SEDS, CDS."""
+    from torchcatch.catching import CatchPlanner, PlannerConfig
+    from torchcatch.ds import CDS, CDSConfig, hand_finger_demonstrations
+    from torchcatch.geometry import pose9_from_pR
+    from torchcatch.mixtures import GaussianMixture
+    from torchcatch.robot import JointLimits, RobotChain, sample_joint_uniform
+
+    chain = RobotChain.from_name()
+    gen = torch.Generator().manual_seed(0)
+    q = torch.cat(list(sample_joint_uniform(JointLimits(), 4000, gen, dtype=torch.float64)))
+    p, R = chain.fk(q)
+    eta = pose9_from_pR(p, R)
+    reach = GaussianMixture(6, dim=9, seed=0, reg_covar=1e-4)
+    reach.fit(eta)
+    reach.fit_threshold(eta, 0.05)
+    # Grasp poses around a vertical handle in the object frame: palm normal toward the axis.
+    a = torch.rand(300, generator=gen, dtype=torch.float64) * 2 * math.pi
+    h = 0.05 + 0.1 * torch.rand(300, generator=gen, dtype=torch.float64)
+    out = torch.stack([torch.cos(a), torch.sin(a), torch.zeros_like(a)], -1)
+    zaxis = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64).expand(300, 3)
+    Rg = torch.stack([-out, zaxis, torch.linalg.cross(-out, zaxis)], -1)
+    pg = out * 0.03 + h[:, None] * zaxis
+    gpose = pose9_from_pR(pg, Rg) + 1e-3 * torch.randn(300, 9, generator=gen, dtype=torch.float64)
+    grasp = GaussianMixture(4, dim=9, seed=0, reg_covar=1e-4)
+    grasp.fit(gpose)
+    grasp.fit_threshold(gpose, 0.05)
+    planner = CatchPlanner(grasp, reach, PlannerConfig(palm_axis="+x", palm_d=-0.99))
+    fingers = hand_finger_demonstrations(n_demos=4, n_samples=60, duration=0.5, seed=0)
+    cds, _ = CDS.fit(
+        fingers, master=seds, n_inference=2, n_slave=2, config=CDSConfig(dt=0.002),
+        seds_options={"max_outer": 10, "max_inner": 30}, inference_iters=50,
+    )  # fmt: skip
+    return chain, planner, cds
+
+
+class RecordingPlanner:
+    """The real planner, with the shapes of every call kept (a spy, not a stand-in)."""
+
+    def __init__(self, planner):
+        self.planner = planner
+        self.calls = []
+
+    def plan(self, forecast_t, obj_p, obj_R, obj_v, hand_eta):
+        self.calls.append(tuple(tuple(x.shape) for x in (forecast_t, obj_p, obj_R, obj_v, hand_eta)))
+        return self.planner.plan(forecast_t, obj_p, obj_R, obj_v, hand_eta)
+
+
+@pytest.mark.slow
+def test_catcher_stages_get_the_right_shapes_and_commands_stay_within_limits(parts, seds):
+    from torchcatch.catching.online import Catcher, CatcherConfig
+    from torchcatch.flight import BallisticModel
+    from torchcatch.sim.throws import simulate_throw
+
+    chain, planner, cds = parts
+    spy = RecordingPlanner(planner)
+    cfg = CatcherConfig(measurement=RecordingConfig(dropout_prob=0.0))
+    catcher = Catcher(chain, spy, BallisticModel(), seds, seds, cds, cfg, seed=0)
+    flight = simulate_throw("hammer", np.array([-2.0, 0.0, 0.9]), np.array([4.5, 0.0, 2.5]), np.zeros(3),
+                            density=0.0, viscosity=0.0, max_time=0.6)  # fmt: skip
+    home = catcher.home
+    catcher.reset(home, seed=0)
+    q_prev, ticks, measured = home.copy(), 0, 0
+    v_max = catcher.vel_limits
+    for k in range(len(flight.t)):
+        out = catcher.tick(float(flight.t[k]), flight.pos[k], flight.quat[k])
+        assert out.q.shape == (7,) and 0.0 <= out.synergy <= 1.0
+        assert np.all(np.abs(out.q - q_prev) <= v_max * cfg.control_dt + 1e-12)
+        q_prev = out.q
+        ticks += 1
+        measured += out.measured
+    assert measured == pytest.approx(0.6 * 240, abs=2)
+    assert catcher.ekf.n_updates == measured  # 3 frames started the EKF, every later one updated it
+    assert spy.calls, "the planner never ran"
+    for t_shape, p_shape, R_shape, v_shape, hand_shape in spy.calls:
+        T = t_shape[0]
+        assert p_shape == (T, 3) and R_shape == (T, 3, 3) and v_shape == (T, 3) and hand_shape == (9,)
+    assert len(spy.calls) == catcher.n_plans <= measured - cfg.ekf_init_frames + 1
+    assert len(catcher.timings["tick_ms"]) == ticks
+    if catcher.target is not None:  # once frozen, no plan was made within 0.09 s of the contact
+        assert catcher.frozen or catcher.target.t - flight.t[-1] >= cfg.replan.stop_before_contact

@@ -1,0 +1,104 @@
+"""eval.catching end to end on a tiny config: one throw of one object, metrics.json, throws.jsonl, TensorBoard."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from torchcatch import config
+from torchcatch.exceptions import ConfigError
+
+
+def _tiny_reach(path):
+    from torchcatch.catching.reachable import ReachableSpace
+    from torchcatch.geometry import pose9_from_pR
+    from torchcatch.mixtures import GaussianMixture
+    from torchcatch.robot import JointLimits, RobotChain, sample_joint_uniform
+
+    chain = RobotChain.from_name()
+    gen = torch.Generator().manual_seed(0)
+    q = torch.cat(list(sample_joint_uniform(JointLimits(), 3000, gen, dtype=torch.float64)))
+    p, R = chain.fk(q)
+    keep = p[:, 2] > 0.1
+    eta = pose9_from_pR(p[keep], R[keep])
+    gmm = GaussianMixture(6, dim=9, seed=0, reg_covar=1e-4)
+    gmm.fit(eta)
+    gmm.fit_threshold(eta, 0.01)
+    ReachableSpace(gmm, "iiwa", "torchcatch_hand").save(path)
+
+
+def test_config_rejects_unknown_objects_and_keys():
+    from eval.catching import CatchingEvalConfig
+
+    with pytest.raises(ConfigError, match="unknown object 'botle'"):
+        config.from_dict(CatchingEvalConfig, {"object": "botle"})
+    with pytest.raises(ConfigError, match="unknown key"):
+        config.from_dict(CatchingEvalConfig, {"throwz": 3})
+
+
+def test_shipped_config_loads():
+    from eval.catching import _REPO, CatchingEvalConfig
+
+    cfg = config.load(CatchingEvalConfig, _REPO / "configs/eval/catching.yaml")
+    assert cfg.planner.palm_axis == "+x" and cfg.catcher.limits.velocity_preset == "lwr4"
+    assert cfg.catcher.measurement.rate_hz == 240.0 and cfg.catcher.replan.stop_before_contact == 0.09
+
+
+@pytest.mark.slow
+def test_one_throw_of_one_object(tmp_path):
+    from eval.catching import CatchingEvalConfig, run
+
+    reach = tmp_path / "reach.safetensors"
+    _tiny_reach(reach)
+    overrides = {
+        "object": "hammer",
+        "throws": 1,
+        "workers": 1,
+        "models": {
+            "reach": str(reach),
+            "dynamics_dir": str(tmp_path),
+            "grasp_dir": str(tmp_path),
+            "motion_dir": str(tmp_path),
+        },  # fmt: skip
+        "allow_stand_ins": True,  # the tiny models of this test stand in for the shipped ones
+        "stand_ins": {"grasp_samples": 200, "motion_demos": 3},
+        "classify": {"hold_time": 0.2, "max_time": 0.8},
+        "video_throws": 0,
+        "progress_bar": False,
+        "out_dir": str(tmp_path / "out"),
+        "seed": 7,
+    }
+    cfg = config.from_dict(CatchingEvalConfig, overrides)
+    metrics = run(cfg)
+    saved = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert saved["success_rate_overall"] == metrics["success_rate_overall"]
+    for key in ("success_rate", "success_rate_overall", "failures", "excluded_unreachable", "plan_ms_median",
+                "plan_ms_p99", "tick_ms_median", "tick_ms_p99"):  # fmt: skip
+        assert key in saved
+    assert set(saved["failures"]) == {"unreachable", "late", "bounced", "limits", "other"}
+    lines = (tmp_path / "out" / "throws.jsonl").read_text().splitlines()
+    assert len(lines) == 1 and json.loads(lines[0])["object"] == "hammer"
+    assert sum(saved["failures"].values()) + saved["successes"] == 1
+    assert saved["tick_ms_median"] > 0
+    assert "stand-in" in saved["models"]["dynamics/hammer"]
+    assert any((tmp_path / "out" / "tb").iterdir())
+
+
+def test_missing_model_file_is_an_error_without_stand_ins(tmp_path):
+    from eval.catching import CatchingEvalConfig, run
+    from torchcatch.exceptions import ModelFileError
+
+    cfg = config.from_dict(
+        CatchingEvalConfig,
+        {
+            "object": "hammer",
+            "throws": 1,
+            "models": {"motion_dir": str(tmp_path)},
+            "out_dir": str(tmp_path / "o"),
+        },
+    )
+    with pytest.raises(ModelFileError, match="missing motion model file"):
+        run(cfg)
+    assert not (tmp_path / "o" / "metrics.json").exists()

@@ -1,0 +1,143 @@
+"""The robosuite catching env: compiles, holds home, base = world, same flight as the throw simulator, contacts."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+import torch
+
+from torchcatch.exceptions import ConfigError, ShapeError
+
+pytestmark = pytest.mark.slow  # every test builds a robosuite env (about 4 s)
+
+
+@pytest.fixture(scope="module")
+def env():
+    import robosuite as suite
+
+    import torchcatch.sim.catching_env  # noqa: F401  (registers CatchingEnv)
+
+    e = suite.make("CatchingEnv", object_name="bottle", seed=0)
+    yield e
+    e.close()
+
+
+def _hold_action(env, synergy: float = 0.0) -> np.ndarray:
+    from torchcatch.sim.hand import synergy_to_action
+
+    return np.concatenate([env.home_qpos, [float(synergy_to_action(synergy))]])
+
+
+def test_registered_compiles_and_steps_without_warnings_holding_home(env):
+    from torchcatch.sim.robot import HOME_QPOS
+
+    env.reset()
+    m = env.sim.model._model
+    assert m.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
+    assert m.opt.timestep == pytest.approx(0.002) and env.dt == pytest.approx(0.002)
+    assert m.opt.density == pytest.approx(1.2) and m.opt.viscosity == pytest.approx(1.8e-5)
+    for _ in range(500):  # 1 s at 500 Hz
+        env.step(_hold_action(env))
+    assert env.time == pytest.approx(1.0)
+    assert env.warnings() == {}
+    np.testing.assert_allclose(env.arm_qpos(), HOME_QPOS, atol=1e-4)
+
+
+def test_robot_base_is_the_world_frame(env):
+    from torchcatch.robot import RobotChain
+    from torchcatch.sim.robot import HOME_QPOS
+
+    env.reset()
+    env.forward()
+    m, d = env.sim.model._model, env.sim.data._data
+    base = m.body("robot0_base").id
+    np.testing.assert_allclose(d.xpos[base], 0.0, atol=1e-12)
+    np.testing.assert_allclose(d.xmat[base].reshape(3, 3), np.eye(3), atol=1e-12)
+    p, R = env.palm_pose()
+    p_c, R_c = RobotChain.from_name().fk(torch.tensor(HOME_QPOS)[None])
+    np.testing.assert_allclose(p, p_c[0].numpy(), atol=1e-9)
+    np.testing.assert_allclose(R, R_c[0].numpy(), atol=1e-9)
+
+
+@pytest.mark.parametrize("name", ["bottle", "water_bottle"])
+def test_flight_far_from_robot_is_the_throw_simulators(name):
+    import robosuite as suite
+
+    from torchcatch.sim.throws import ThrowConfig, sample_throw, simulate_throw
+
+    cfg = ThrowConfig()
+    env = suite.make("CatchingEnv", object_name=name, throw=cfg, seed=1)
+    init = sample_throw(name, cfg, np.random.default_rng(3))
+    env.set_next_throw(init)
+    env.reset()
+    assert env.throw_init is init
+    n = 150  # 0.3 s: the object is still more than a metre from the robot
+    poses = []
+    for _ in range(n):
+        env.step(_hold_action(env))
+        poses.append(np.concatenate(env.object_pose()))
+    ref = simulate_throw(
+        name, init.x0, init.v0, init.w0, q0=init.q0, internal_qpos=init.internal_qpos, max_time=n * 0.002,
+        stop_below_z=None,
+    )  # fmt: skip
+    poses = np.stack(poses)
+    assert np.linalg.norm(poses[-1, :3]) > 1.0
+    np.testing.assert_allclose(poses[:, :3], ref.pos[1 : n + 1], atol=1e-9)
+    np.testing.assert_allclose(poses[:, 3:], ref.quat[1 : n + 1], atol=1e-9)
+    env.close()
+
+
+def test_object_resting_in_the_closed_hand_is_held_and_on_the_floor_is_not(env):
+    from torchcatch.sim.hold import nominal_grasp_pose
+    from torchcatch.sim.throws import ThrowInit
+
+    env.reset()
+    env.forward()
+    p_palm, R_palm = env.palm_pose()
+    T_op = nominal_grasp_pose(env.spec.name)
+    R_wo = R_palm @ T_op[:3, :3].T
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, R_wo.reshape(9))
+    zero = np.zeros(3)
+    grasp = ThrowInit(p_palm - R_wo @ T_op[:3, 3], quat, zero, zero, np.zeros(0))
+    for _ in range(150):  # the grasp forms around a still object (as the hold trials), then it is let go
+        env.set_object_state(grasp)
+        env.step(_hold_action(env, 1.0))
+    for _ in range(250):
+        env.step(_hold_action(env, 1.0))
+    env.forward()
+    assert env.contacts().hand and not env.contacts().floor
+    assert env._check_success() and env.reward() == 1.0
+    assert env.finger_state() > 0.5
+
+    env.reset()
+    env.set_object_state(
+        ThrowInit(np.array([1.0, 0.5, 0.05]), np.array([1.0, 0, 0, 0]), zero, zero, np.zeros(0))
+    )
+    for _ in range(150):
+        env.step(_hold_action(env))
+    env.forward()
+    contacts = env.contacts()
+    assert contacts.floor and not contacts.hand
+    assert not env._check_success() and env.reward() == 0.0
+
+
+def test_limit_flags_see_a_joint_at_its_range(env):
+    env.reset()
+    assert env.limit_flags().joint is False
+    m, d = env.sim.model._model, env.sim.data._data
+    j = m.joint("robot0_joint_2")
+    d.qpos[j.qposadr[0]] = j.range[1]
+    assert env.limit_flags().joint is True
+
+
+def test_bad_arguments_name_what_is_allowed():
+    from torchcatch.sim.catching_env import CatchingEnv
+
+    with pytest.raises(ConfigError, match="unknown integrator 'rk5'; valid choices: 'RK4'"):
+        CatchingEnv(integrator="rk5")
+    with pytest.raises(ConfigError, match="robots='IIWA' only"):
+        CatchingEnv(robots="Panda")
+    with pytest.raises(ShapeError, match="home_qpos must be 7 finite joint angles"):
+        CatchingEnv(home_qpos=[0.0] * 6)

@@ -1,0 +1,952 @@
+"""The online catching loop: measurement -> EKF -> forecast -> plan -> timed DS + CDS -> IK -> filter -> joints.
+
+One :class:`Catcher` composes the real stages of DESIGN.md's data flow (paper Fig. 2, Sec. II and III-B):
+
+1. :class:`Mocap` turns the true measurement-frame pose into mocap-like measurements at 240 Hz with the
+   noise, dropout and visibility model of :class:`torchcatch.data.recording.RecordingConfig` (the same
+   figures as the recorded training throws), seen only within 3.5 m of the robot base;
+2. every measurement updates a :class:`~torchcatch.flight.PoseEKF` whose process model is the learned
+   object dynamics (SVR, eq. 1-3), then the flight is forecast by integration to its end
+   (:func:`~torchcatch.flight.forecast`, cut where it reaches the floor), and the
+   :class:`~torchcatch.catching.CatchPlanner` picks the best catching pose eta* and time t* (eq. 5-12),
+   until the predicted time to contact falls below 0.09 s (:func:`~torchcatch.catching.should_replan`);
+3. every 2 ms control tick moves a desired palm pose with the timed SEDS position and orientation DS
+   (``x_dot = nu f(x - x*)``, the boost nu from :class:`~torchcatch.ds.TimingController` so the hand
+   arrives at t*), sets the fingers with CDS (Algorithm 1: the finger state inferred from the hand's
+   distance to the target), solves one damped-least-squares IK step (:meth:`~torchcatch.robot.DLSIK.dls_step`),
+   filters the joints with the :class:`~torchcatch.robot.CriticallyDampedFilter` and clips the joint
+   targets to the joint velocity limits (:func:`~torchcatch.sim.robot.clip_joint_targets`).
+
+The loop is plain tensors and numpy arrays in, joint targets and a finger state out, so it can drive
+any simulator or robot at 500 Hz; :func:`run_throw` drives :class:`~torchcatch.sim.catching_env.CatchingEnv`
+and classifies the outcome (:class:`ThrowResult`). Per-stage wall-clock times are kept
+(:attr:`Catcher.timings`): ``plan_ms`` (one measurement: EKF update, forecast and planner) and
+``tick_ms`` (one control tick: DS, CDS, IK, filter, clip).
+
+Frames and conventions. Everything is in the robot base frame (the env's world frame). The position DS
+sees the desired palm position relative to the planned one, ``x = p - p*`` in base axes
+(``position_frame="base"``) or in the target's axes ``R*^T (p - p*)`` (``"target"``); the orientation DS
+sees the scaled axis-angle ``xi_o = log(R*^T R)`` (paper Sec. III-B); both have their attractor at 0.
+The finger state of CDS is measured from the closed hand, ``xi_f = 1 - s`` with ``s`` the synergy
+(0 open, 1 closed), so its attractor is 0 as Algorithm 1 assumes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable, Sequence
+from typing import Any, Literal
+
+import numpy as np
+import torch
+
+from torchcatch.catching.planner import CatchPlanner, PlanResult
+from torchcatch.catching.replanning import ReplanConfig, should_replan
+from torchcatch.data.recording import RecordingConfig
+from torchcatch.ds import CDS, TimingController
+from torchcatch.exceptions import ConfigError, DataError, ShapeError
+from torchcatch.flight import EKFConfig, PoseEKF
+from torchcatch.geometry import axis_angle_to_matrix, gram_schmidt, matrix_to_axis_angle, pose9_from_pR
+from torchcatch.robot import DLSIK, IIWA_HOME, CriticallyDampedFilter, IKConfig, JointLimits, RobotChain
+
+__all__ = [
+    "FAILURE_CLASSES",
+    "MotionConfig",
+    "CatcherConfig",
+    "ClassifyConfig",
+    "Mocap",
+    "Target",
+    "TickOutput",
+    "Catcher",
+    "ThrowResult",
+    "classify",
+    "run_throw",
+]
+
+# Outcome classes of one throw (issue 9, item 3); "unreachable" throws are excluded from success rates.
+FAILURE_CLASSES = ("unreachable", "late", "bounced", "limits", "other")
+
+DS = Callable[[torch.Tensor], torch.Tensor]
+
+
+@dataclasses.dataclass
+class MotionConfig:
+    """How the planned pose is turned into joint targets.
+
+    Attributes:
+        position_frame: coordinates of the position DS: ``"base"`` (``p - p*`` in base axes) or
+            ``"target"`` (``R*^T (p - p*)``), as the position DS was trained.
+        reach_radius: the timing controller counts the hand as arrived within this distance, m.
+        orientation_radius: the same for the orientation DS, rad.
+        timing_gain: proportional gain of the boost update (dimensionless, 1 = Newton step).
+        boost_max: largest boost of both DS.
+        timing_period: ticks between boost updates; the update integrates the DS forward, so it runs
+            at 500 / timing_period Hz and the ticks in between reuse the boost.
+        arrival_lead: the DS aim to arrive this long before t* (s): the joint filter and the
+            robot's position servo lag behind the commanded pose.
+        close_lead: if set, the fingers are commanded closed from ``t* - close_lead`` on (s), whatever
+            CDS infers; None leaves the fingers to CDS alone (the paper).
+        ik_iters: DLS updates per tick.
+        ik: IK options (damping, orientation weight, ...).
+        filter_omega: natural frequency of the critically damped joint filter, rad/s.
+    """
+
+    position_frame: Literal["base", "target"] = "base"
+    reach_radius: float = 0.005
+    orientation_radius: float = 0.02
+    timing_gain: float = 1.0
+    boost_max: float = 50.0
+    timing_period: int = 5
+    arrival_lead: float = 0.05
+    close_lead: float | None = None
+    ik_iters: int = 1
+    ik: IKConfig = dataclasses.field(default_factory=IKConfig)
+    filter_omega: float = 60.0
+
+    def __post_init__(self) -> None:
+        if self.position_frame not in ("base", "target"):
+            raise ConfigError(
+                f"key 'position_frame': unknown choice {self.position_frame!r}; valid choices: 'base', 'target'"
+            )
+        for name in ("reach_radius", "orientation_radius", "timing_gain", "boost_max", "filter_omega"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"key '{name}': expected a positive number, got {value!r}")
+        for name in ("timing_period", "ik_iters"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"key '{name}': expected an int >= 1, got {getattr(self, name)!r}")
+        if not (math.isfinite(self.arrival_lead) and self.arrival_lead >= 0):
+            raise ConfigError(f"key 'arrival_lead': expected a time >= 0 (s), got {self.arrival_lead!r}")
+        if self.close_lead is not None and not (math.isfinite(self.close_lead) and self.close_lead >= 0):
+            raise ConfigError(f"key 'close_lead': expected null or a time >= 0 (s), got {self.close_lead!r}")
+
+
+@dataclasses.dataclass
+class CatcherConfig:
+    """Options of the online loop.
+
+    Attributes:
+        measurement: the mocap model (rate, noise, dropouts, visibility range, robot base).
+        ekf: EKF noise levels.
+        ekf_init_frames: measurements used to start the EKF (least-squares velocity).
+        forecast_dt: RK4 step of the forecast and spacing of the planner's slices, s.
+        forecast_horizon: the forecast runs this long past the measurement, s, then is cut where the
+            object reaches ``floor_z`` (the end of the flight).
+        floor_z: height where a forecast flight ends, m.
+        max_slice_distance: slices farther than this from the robot base are not planned on (no hand
+            pose of the arm gets there), m.
+        replan: when replanning stops (0.09 s before the predicted contact).
+        motion: DS, IK and filter options.
+        control_dt: control period, s (500 Hz).
+        limits: joint position and velocity limits of the IK, the filter and the clipping.
+    """
+
+    measurement: RecordingConfig = dataclasses.field(default_factory=RecordingConfig)
+    ekf: EKFConfig = dataclasses.field(default_factory=EKFConfig)
+    ekf_init_frames: int = 3
+    forecast_dt: float = 0.01
+    forecast_horizon: float = 1.0
+    floor_z: float = 0.05
+    max_slice_distance: float = 1.5
+    replan: ReplanConfig = dataclasses.field(default_factory=ReplanConfig)
+    motion: MotionConfig = dataclasses.field(default_factory=MotionConfig)
+    control_dt: float = 0.002
+    limits: JointLimits = dataclasses.field(default_factory=JointLimits)
+
+    def __post_init__(self) -> None:
+        if self.ekf_init_frames < 1:
+            raise ConfigError(f"key 'ekf_init_frames': expected an int >= 1, got {self.ekf_init_frames!r}")
+        for name in ("forecast_dt", "forecast_horizon", "max_slice_distance", "control_dt"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"key '{name}': expected a positive number, got {value!r}")
+
+
+def _quat_mul_rotvec(q: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """``q (x) exp(r / 2)`` for one quaternion ``q (4,)`` and rotation vector ``r (3,)``, in numpy.
+
+    The same as ``quat_mul(q, axis_angle_to_quat(r))`` of :mod:`torchcatch.geometry` (a test checks it),
+    without torch's per-call overhead on 4-vectors.
+    """
+    angle = float(np.linalg.norm(r))
+    half = 0.5 * angle
+    s = 0.5 - angle * angle / 48.0 if angle < 1e-6 else math.sin(half) / angle  # sin(a/2)/a near 0
+    w2, v2 = math.cos(half), s * r
+    w1, v1 = q[0], q[1:]
+    return np.concatenate([[w1 * w2 - v1 @ v2], w1 * v2 + w2 * v1 + np.cross(v1, v2)])
+
+
+class Mocap:
+    """Online mocap-like measurements with the noise model of :class:`~torchcatch.data.recording.RecordingConfig`.
+
+    Frames are due on the grid ``k / rate_hz``; a frame is taken at the first call at or after its
+    time, with that call's time stamp (the control loop's clock). Each frame is
+
+    * unseen when the measurement frame is farther than ``visibility_range_m`` from ``robot_base``;
+    * dropped while a dropout lasts: at each frame a dropout starts with probability ``dropout_prob``
+      and lasts 1 to ``dropout_max_frames`` frames;
+    * else ``p + N(0, position_noise_m^2 I)`` and ``q (x) exp(N(0, orientation_noise^2 I))`` (noise in
+      the object frame), as :func:`torchcatch.data.recording.record`.
+
+    Args:
+        cfg: the measurement model.
+        rng: random generator of noise and dropouts.
+    """
+
+    def __init__(self, cfg: RecordingConfig, rng: np.random.Generator) -> None:
+        self.cfg = cfg
+        self.rng = rng
+        self.period = 1.0 / cfg.rate_hz
+        self.reset()
+
+    def reset(self, rng: np.random.Generator | None = None) -> None:
+        """Start a new throw: the first frame is due at t = 0."""
+        if rng is not None:
+            self.rng = rng
+        self.next_frame = 0
+        self.dropout_left = 0
+        self.n_frames = self.n_seen = self.n_dropped = self.n_invisible = 0
+
+    def due(self, t: float) -> bool:
+        """Whether a frame is due at time ``t`` (s)."""
+        return t >= self.next_frame * self.period - 1e-9
+
+    def measure(self, t: float, p: np.ndarray, q: np.ndarray) -> np.ndarray | None:
+        """Take the frame due at ``t`` from the true pose ``p (3,)``, ``q (4,)``.
+
+        Returns:
+            ``(7,)`` measured ``[p, q]``, or None if the object is not visible or the frame dropped out.
+        """
+        cfg = self.cfg
+        self.next_frame = int(math.floor(t / self.period + 1e-9)) + 1
+        self.n_frames += 1
+        if np.linalg.norm(np.asarray(p) - np.asarray(cfg.robot_base)) > cfg.visibility_range_m:
+            self.n_invisible += 1
+            return None
+        if self.dropout_left > 0:
+            self.dropout_left -= 1
+            self.n_dropped += 1
+            return None
+        if self.rng.uniform() < cfg.dropout_prob:
+            self.dropout_left = int(self.rng.integers(1, cfg.dropout_max_frames + 1)) - 1
+            self.n_dropped += 1
+            return None
+        noisy_p = np.asarray(p, dtype=np.float64) + self.rng.normal(scale=cfg.position_noise_m, size=3)
+        rotvec = self.rng.normal(scale=math.radians(cfg.orientation_noise_deg), size=3)
+        self.n_seen += 1
+        return np.concatenate([noisy_p, _quat_mul_rotvec(np.asarray(q, dtype=np.float64), rotvec)])
+
+
+@dataclasses.dataclass(frozen=True)
+class Target:
+    """The catching configuration the arm is driven to.
+
+    Attributes:
+        p: (3,) palm position, m.  R: (3, 3) palm rotation.  t: catching time t* (s).
+        plan: the planner's result it came from.
+    """
+
+    p: torch.Tensor
+    R: torch.Tensor
+    t: float
+    plan: PlanResult
+
+
+@dataclasses.dataclass
+class TickOutput:
+    """One control tick's command.
+
+    Attributes:
+        q: (7,) joint position targets for the robot, rad.
+        synergy: finger state command, 0 open .. 1 closed.
+        measured: a measurement was taken at this tick.
+        planned: the planner ran at this tick.
+    """
+
+    q: np.ndarray
+    synergy: float
+    measured: bool
+    planned: bool
+
+
+def _vector(x: Any, n: int, name: str) -> np.ndarray:
+    arr = np.asarray(x, dtype=np.float64)
+    if arr.shape != (n,):
+        raise ShapeError(f"{name} must have shape ({n},), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise DataError(f"{name} must be finite, got {arr}")
+    return arr
+
+
+class FrozenGMR:
+    """A fitted :class:`~torchcatch.ds.gmr.ZeroBiasGMR` (SEDS, CDS coupling) evaluated in numpy for the 500 Hz loop.
+
+    ``y = sum_k h_k(x) A_k (x - x0)`` exactly as the model's ``forward``, with every derived parameter
+    (gains, input Cholesky factors, priors) computed once: the module recomputes them from its raw
+    parameters at every call, which costs about 0.5 ms per call in torch, against ~20 us here.
+
+    Args:
+        model: a fitted ZeroBiasGMR (or subclass).
+    """
+
+    def __init__(self, model: Any) -> None:
+        with torch.no_grad():
+            chol = model.cholesky()
+            d = model.d_in
+            l11 = chol[:, :d, :d]
+            self.inv_l11 = torch.linalg.inv(l11).numpy().copy()
+            self.log_const = (
+                (
+                    torch.log_softmax(model.logits, 0)
+                    - torch.log(torch.diagonal(l11, dim1=-2, dim2=-1)).sum(-1)
+                )
+                .numpy()
+                .copy()
+            )
+            self.gains = model.gains_normalized().numpy().copy()
+            self.mu = model.mu_in.detach().numpy().copy()
+            self.origin = model.origin.numpy().copy()
+            self.in_scale = float(model.in_scale)
+            self.out_scale = float(model.out_scale)
+        self.d_in, self.d_out = d, model.d_out
+
+    def numpy(self, x: np.ndarray) -> np.ndarray:
+        """``x: (..., d_in) -> (..., d_out)`` in numpy float64."""
+        x = np.asarray(x, dtype=np.float64)
+        z = (x - self.origin) / self.in_scale
+        diff = z[..., None, :] - self.mu  # (..., K, d)
+        sol = np.matmul(self.inv_l11, diff[..., None])[..., 0]
+        logw = self.log_const - 0.5 * (sol * sol).sum(-1)
+        h = np.exp(logw - logw.max(-1, keepdims=True))
+        h /= h.sum(-1, keepdims=True)
+        gz = np.matmul(self.gains, z[..., None, :, None])[..., 0]  # (..., K, d_out)
+        return (h[..., None] * gz).sum(-2) * self.out_scale
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        """The same on a tensor (float64 result in ``x``'s dtype)."""
+        return torch.from_numpy(self.numpy(x.detach().cpu().numpy())).to(x.dtype)
+
+
+def _no_overshoot(x: torch.Tensor, x_dot: torch.Tensor, dt: float) -> torch.Tensor:
+    """Shorten an Euler step ``x_dot dt`` that would carry ``x`` past the attractor 0.
+
+    A strongly boosted DS (``nu |A| dt > 2``) makes the explicit 2 ms step unstable; a step never
+    needs to be longer than the distance left, so it is cut to ``|x|``.
+    """
+    step = float(torch.linalg.vector_norm(x_dot)) * dt
+    dist = float(torch.linalg.vector_norm(x))
+    return x_dot * (dist / step) if step > dist > 0.0 else x_dot
+
+
+def _frozen(ds: Any) -> Any:
+    from torchcatch.ds.gmr import ZeroBiasGMR
+
+    return FrozenGMR(ds) if isinstance(ds, ZeroBiasGMR) and bool(ds.fitted) else ds
+
+
+class Catcher:
+    """The online catching loop of the paper (Fig. 2; Sec. II-A to II-C, III-B), one stage per module.
+
+    At each measurement: ``x_k = EKF(x_{k-1}, z_k)`` with the learned dynamics ``xi_ddot = f(xi, xi_dot)``
+    (eq. 1-3), forecast ``zeta(t)`` to the end of the flight, ``(eta*, t*) = argmax_t max_eta
+    P(eta | M_joint(t))`` (eq. 5-12). At each 2 ms tick: ``x_dot = nu f_h(x - x*)`` (SEDS, boost nu of the
+    timing controller), ``xi_o_dot = nu_o f_o(xi_o)``, ``xi_f`` from CDS (Algorithm 1), then
+    ``q <- DLS-IK(q, p, R)``, the critically damped filter and the velocity clip.
+
+    Args:
+        chain: kinematic chain of the palm frame (the simulator's own MJCF).
+        planner: the catch planner (grasp and reach models of the object and robot).
+        dynamics: the object's acceleration model (an :class:`~torchcatch.flight.ObjectDynamics`).
+        position_ds: SEDS of the palm position, attractor 0, ``(..., 3) -> (..., 3)``.
+        orientation_ds: SEDS of the palm orientation (scaled axis-angle), attractor 0.
+        cds: the hand-finger coupling (its ``inference`` and ``slave`` are used; the hand velocity is
+            the timed position DS's).
+        cfg: loop options.
+        home_qpos: (7,) the start configuration, rad.
+        seed: seeds the measurement noise and dropouts.
+
+    Raises:
+        ConfigError: a DS of the wrong dimension, or a home outside the limits.
+    """
+
+    def __init__(
+        self,
+        chain: RobotChain,
+        planner: CatchPlanner,
+        dynamics: Any,
+        position_ds: DS,
+        orientation_ds: DS,
+        cds: CDS,
+        cfg: CatcherConfig | None = None,
+        home_qpos: Sequence[float] | np.ndarray | None = None,
+        seed: int = 0,
+    ) -> None:
+        self.cfg = cfg = cfg if cfg is not None else CatcherConfig()
+        self.chain = chain
+        self.planner = planner
+        self.dynamics = dynamics
+        self.cds = cds
+        # SEDS and the CDS coupling evaluated from frozen parameters (same values, ~25x faster).
+        self.position_ds = _frozen(position_ds)
+        self.orientation_ds = _frozen(orientation_ds)
+        self._inference = _frozen(cds.inference)
+        self._slave = _frozen(cds.slave)
+        for name, ds in (("position_ds", position_ds), ("orientation_ds", orientation_ds)):
+            try:
+                out = ds(torch.zeros(1, 3, dtype=torch.float64))
+            except Exception as err:  # a DS of another dimension fails inside its own checks
+                raise ConfigError(f"{name} must map (..., 3) to (..., 3): {err}") from err
+            if tuple(out.shape) != (1, 3):
+                raise ConfigError(
+                    f"{name} must map (..., 3) to (..., 3), got output shape {tuple(out.shape)}"
+                )
+        home = np.asarray(IIWA_HOME if home_qpos is None else home_qpos, dtype=np.float64)
+        self.home = _vector(home, 7, "home_qpos")
+        lower, upper = np.asarray(cfg.limits.lower), np.asarray(cfg.limits.upper)
+        if np.any(self.home < lower) or np.any(self.home > upper):
+            raise ConfigError(f"home_qpos {self.home.tolist()} lies outside the joint limits")
+        self.vel_limits = np.asarray(cfg.limits.velocity_rad_s)
+        # torchcatch.sim.robot imports robosuite (seconds); only its numpy clip is needed here.
+        from torchcatch.sim.robot import clip_joint_targets
+
+        self._clip = clip_joint_targets
+        self.ik = DLSIK(chain, cfg.limits, cfg.motion.ik)
+        self.seed = int(seed)
+        self.mocap = Mocap(cfg.measurement, np.random.default_rng(seed))
+        m = cfg.motion
+        dt = cfg.control_dt
+        self.position_timing = TimingController(
+            lambda e: self.position_ds(e[None])[0], dt=dt * m.timing_period, reach_radius=m.reach_radius,
+            gain=m.timing_gain, boost_max=m.boost_max,
+        )  # fmt: skip
+        self.orientation_timing = TimingController(
+            lambda e: self.orientation_ds(e[None])[0], dt=dt * m.timing_period,
+            reach_radius=m.orientation_radius, gain=m.timing_gain, boost_max=m.boost_max,
+        )  # fmt: skip
+        self.timings: dict[str, list[float]] = {}
+        self.reset(self.home)
+
+    # ------------------------------------------------------------------ episode state
+    def reset(self, q0: Sequence[float] | np.ndarray, seed: int | None = None) -> None:
+        """Start a new throw from the arm configuration ``q0 (7,)`` (fingers open).
+
+        Args:
+            q0: (7,) measured joint angles, rad.
+            seed: reseeds the measurement noise (default: keep the generator running).
+        """
+        q0 = _vector(q0, 7, "q0")
+        self.mocap.reset(None if seed is None else np.random.default_rng(seed))
+        self.ekf = PoseEKF(self.dynamics, self.cfg.ekf)
+        self._init_t: list[float] = []
+        self._init_z: list[np.ndarray] = []
+        self.target: Target | None = None
+        self.last_plan: PlanResult | None = None
+        self.frozen = False
+        self.ever_feasible = False
+        self.n_plans = self.n_feasible = 0
+        self.n_empty_forecasts = 0  # forecasts with no slice in range before the floor
+        self.first_plan_time: float | None = None
+        self.q_ik = torch.as_tensor(q0, dtype=torch.float64)[None].clone()
+        p, R = self.chain.fk(self.q_ik)
+        self.p_des, self.R_des = p[0].clone(), R[0].clone()
+        self.xi_f = torch.ones(1, 1, dtype=torch.float64)  # open hand: 1 away from closed
+        self.synergy = 0.0
+        self.filter = CriticallyDampedFilter(
+            self.cfg.motion.filter_omega, self.vel_limits, dt=self.cfg.control_dt,
+            acc_limits=self.cfg.limits.acceleration,
+        )  # fmt: skip
+        self.filter.reset(self.q_ik.clone())
+        self.q_cmd = q0.copy()
+        self.position_timing.reset()
+        self.orientation_timing.reset()
+        self._tick = 0
+        self.timings = {k: [] for k in ("plan_ms", "ekf_ms", "forecast_ms", "planner_ms", "tick_ms")}
+
+    # ------------------------------------------------------------------ one 500 Hz tick
+    def tick(self, t: float, obj_p: np.ndarray, obj_q: np.ndarray) -> TickOutput:
+        """One control tick at time ``t``: take the mocap frame if one is due, plan, and command the arm.
+
+        Args:
+            t: time since release (s), the simulator's clock.
+            obj_p: (3,) true measurement-frame position (what the mocap system looks at), m.
+            obj_q: (4,) true orientation (w, x, y, z).
+
+        Returns:
+            :class:`TickOutput` with the joint targets and the finger command.
+        """
+        measured = planned = False
+        if self.mocap.due(t):
+            z = self.mocap.measure(t, _vector(obj_p, 3, "obj_p"), _vector(obj_q, 4, "obj_q"))
+            if z is not None:
+                measured = True
+                planned = self.on_measurement(t, z)
+        t0 = time.perf_counter()
+        q, s = self.control(t)
+        self.timings["tick_ms"].append((time.perf_counter() - t0) * 1e3)
+        return TickOutput(q, s, measured, planned)
+
+    def on_measurement(self, t: float, z: np.ndarray) -> bool:
+        """EKF update with the pose ``z (7,)`` at ``t``, forecast and (until 0.09 s before contact) plan.
+
+        Returns:
+            Whether the planner ran.
+        """
+        t_start = time.perf_counter()
+        if self.ekf.t is None or self._init_t:
+            self._init_t.append(float(t))
+            self._init_z.append(np.asarray(z, dtype=np.float64))
+            if len(self._init_t) < self.cfg.ekf_init_frames:
+                return False
+            self.ekf.reset(np.asarray(self._init_t), np.stack(self._init_z))
+            self._init_t, self._init_z = [], []
+        else:
+            self.ekf.update(float(t), torch.as_tensor(z, dtype=torch.float64))
+        t_ekf = time.perf_counter()
+        if (
+            self.target is not None
+            and not self.frozen
+            and not should_replan(self.target.t - t, self.cfg.replan)
+        ):
+            self.frozen = True
+        if self.frozen:
+            return False
+        fc = self.ekf.forecast(self.cfg.forecast_horizon, dt=self.cfg.forecast_dt)
+        pos, vel = fc.position[0], fc.velocity[0]
+        # The flight ends where the object reaches the floor; slices out of the arm's range are skipped.
+        below = (pos[:, 2] < self.cfg.floor_z).nonzero()
+        end = int(below[0, 0]) if below.numel() else pos.shape[0]
+        near = pos[:end].norm(dim=-1) <= self.cfg.max_slice_distance
+        idx = near.nonzero()[:, 0]
+        t_fc = time.perf_counter()
+        self.timings["ekf_ms"].append((t_ekf - t_start) * 1e3)
+        self.timings["forecast_ms"].append((t_fc - t_ekf) * 1e3)
+        if idx.numel() == 0:
+            self.n_empty_forecasts += 1
+            self.timings["plan_ms"].append((t_fc - t_start) * 1e3)
+            return False
+        hand_eta = pose9_from_pR(self.p_des, self.R_des)
+        plan = self.planner.plan(fc.t[idx], pos[idx], fc.rotation[0][idx], vel[idx], hand_eta)
+        t_plan = time.perf_counter()
+        self.timings["planner_ms"].append((t_plan - t_fc) * 1e3)
+        self.timings["plan_ms"].append((t_plan - t_start) * 1e3)
+        self.n_plans += 1
+        self.last_plan = plan
+        if self.first_plan_time is None:
+            self.first_plan_time = float(t)
+        if plan.feasible:
+            self.n_feasible += 1
+            self.ever_feasible = True
+            eta = plan.eta.to(torch.float64)
+            R = gram_schmidt(eta[3:6], eta[6:9])
+            self.target = Target(p=eta[:3].clone(), R=R, t=float(plan.t), plan=plan)
+        return True
+
+    @torch.no_grad()
+    def control(self, t: float) -> tuple[np.ndarray, float]:
+        """The 500 Hz part: timed DS toward the target, CDS fingers, IK step, filter, velocity clip.
+
+        Returns:
+            ``(q (7,), synergy)``: joint position targets and the finger command (0 open, 1 closed).
+        """
+        cfg, m = self.cfg, self.cfg.motion
+        dt = cfg.control_dt
+        tgt = self.target
+        if tgt is not None:
+            time_left = tgt.t - m.arrival_lead - t
+            update = self._tick % m.timing_period == 0
+            # Position: x = p - p* (base or target axes).
+            e = self.p_des - tgt.p
+            x = tgt.R.T @ e if m.position_frame == "target" else e
+            zero = torch.zeros(3, dtype=torch.float64)
+            if update and time_left > dt:
+                x_dot = self.position_timing.step(x, zero, time_left).x_dot
+            else:
+                x_dot = self.position_timing.boost * self.position_ds(x[None])[0]
+            x_dot = _no_overshoot(x, x_dot, dt)
+            v = tgt.R @ x_dot if m.position_frame == "target" else x_dot
+            self.p_des = self.p_des + v * dt
+            # Orientation: xi_o = log(R*^T R), in the target frame.
+            xi_o = matrix_to_axis_angle(tgt.R.T @ self.R_des)
+            if update and time_left > dt:
+                w = self.orientation_timing.step(xi_o, zero, time_left).x_dot
+            else:
+                w = self.orientation_timing.boost * self.orientation_ds(xi_o[None])[0]
+            w = _no_overshoot(xi_o, w, dt)
+            self.R_des = tgt.R @ axis_angle_to_matrix(xi_o + w * dt)
+            # Fingers: one tick of Algorithm 1 (CDS.step with the timed hand velocity), on the frozen
+            # inference and slave models: xi_f~ = E[xi_f | |x + x_dot dt|], xi_f += alpha f_f(beta (xi_f - xi_f~)) dt.
+            c = self.cds.config
+            psi = torch.linalg.vector_norm(x + x_dot * dt).reshape(1, 1)
+            f_dot = self._slave(c.beta * (self.xi_f - self._inference(psi)))
+            self.xi_f = (self.xi_f + c.alpha * f_dot * dt).clamp(0.0, 1.0)
+            s = float(1.0 - self.xi_f[0, 0])
+            if m.close_lead is not None and t >= tgt.t - m.close_lead:
+                s = 1.0
+            self.synergy = min(max(s, 0.0), 1.0)
+        self._tick += 1
+        self.q_ik = self.ik.dls_step(self.q_ik, self.p_des[None], self.R_des[None], iters=m.ik_iters)
+        q_f = self.filter.step(self.q_ik)[0].numpy()
+        self.q_cmd = self._clip(q_f, self.q_cmd, dt, self.vel_limits)
+        return self.q_cmd.copy(), self.synergy
+
+
+# ---------------------------------------------------------------------- outcome of a throw
+@dataclasses.dataclass
+class ClassifyConfig:
+    """Thresholds of the success rule and the failure classes.
+
+    Attributes:
+        hold_time: the object must be held this long after the planned catch time t* (s).
+        held_window: at the check the hand contact may have flickered: the object counts as held if it
+            touched the hand in any of the last this-many seconds and the floor in none of them (s).
+        late_position: the arm was late if the palm was farther than this from the planned position
+            at t* (m).
+        late_angle_deg: ... or its orientation more than this from the planned one (deg).
+        torque_steps: a motor saturated for this many consecutive control ticks counts as a torque limit.
+        max_time: the episode ends here if nothing was planned (s).
+    """
+
+    hold_time: float = 1.0
+    held_window: float = 0.02
+    late_position: float = 0.03
+    late_angle_deg: float = 20.0
+    torque_steps: int = 5
+    max_time: float = 2.0
+
+
+@dataclasses.dataclass
+class ThrowResult:
+    """Outcome of one throw.
+
+    Attributes:
+        outcome: ``"success"`` or one of :data:`FAILURE_CLASSES`.
+        success: ``outcome == "success"``.
+        catch_time: t* of the last plan followed (s), or None.
+        plans: planner runs; feasible_plans: those with a feasible slice.
+        hand_contact_time: first time the object touched the hand (s), or None.
+        floor_contact_time: first time the object touched the floor (s), or None.
+        palm_error_at_catch: palm distance to the planned position at t* (m), or None.
+        palm_angle_at_catch_deg: palm angle to the planned orientation at t* (deg), or None.
+        joint_limit: an arm joint reached its hard range while catching; torque_limit: a motor saturated.
+        plan_ms: per-measurement times of EKF + forecast + planner; tick_ms: per-tick control times.
+        steps: control ticks simulated.
+        warnings: MuJoCo warnings, by name.
+        frames: rendered RGB frames (when asked for).
+    """
+
+    outcome: str
+    success: bool
+    catch_time: float | None
+    plans: int
+    feasible_plans: int
+    hand_contact_time: float | None
+    floor_contact_time: float | None
+    palm_error_at_catch: float | None
+    palm_angle_at_catch_deg: float | None
+    joint_limit: bool
+    torque_limit: bool
+    plan_ms: list[float]
+    tick_ms: list[float]
+    steps: int
+    warnings: dict[str, int]
+    frames: list[np.ndarray] = dataclasses.field(default_factory=list)
+
+    def summary(self) -> dict[str, Any]:
+        """The scalar fields, for JSON."""
+        return {
+            k: v for k, v in dataclasses.asdict(self).items() if k not in ("plan_ms", "tick_ms", "frames")
+        }
+
+
+def classify(
+    ever_feasible: bool,
+    held: bool,
+    hand_contact: bool,
+    limit_hit: bool,
+    palm_error: float | None,
+    palm_angle_deg: float | None,
+    cfg: ClassifyConfig | None = None,
+) -> str:
+    """The outcome class of a throw, decided in this order.
+
+    1. ``unreachable``: no plan was ever feasible (the flight never entered the reachable space, or
+       never with a feasible grasp): the arm never moved. Reported and excluded, as in the paper.
+    2. ``success``: held ``hold_time`` after t* (object touching palm or fingers, not the floor).
+    3. ``bounced``: the object touched the hand but was not held (a finger or the palm hit it away).
+    4. ``limits``: no hand contact, and an arm joint reached its hard range or a motor torque
+       saturated for ``torque_steps`` ticks before t* (the real robot stops there).
+    5. ``late``: no hand contact, and at t* the palm was farther than ``late_position`` or
+       ``late_angle_deg`` from the planned pose (the arm did not get there on time).
+    6. ``other``: the palm was at the planned pose on time and the object missed it (prediction or
+       planning error), or anything else.
+    """
+    cfg = cfg if cfg is not None else ClassifyConfig()
+    if not ever_feasible:
+        return "unreachable"
+    if held:
+        return "success"
+    if hand_contact:
+        return "bounced"
+    if limit_hit:
+        return "limits"
+    if palm_error is None or palm_error > cfg.late_position or (palm_angle_deg or 0.0) > cfg.late_angle_deg:
+        return "late"
+    return "other"
+
+
+def run_throw(
+    env: Any,
+    catcher: Catcher,
+    init: Any | None = None,
+    cfg: ClassifyConfig | None = None,
+    seed: int | None = None,
+    render_every: int = 0,
+    render_size: tuple[int, int] = (320, 240),
+    camera: str = "frontview",
+) -> ThrowResult:
+    """Run one throw in a :class:`~torchcatch.sim.catching_env.CatchingEnv` with ``catcher`` and classify it.
+
+    The episode ends ``hold_time`` after the last planned t*, or early: when nothing is planned by
+    ``max_time``, or when the object touches the floor once the catch time has passed.
+
+    Args:
+        env: the catching env.
+        catcher: the loop.
+        init: the throw (a :class:`~torchcatch.sim.throws.ThrowInit`); None draws one from the env's ranges.
+        cfg: thresholds of the success rule and the classes.
+        seed: reseeds the measurement noise.
+        render_every: render an RGB frame every this many ticks (0: none).
+        render_size: (width, height) of the frames.
+        camera: camera of the frames.
+
+    Returns:
+        The :class:`ThrowResult`.
+    """
+    from torchcatch.sim.hand import synergy_to_action  # robosuite-side helper, imported with the env
+
+    cfg = cfg if cfg is not None else ClassifyConfig()
+    env.set_next_throw(init)
+    env.reset()
+    catcher.reset(env.arm_qpos(), seed=seed)
+    dt = env.dt
+    window = max(1, int(round(cfg.held_window / dt)))
+    recent_hand: list[bool] = []
+    recent_floor: list[bool] = []
+    hand_time = floor_time = None
+    joint_limit = torque_limit = False
+    torque_run = 0
+    palm_err = palm_ang = None
+    checked_catch = False
+    frames: list[np.ndarray] = []
+    steps = 0
+    while True:
+        t = env.time
+        obj_p, obj_q = env.object_pose()
+        out = catcher.tick(t, obj_p, obj_q)
+        env.step(np.concatenate([out.q, [float(synergy_to_action(out.synergy))]]))
+        steps += 1
+        t = env.time
+        contacts = env.contacts()
+        tgt = catcher.target
+        if contacts.hand and hand_time is None:
+            hand_time = t
+        if contacts.floor and floor_time is None:
+            floor_time = t
+        recent_hand = (recent_hand + [contacts.hand])[-window:]
+        recent_floor = (recent_floor + [contacts.floor])[-window:]
+        if tgt is not None and t <= tgt.t:
+            flags = env.limit_flags()
+            joint_limit |= flags.joint
+            torque_run = torque_run + 1 if flags.torque else 0
+            torque_limit |= torque_run >= cfg.torque_steps
+        if tgt is not None and not checked_catch and t >= tgt.t:
+            env.forward()
+            p, R = env.palm_pose()
+            palm_err = float(np.linalg.norm(p - tgt.p.numpy()))
+            cos = (np.trace(tgt.R.numpy().T @ R) - 1.0) / 2.0
+            palm_ang = math.degrees(math.acos(min(max(cos, -1.0), 1.0)))
+            checked_catch = True
+        if render_every and steps % render_every == 1:
+            frames.append(env.render_frame(camera, *render_size))
+        if tgt is not None and t >= tgt.t + cfg.hold_time:
+            break
+        if tgt is None and t >= cfg.max_time:
+            break
+        if floor_time is not None and (tgt is None or t > tgt.t) and hand_time is None:
+            break  # on the floor without ever touching the hand: nothing can change any more
+    held = any(recent_hand) and not any(recent_floor) and tgt is not None and t >= tgt.t + cfg.hold_time
+    outcome = classify(
+        catcher.ever_feasible,
+        held,
+        hand_time is not None,
+        joint_limit or torque_limit,
+        palm_err,
+        palm_ang,
+        cfg,
+    )
+    return ThrowResult(
+        outcome=outcome,
+        success=outcome == "success",
+        catch_time=None if tgt is None else tgt.t,
+        plans=catcher.n_plans,
+        feasible_plans=catcher.n_feasible,
+        hand_contact_time=hand_time,
+        floor_contact_time=floor_time,
+        palm_error_at_catch=palm_err,
+        palm_angle_at_catch_deg=palm_ang,
+        joint_limit=joint_limit,
+        torque_limit=torque_limit,
+        plan_ms=list(catcher.timings["plan_ms"]),
+        tick_ms=list(catcher.timings["tick_ms"]),
+        steps=steps,
+        warnings=env.warnings(),
+        frames=frames,
+    )
+
+
+# ---------------------------------------------------------------------- motion models from IK demonstrations
+@dataclasses.dataclass
+class MotionDemos:
+    """Reaching demonstrations in the target frames (attractor 0), one tensor per demonstration.
+
+    Attributes:
+        t: (T,) time stamps, s.
+        position: list of (T, 3) palm positions relative to the target, ``p - p*`` in base axes.
+        position_dot: list of (T, 3) their velocities.
+        orientation: list of (T, 3) scaled axis-angle ``log(R*^T R)``.
+        orientation_dot: list of (T, 3) their rates.
+        targets: (N, 9) the target poses eta* in the base frame.
+    """
+
+    t: torch.Tensor
+    position: list[torch.Tensor]
+    position_dot: list[torch.Tensor]
+    orientation: list[torch.Tensor]
+    orientation_dot: list[torch.Tensor]
+    targets: torch.Tensor
+
+
+def reach_demonstrations(
+    chain: RobotChain,
+    limits: JointLimits | None = None,
+    home_qpos: Sequence[float] | None = None,
+    n_demos: int = 8,
+    duration: float = 0.5,
+    n_samples: int = 100,
+    offset: float = 0.25,
+    max_angle_deg: float = 40.0,
+    seed: int = 0,
+) -> MotionDemos:
+    """Minimum-jerk straight-line reaches from the home palm pose, made feasible by the IK.
+
+    Targets are the home palm pose moved by a uniform offset in ``[-offset, offset]^3`` and turned by up
+    to ``max_angle_deg`` about a random axis; a target the IK (from home) cannot reach is redrawn.
+    Along each reach, ``p(s) = p0 + s (p* - p0)`` and ``R(s) = R* exp((1 - s) log(R*^T R0))`` with the
+    minimum-jerk ``s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5``; the waypoints are solved with the IK and
+    the demonstration is the FK of the solutions, so every demonstrated pose is one the arm reaches.
+
+    Args:
+        chain: kinematic chain of the palm.
+        limits: joint limits of the IK (default :class:`~torchcatch.robot.JointLimits`).
+        home_qpos: (7,) start configuration; default :data:`~torchcatch.robot.IIWA_HOME`.
+        n_demos: number of demonstrations.
+        duration: length of a reach, s.
+        n_samples: samples per reach.
+        offset: half-width of the box of target positions around the home palm, m.
+        max_angle_deg: largest rotation of a target from the home orientation, deg.
+        seed: seeds the targets.
+
+    Returns:
+        :class:`MotionDemos` (float64).
+    """
+    limits = limits if limits is not None else JointLimits()
+    home = torch.tensor(IIWA_HOME if home_qpos is None else home_qpos, dtype=torch.float64)[None]
+    ik = DLSIK(chain, limits, IKConfig(restarts=0, max_iters=200))
+    gen = torch.Generator().manual_seed(seed)
+    p0, R0 = chain.fk(home)
+    p0, R0 = p0[0], R0[0]
+    tau = torch.linspace(0.0, 1.0, n_samples, dtype=torch.float64)
+    s = 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+    t = tau * duration
+    out = MotionDemos(t, [], [], [], [], torch.zeros(0, 9, dtype=torch.float64))
+    targets = []
+    for _ in range(50 * n_demos):
+        if len(targets) == n_demos:
+            break
+        dp = (2 * torch.rand(3, generator=gen, dtype=torch.float64) - 1) * offset
+        axis = torch.randn(3, generator=gen, dtype=torch.float64)
+        angle = math.radians(max_angle_deg) * torch.rand((), generator=gen, dtype=torch.float64)
+        R_t = axis_angle_to_matrix(axis / axis.norm() * angle) @ R0
+        p_t = p0 + dp
+        xi0 = matrix_to_axis_angle(R_t.T @ R0)
+        path_p = p0 + s[:, None] * (p_t - p0)
+        path_R = R_t @ axis_angle_to_matrix((1 - s)[:, None] * xi0)
+        q, info = ik.solve(path_p, path_R, home.expand(n_samples, 7))
+        if not bool(info.converged.all()):
+            continue
+        fp, fR = chain.fk(q)
+        x = fp - p_t
+        xo = matrix_to_axis_angle(R_t.T @ fR)
+        for dst, arr in ((out.position, x), (out.orientation, xo)):
+            dst.append(arr)
+        out.position_dot.append(torch.gradient(x, spacing=(t,), dim=0)[0])
+        out.orientation_dot.append(torch.gradient(xo, spacing=(t,), dim=0)[0])
+        targets.append(pose9_from_pR(p_t, R_t))
+    if len(targets) < n_demos:
+        raise DataError(
+            f"the IK reached only {len(targets)} of {n_demos} demonstration targets; lower 'offset'"
+        )
+    out.targets = torch.stack(targets)
+    return out
+
+
+def fit_motion_models(
+    demos: MotionDemos,
+    n_position: int = 3,
+    n_orientation: int = 3,
+    closing_distance: float = 0.1,
+    cds_dt: float = 0.002,
+    seed: int = 0,
+    seds_options: dict[str, Any] | None = None,
+) -> tuple[Any, Any, CDS]:
+    """Fit the position and orientation SEDS and the CDS finger coupling on reaching demonstrations.
+
+    The CDS inference and slave models are fitted on :func:`torchcatch.ds.hand_finger_demonstrations`
+    (fingers closing with the hand's distance to the target, ``closing_distance``), with the position
+    SEDS as master, as the paper separates the arm and the finger demonstrations (Sec. III-B).
+
+    Args:
+        demos: the reaching demonstrations.
+        n_position: Gaussians of the position SEDS.
+        n_orientation: Gaussians of the orientation SEDS.
+        closing_distance: the fingers close within this hand-target distance in the finger demos, m.
+        cds_dt: integration step of the CDS (the control period).
+        seed: seeds every initialization.
+        seds_options: extra keyword arguments of every SEDS (e.g. ``max_outer``, ``max_inner``).
+
+    Returns:
+        ``(position_ds, orientation_ds, cds)``; both SEDS are checked stable.
+
+    Raises:
+        ConvergenceError: a SEDS fit violates its stability constraints.
+    """
+    from torchcatch.ds import SEDS, CDSConfig, hand_finger_demonstrations
+
+    opts = {"seed": seed, **(seds_options or {})}
+    zero = torch.zeros(3, dtype=torch.float64)
+    pos = SEDS(n_position, **opts)
+    pos.fit(demos.position, demos.position_dot, attractor=zero)
+    pos.check_constraints()
+    ori = SEDS(n_orientation, **opts)
+    ori.fit(demos.orientation, demos.orientation_dot, attractor=zero)
+    ori.check_constraints()
+    fingers = hand_finger_demonstrations(
+        n_demos=6, n_samples=100, duration=float(demos.t[-1]), closing_distance=closing_distance, seed=seed
+    )
+    cds, _ = CDS.fit(
+        fingers, master=pos, n_inference=3, n_slave=2, config=CDSConfig(dt=cds_dt), seed=seed,
+        seds_options={k: v for k, v in opts.items() if k != "seed"}, inference_iters=100,
+    )  # fmt: skip
+    return pos, ori, cds
