@@ -34,7 +34,7 @@ import sys
 import time
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import lightning as L
 import numpy as np
@@ -101,7 +101,12 @@ class CatchingEvalConfig:
         object: when set, only this object (the ``--object`` flag).
         throws: throws per object.
         workers: processes of the Lightning predict loop (DDP on CPU when > 1).
-        throw: throw ranges (``preset`` paper_sim or table1).
+        throw: throw ranges (``preset`` paper_sim or table1), used for every object when ``throw_source`` is
+            "config".
+        throw_source: "data" (default): each object is thrown from the ranges its dynamics were trained on,
+            the ``throw`` section of ``data_config`` (Table I for the real objects, as in the paper);
+            "config": the ``throw`` section above for all objects.
+        data_config: the per-object dataset config, ``{object}`` replaced by the object's name.
         catcher: the online loop (measurement model, EKF, forecast, replanning, motion, joint limits).
         planner: the catch planner.
         classify: success rule and failure thresholds.
@@ -122,6 +127,8 @@ class CatchingEvalConfig:
     throws: int = 50
     workers: int = 1
     throw: ThrowConfig = dataclasses.field(default_factory=ThrowConfig)
+    throw_source: Literal["data", "config"] = "data"
+    data_config: str = "configs/data/{object}.yaml"
     catcher: CatcherConfig = dataclasses.field(default_factory=CatcherConfig)
     planner: PlannerConfig = dataclasses.field(default_factory=lambda: PlannerConfig(palm_axis="+x"))
     classify: ClassifyConfig = dataclasses.field(default_factory=ClassifyConfig)
@@ -286,7 +293,7 @@ class ThrowRunner:
             catcher = Catcher(chain, planner, dynamics, pos, ori, cds, self.cfg.catcher)
             w, h = self.cfg.video_size
             env = suite.make(
-                "CatchingEnv", object_name=name, throw=self.cfg.throw, has_offscreen_renderer=render,
+                "CatchingEnv", object_name=name, throw=throw_for(self.cfg, name), has_offscreen_renderer=render,
                 camera_widths=w, camera_heights=h, seed=self.cfg.seed,
             )  # fmt: skip
             self._built[key] = (env, catcher)
@@ -301,7 +308,7 @@ class ThrowRunner:
         j = _ALL_OBJECTS.index(name)
         ss = np.random.SeedSequence([self.cfg.seed, j, index])
         throw_seed, noise_seed = (int(s.generate_state(1)[0]) for s in ss.spawn(2))
-        init = sample_throw(name, self.cfg.throw, np.random.default_rng(throw_seed))
+        init = sample_throw(name, throw_for(self.cfg, name), np.random.default_rng(throw_seed))
         t0 = time.perf_counter()
         res = run_throw(
             env, catcher, init, self.cfg.classify, seed=noise_seed, render_every=render_every,
@@ -412,7 +419,7 @@ def _metrics(cfg: CatchingEvalConfig, records: list[dict[str, Any]], wall: float
     out["tick_ms_median"] = _safe_median(ticks)
     out["tick_ms_p99"] = _quantile(ticks, 0.99)
     out["velocity_preset"] = cfg.catcher.limits.velocity_preset
-    out["throw_preset"] = cfg.throw.preset
+    out["throw_preset"] = {name: throw_for(cfg, name).preset for name in cfg.object_list}
     out["workers"] = cfg.workers
     out["wall_s"] = wall
     out["models"] = records[0].get("models", {}) if records else {}
@@ -456,6 +463,18 @@ def _video(cfg: CatchingEvalConfig, runner: ThrowRunner) -> Path | None:
     return path
 
 
+def throw_for(cfg: CatchingEvalConfig, name: str) -> ThrowConfig:
+    """The throw ranges of object ``name``: its dataset's (``throw_source: data``) or ``cfg.throw``."""
+    if cfg.throw_source == "config":
+        return cfg.throw
+    from train.throws import DataConfig
+
+    path = Path(cfg.data_config.format(object=name))
+    if not path.is_absolute() and not path.exists():
+        path = Path(__file__).resolve().parents[1] / path
+    return config.load(DataConfig, path).throw
+
+
 def run(cfg: CatchingEvalConfig) -> dict[str, Any]:
     """Run the evaluation of ``cfg``, write its outputs in ``cfg.out_dir`` and return the metrics."""
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -481,10 +500,10 @@ def run(cfg: CatchingEvalConfig) -> dict[str, Any]:
     return metrics
 
 
-def main(argv: list[str] | None = None) -> None:
+def main(argv: list[str] | None = None) -> dict[str, Any]:
     cfg = config.parse_cli(CatchingEvalConfig, argv, prog="python -m eval.catching", description=__doc__)
     print(f"eval.catching: {len(cfg.object_list)} object(s) x {cfg.throws} throws", file=sys.stderr)
-    run(cfg)
+    return run(cfg)
 
 
 if __name__ == "__main__":

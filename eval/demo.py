@@ -1,18 +1,35 @@
-"""``make demo``: run the most complete real stage there is and print its result.
+"""``make demo``: catch a few throws of every object with the shipped models and print the result.
 
-Until the closed-loop catching evaluation lands, this runs the foundation check: it loads every shipped
-config and reports what the library can already do. Each later stage replaces it.
+Runs :func:`eval.catching.run` on ``configs/eval/catching.yaml`` with 2 throws per object (override
+with ``--throws``), writes ``runs/demo/metrics.json`` and ``runs/demo/catching.mp4``, and prints the
+success rates and where the video is. The full evaluation is ``python -m eval.catching``.
 """
 
 from __future__ import annotations
 
+import os
 import sys
+from collections.abc import Sequence
+from typing import Any
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering on the CPU; before mujoco is imported
 
 
-def main() -> None:
-    import torchcatch
+def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
+    from eval.catching import main as catching_main
 
-    print(f"torchcatch {torchcatch.__version__}: no catching stage yet", file=sys.stderr)
+    args = list(sys.argv[1:] if argv is None else argv)
+    defaults = ["--config", "configs/eval/catching.yaml", "--throws", "2", "--video_throws", "1"]
+    defaults += ["--out_dir", "runs/demo"]
+    metrics = catching_main(defaults + args)  # later flags win
+    rates = ", ".join(f"{name} {rate:.2f}" for name, rate in metrics["success_rate"].items())
+    print(
+        f"demo: success rate per object: {rates}; overall {metrics['success_rate_overall']:.2f} "
+        f"({metrics['excluded_unreachable']} unreachable throws excluded); failures: {metrics['failures']}; "
+        f"video: {metrics.get('video')}",
+        file=sys.stderr,
+    )
+    return metrics
 
 
 if __name__ == "__main__":

@@ -6,7 +6,9 @@ object: null                 # set (or --object NAME) to throw only this object
 throws: 50                   # per object (issue 9 target: 50 held-out throws each)
 workers: 1                   # > 1: Lightning predict loop with strategy ddp_spawn on CPU processes
 seed: 1000                   # held-out seeds (training throws use other seeds)
-throw:
+throw_source: data           # each object thrown from the ranges its dynamics were trained on (configs/data/<object>.yaml)
+data_config: "configs/data/{object}.yaml"
+throw:                       # used for every object with throw_source: config
   preset: paper_sim          # paper Sec. III-A ranges: x0 [-2.5+-0.5, 0.15+-0.3, 0.8+-0.3] m, v0 [5+-2, 0+-0.3, 3+-0.5] m/s, +-10 rad/s
   position: null
   velocity: null
@@ -19,8 +21,8 @@ throw:
 catcher:
   measurement:               # mocap-like, as the recorded training throws (torchcatch.data.recording)
     rate_hz: 240.0           # OptiTrack rate of the paper
-    position_noise_m: 0.001
-    orientation_noise_deg: 1.0
+    position_noise_m: 0.0002   # OptiTrack-like, as the training recordings
+    orientation_noise_deg: 0.3
     dropout_prob: 0.01
     dropout_max_frames: 5
     visibility_range_m: 3.5  # seen only within 3.5 m of the robot base (paper Sec. III-B)
