@@ -16,7 +16,7 @@ def seed() -> int:
     """One seed for a test; also seeds torch and numpy's global generators."""
     value = 1234
     torch.manual_seed(value)
-    np.random.seed(value)
+    np.random.seed(value)  # noqa: NPY002 (seeds code that still uses the legacy global generator)
     return value
 
 
