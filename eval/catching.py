@@ -234,7 +234,7 @@ def _load_motion(cfg: CatchingEvalConfig, chain: Any, used: dict[str, str]) -> t
         d / f"{n}.safetensors" for n in ("position", "orientation", "fingers_slave", "fingers_inference")
     ]
     if all(f.is_file() for f in files):
-        from train.motion import load_cds  # the motion stage's reader of its CDS files
+        from torchcatch.ds.cds import load_cds
 
         used["motion"] = ", ".join(str(f) for f in files)
         return SEDS.load(files[0]), SEDS.load(files[1]), load_cds(d)

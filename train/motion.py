@@ -47,9 +47,10 @@ from torchcatch.ds import (
     HandFingerDemos,
     TimingController,
 )
+from torchcatch.ds.cds import load_cds, load_coupling, save_coupling
 from torchcatch.ds.demos import ReachDemoConfig, ReachDemos, finger_demonstrations, reach_demonstrations
 from torchcatch.exceptions import ConfigError, ConvergenceError, DataError
-from torchcatch.io import load_model, save_model, write_json
+from torchcatch.io import write_json
 from torchcatch.robot.chain import RobotChain, RobotConfig
 from train.base import TrainerConfig, fit_solver, log_figure, make_logger
 
@@ -68,7 +69,6 @@ __all__ = [
 
 _REPO = Path(__file__).resolve().parents[1]
 MODEL_NAMES = ("position", "orientation", "fingers")
-COUPLING_KIND = "cds_coupling"
 
 
 @dataclasses.dataclass
@@ -312,34 +312,6 @@ def _slave_data(
         fingers.append(f[keep])
         fingers_dot.append(fd[keep])
     return fingers, fingers_dot
-
-
-def save_coupling(
-    path: str | Path, model: CouplingModel, cds: CDSConfig, meta: dict[str, Any] | None = None
-) -> Path:
-    """Write the CDS inference model and the Algorithm 1 parameters (kind ``"cds_coupling"``)."""
-    tensors = {k: v for k, v in model.state_dict().items() if k != "fitted"}
-    options = {"n_components": model.n_components, "max_iter": model.max_iter, "seed": model.seed}
-    header = {"d_fingers": model.d_out, "cds": dataclasses.asdict(cds), **(meta or {})}
-    return save_model(path, tensors, COUPLING_KIND, options, header)
-
-
-def load_coupling(path: str | Path) -> tuple[CouplingModel, CDSConfig]:
-    """Read a file written by :func:`save_coupling`."""
-    tensors, header = load_model(path, COUPLING_KIND)
-    model = CouplingModel(**header["config"])
-    model._allocate(1, int(header["meta"]["d_fingers"]))
-    model.load_state_dict({**tensors, "fitted": torch.ones((), dtype=torch.bool)})
-    return model, CDSConfig(**header["meta"]["cds"])
-
-
-def load_cds(model_dir: str | Path) -> CDS:
-    """The CDS from ``position``, ``fingers_slave`` and ``fingers_inference`` model files in ``model_dir``."""
-    model_dir = Path(model_dir)
-    master = SEDS.load(model_dir / "position.safetensors")
-    slave = SEDS.load(model_dir / "fingers_slave.safetensors")
-    inference, cds_cfg = load_coupling(model_dir / "fingers_inference.safetensors")
-    return CDS(master, inference, slave, cds_cfg)
 
 
 # ---------------------------------------------------------------------------------------------- checks

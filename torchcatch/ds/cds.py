@@ -11,6 +11,8 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -20,8 +22,13 @@ from torchcatch.ds._em import fit_gmm, log_joint
 from torchcatch.ds.gmr import ZeroBiasGMR
 from torchcatch.ds.seds import SEDS, FitInfo, _as_tensor
 from torchcatch.exceptions import DataError, ShapeError
+from torchcatch.io import load_model, save_model
 
 __all__ = [
+    "save_coupling",
+    "load_coupling",
+    "load_cds",
+    "COUPLING_KIND",
     "CDS",
     "CDSConfig",
     "CDSStep",
@@ -402,3 +409,35 @@ def hand_finger_demonstrations(
         ):
             lst.append(torch.as_tensor(arr))
     return out
+
+
+# ------------------------------------------------------------------------------------------ model files
+COUPLING_KIND = "cds_coupling"
+
+
+def save_coupling(
+    path: str | Path, model: CouplingModel, cds: CDSConfig, meta: dict[str, Any] | None = None
+) -> Path:
+    """Write the CDS inference model and the Algorithm 1 parameters (kind ``"cds_coupling"``)."""
+    tensors = {k: v for k, v in model.state_dict().items() if k != "fitted"}
+    options = {"n_components": model.n_components, "max_iter": model.max_iter, "seed": model.seed}
+    header = {"d_fingers": model.d_out, "cds": dataclasses.asdict(cds), **(meta or {})}
+    return save_model(path, tensors, COUPLING_KIND, options, header)
+
+
+def load_coupling(path: str | Path) -> tuple[CouplingModel, CDSConfig]:
+    """Read a file written by :func:`save_coupling`."""
+    tensors, header = load_model(path, COUPLING_KIND)
+    model = CouplingModel(**header["config"])
+    model._allocate(1, int(header["meta"]["d_fingers"]))
+    model.load_state_dict({**tensors, "fitted": torch.ones((), dtype=torch.bool)})
+    return model, CDSConfig(**header["meta"]["cds"])
+
+
+def load_cds(model_dir: str | Path) -> CDS:
+    """The CDS from ``position``, ``fingers_slave`` and ``fingers_inference`` model files in ``model_dir``."""
+    model_dir = Path(model_dir)
+    master = SEDS.load(model_dir / "position.safetensors")
+    slave = SEDS.load(model_dir / "fingers_slave.safetensors")
+    inference, cds_cfg = load_coupling(model_dir / "fingers_inference.safetensors")
+    return CDS(master, inference, slave, cds_cfg)
