@@ -40,8 +40,9 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from torchcatch.catching.spaces import sample_accepted_poses
 from torchcatch.exceptions import ConfigError, DataError, ModelFileError, NotFittedError, ShapeError, unknown
-from torchcatch.geometry import orthonormalize_pose9, pose9_from_pR
+from torchcatch.geometry import pose9_from_pR
 from torchcatch.io import atomic_path, load_model, read_json, save_model, write_json
 from torchcatch.mixtures import GaussianMixture
 from torchcatch.sim.objects import GraspablePart, ObjectSpec, get_object
@@ -758,16 +759,7 @@ class GraspableSpace(nn.Module):
         if isinstance(n, bool) or not isinstance(n, int) or n < 1:
             raise ConfigError(f"n must be a positive integer, got {n!r}")
         self._check_threshold()
-        out: list[Tensor] = []
-        got = 0
-        for _ in range(max_batches):
-            eta = orthonormalize_pose9(self.gmm.sample(batch, generator))
-            eta = eta[self.gmm.log_prob(eta) >= self.log_threshold]
-            out.append(eta)
-            got += eta.shape[0]
-            if got >= n:
-                return torch.cat(out)[:n]
-        raise DataError(f"only {got} of {max_batches * batch} projected samples are accepted; wanted {n}")
+        return sample_accepted_poses(self.gmm, n, float(self.log_threshold), generator, batch, max_batches)
 
     def save(
         self, path: str | Path, config: Mapping[str, Any] | None = None, meta: Mapping[str, Any] | None = None

@@ -23,8 +23,9 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from torchcatch.catching.spaces import sample_accepted_poses
 from torchcatch.exceptions import ConfigError, DataError, ModelFileError, NotFittedError, ShapeError, unknown
-from torchcatch.geometry import orthonormalize_pose9, pose9_from_pR
+from torchcatch.geometry import pose9_from_pR
 from torchcatch.io import load_model, save_model
 from torchcatch.mixtures import GaussianMixture
 from torchcatch.robot.chain import RobotChain, sample_joint_grid, sample_joint_uniform
@@ -367,16 +368,7 @@ class ReachableSpace(nn.Module):
         thr = self.log_threshold if log_threshold is None else float(log_threshold)
         if math.isnan(thr):
             self._check_threshold()
-        out: list[Tensor] = []
-        got = 0
-        for _ in range(max_batches):
-            eta = orthonormalize_pose9(self.gmm.sample(batch, generator))
-            eta = eta[self.gmm.log_prob(eta) >= thr]
-            out.append(eta)
-            got += eta.shape[0]
-            if got >= n:
-                return torch.cat(out)[:n]
-        raise DataError(f"only {got} of {max_batches * batch} projected samples are accepted; wanted {n}")
+        return sample_accepted_poses(self.gmm, n, thr, generator, batch, max_batches)
 
     # ------------------------------------------------------------------ files
     def save(
