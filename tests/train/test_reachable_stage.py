@@ -182,6 +182,7 @@ def test_eval_spaces_on_the_tiny_model(tmp_path: Path, capsys):
             "ik": {"pos_tol": 1e-3, "rot_tol": 1e-2, "restarts": 2},
             "em_samples": 2000,
             "em_components": 4,
+            "grasp_objects": [],  # the grasp half runs hold trials; it has tests of its own
             "out_dir": str(tmp_path / "eval"),
         },
     )
@@ -198,4 +199,4 @@ def test_eval_spaces_on_the_tiny_model(tmp_path: Path, capsys):
     assert metrics["em_mean_log_likelihood"] == pytest.approx(
         metrics["em_mean_log_likelihood_sklearn"], rel=5e-3
     )
-    assert metrics["grasp_holdout_accept"] is None
+    assert metrics["grasp_holdout_accept"] == {} and metrics["grasp_false_accept_rate"] == {}
