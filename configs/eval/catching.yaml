@@ -40,6 +40,9 @@ catcher:
   forecast_horizon: 1.0      # s past the measurement, cut where the object reaches floor_z
   floor_z: 0.05
   max_slice_distance: 1.5    # m from the base; farther slices cannot be reached
+  reach_center: [0.0, 0.0, 0.36]  # the IIWA's shoulder (joint 2 axis)
+  max_palm_reach: 0.97       # m from the shoulder; the stretched arm's palm is 0.985-1.0 m away
+  palm_speed: 1.5            # m/s; slices the palm cannot reach in time at this speed are not planned on
   replan:
     stop_before_contact: 0.09  # s (paper Fig. 16)
   motion:
@@ -61,8 +64,8 @@ catcher:
       damping_min: 1.0e-4
       damping_max: 1.0
       max_step: 0.3
-      null_gain: 0.0
-      rest: null
+      null_gain: 0.1           # null-space pull to the ready posture: without it joints 3 and 5 drift in
+      rest: [0.0, -0.2, 0.0, 1.7, 0.0, 1.5, 0.0]   # opposite directions by up to 2.8 rad (IIWA_HOME)
       restarts: 8
       patience: 10
       seed: 0

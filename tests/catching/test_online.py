@@ -195,7 +195,8 @@ def test_catcher_stages_get_the_right_shapes_and_commands_stay_within_limits(par
 
     chain, planner, cds = parts
     spy = RecordingPlanner(planner)
-    cfg = CatcherConfig(measurement=RecordingConfig(dropout_prob=0.0))
+    # No time-to-reach cut: this short throw passes 0.4 m above the home palm 0.3 s after release.
+    cfg = CatcherConfig(measurement=RecordingConfig(dropout_prob=0.0), palm_speed=None)
     catcher = Catcher(chain, spy, BallisticModel(), seds, seds, cds, cfg, seed=0)
     flight = simulate_throw("hammer", np.array([-2.0, 0.0, 0.9]), np.array([4.5, 0.0, 2.5]), np.zeros(3),
                             density=0.0, viscosity=0.0, max_time=0.6)  # fmt: skip
@@ -220,3 +221,83 @@ def test_catcher_stages_get_the_right_shapes_and_commands_stay_within_limits(par
     assert len(catcher.timings["tick_ms"]) == ticks
     if catcher.target is not None:  # once frozen, no plan was made within 0.09 s of the contact
         assert catcher.frozen or catcher.target.t - flight.t[-1] >= cfg.replan.stop_before_contact
+
+
+def test_bad_catcher_config_names_the_key():
+    from torchcatch.catching.online import CatcherConfig
+
+    with pytest.raises(ConfigError, match="key 'max_palm_reach': expected null or a positive distance"):
+        CatcherConfig(max_palm_reach=-1.0)
+    with pytest.raises(ConfigError, match="key 'palm_speed': expected null or a positive speed"):
+        CatcherConfig(palm_speed=0.0)
+    with pytest.raises(ConfigError, match="key 'reach_center': expected 3 finite numbers"):
+        CatcherConfig(reach_center=[0.0, 0.0])
+
+
+class _Plan:
+    def __init__(self, p):
+        self.eta = torch.cat([torch.as_tensor(p, dtype=torch.float64), torch.zeros(6, dtype=torch.float64)])
+
+
+def test_plans_beyond_the_stretched_arm_are_not_followed(parts, seds):
+    from torchcatch.catching.online import Catcher, CatcherConfig
+    from torchcatch.flight import BallisticModel
+    from torchcatch.robot import IIWA_HOME
+
+    chain, planner, cds = parts
+    catcher = Catcher(chain, planner, BallisticModel(), seds, seds, cds, CatcherConfig(), seed=0)
+    center = torch.tensor(CatcherConfig().reach_center, dtype=torch.float64)
+    # The straight arm's palm (every joint at 0) is the farthest the palm gets from the shoulder.
+    p_straight = chain.fk(torch.zeros(1, 7, dtype=torch.float64))[0][0]
+    reach = float((p_straight - center).norm())
+    assert 0.95 < reach < 1.05
+    assert catcher._within_reach(_Plan(chain.fk(torch.tensor([IIWA_HOME], dtype=torch.float64))[0][0]))
+    assert not catcher._within_reach(
+        _Plan(center + torch.tensor([0.0, 1.1 * reach, 0.0], dtype=torch.float64))
+    )
+    off = Catcher(chain, planner, BallisticModel(), seds, seds, cds, CatcherConfig(max_palm_reach=None))
+    assert off._within_reach(_Plan(center + torch.tensor([0.0, 5.0, 0.0], dtype=torch.float64)))
+
+
+class TimedPlanner(RecordingPlanner):
+    """The real planner; keeps the slice times it was offered and the desired palm position at each call."""
+
+    def __init__(self, planner, catcher_ref):
+        super().__init__(planner)
+        self.catcher_ref = catcher_ref
+        self.offered = []
+
+    def plan(self, forecast_t, obj_p, obj_R, obj_v, hand_eta):
+        c = self.catcher_ref[0]
+        self.offered.append((forecast_t.clone(), obj_p.clone(), c.p_des.clone(), c.target is not None))
+        return super().plan(forecast_t, obj_p, obj_R, obj_v, hand_eta)
+
+
+@pytest.mark.slow
+def test_planner_is_offered_only_slices_the_palm_can_reach_in_time(parts, seds):
+    from torchcatch.catching.online import Catcher, CatcherConfig
+    from torchcatch.flight import BallisticModel
+    from torchcatch.sim.throws import simulate_throw
+
+    chain, planner, cds = parts
+    ref = []
+    spy = TimedPlanner(planner, ref)
+    cfg = CatcherConfig(measurement=RecordingConfig(dropout_prob=0.0), palm_speed=4.0)
+    catcher = Catcher(chain, spy, BallisticModel(), seds, seds, cds, cfg, seed=0)
+    ref.append(catcher)
+    flight = simulate_throw("hammer", np.array([-2.0, 0.0, 0.9]), np.array([4.5, 0.0, 2.5]), np.zeros(3),
+                            density=0.0, viscosity=0.0, max_time=0.6)  # fmt: skip
+    catcher.reset(catcher.home, seed=0)
+    n_calls, first_slice_lead = 0, []
+    for k in range(len(flight.t)):
+        t = float(flight.t[k])
+        catcher.tick(t, flight.pos[k], flight.quat[k])
+        for ts, pos, p_des, had_target in spy.offered[n_calls:]:
+            if had_target:  # the first plan may fall back to every slice in range
+                lead = cfg.replan.stop_before_contact + (pos - p_des).norm(dim=-1) / cfg.palm_speed
+                assert bool((ts - t >= lead - 1e-9).all())
+                first_slice_lead.append(float(ts[0]) - t)
+        n_calls = len(spy.offered)
+    assert first_slice_lead, "the planner never replanned"
+    # The forecast starts at the measurement: the cut removed its first slices (at least 0.09 s of them).
+    assert min(first_slice_lead) >= cfg.replan.stop_before_contact

@@ -137,6 +137,16 @@ class CatcherConfig:
         floor_z: height where a forecast flight ends, m.
         max_slice_distance: slices farther than this from the robot base are not planned on (no hand
             pose of the arm gets there), m.
+        reach_center: (3,) centre of the arm's kinematic reach in the base frame, m: the IIWA's shoulder
+            (joint 2 axis, 0.36 m above the base).
+        max_palm_reach: a plan whose palm position lies farther than this from ``reach_center`` is not
+            followed (m); the straight arm puts the palm 0.985-1.0 m from the shoulder, so a plan beyond
+            it only drives the arm into its stretched singularity. None switches the check off.
+        palm_speed: once the arm has a target, a slice is planned on only if the palm can get there in
+            time at this mean speed (m/s): its time must be at least
+            ``stop_before_contact + |p_slice - p_des| / palm_speed`` ahead, so a late replan cannot
+            switch to a target the arm has no time to reach. The first plan prefers such slices and
+            falls back to every slice in range. None keeps only the ``stop_before_contact`` cut.
         replan: when replanning stops (0.09 s before the predicted contact).
         motion: DS, IK and filter options.
         control_dt: control period, s (500 Hz).
@@ -150,6 +160,9 @@ class CatcherConfig:
     forecast_horizon: float = 1.0
     floor_z: float = 0.05
     max_slice_distance: float = 1.5
+    reach_center: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.36])
+    max_palm_reach: float | None = 0.97
+    palm_speed: float | None = 1.5
     replan: ReplanConfig = dataclasses.field(default_factory=ReplanConfig)
     motion: MotionConfig = dataclasses.field(default_factory=MotionConfig)
     control_dt: float = 0.002
@@ -162,6 +175,18 @@ class CatcherConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"key '{name}': expected a positive number, got {value!r}")
+        if len(self.reach_center) != 3 or not all(math.isfinite(float(v)) for v in self.reach_center):
+            raise ConfigError(f"key 'reach_center': expected 3 finite numbers (m), got {self.reach_center!r}")
+        if self.palm_speed is not None and not (math.isfinite(self.palm_speed) and self.palm_speed > 0):
+            raise ConfigError(
+                f"key 'palm_speed': expected null or a positive speed (m/s), got {self.palm_speed!r}"
+            )
+        if self.max_palm_reach is not None and not (
+            math.isfinite(self.max_palm_reach) and self.max_palm_reach > 0
+        ):
+            raise ConfigError(
+                f"key 'max_palm_reach': expected null or a positive distance (m), got {self.max_palm_reach!r}"
+            )
 
 
 def _quat_mul_rotvec(q: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -425,6 +450,7 @@ class Catcher:
             lambda e: self.orientation_ds(e[None])[0], dt=dt * m.timing_period,
             reach_radius=m.orientation_radius, gain=m.timing_gain, boost_max=m.boost_max,
         )  # fmt: skip
+        self._reach_center = torch.tensor(cfg.reach_center, dtype=torch.float64)
         self.timings: dict[str, list[float]] = {}
         self.reset(self.home)
 
@@ -518,7 +544,15 @@ class Catcher:
         below = (pos[:, 2] < self.cfg.floor_z).nonzero()
         end = int(below[0, 0]) if below.numel() else pos.shape[0]
         near = pos[:end].norm(dim=-1) <= self.cfg.max_slice_distance
-        idx = near.nonzero()[:, 0]
+        # A slice closer in time than the replanning cut-off cannot be reached any more: planning on it
+        # would switch the arm to a target it has no time to get to, and then freeze there.
+        lead = torch.full_like(fc.t[:end], self.cfg.replan.stop_before_contact)
+        if self.cfg.palm_speed is not None:
+            lead = lead + (pos[:end] - self.p_des.to(pos.dtype)).norm(dim=-1) / self.cfg.palm_speed
+        timely = near & (fc.t[:end] - t >= lead)
+        # Without a target yet, a throw that is in reach but too fast is still planned on (and then
+        # counts as late, not unreachable); with one, only slices the palm can get to in time.
+        idx = (timely if self.target is not None or bool(timely.any()) else near).nonzero()[:, 0]
         t_fc = time.perf_counter()
         self.timings["ekf_ms"].append((t_ekf - t_start) * 1e3)
         self.timings["forecast_ms"].append((t_fc - t_ekf) * 1e3)
@@ -535,13 +569,24 @@ class Catcher:
         self.last_plan = plan
         if self.first_plan_time is None:
             self.first_plan_time = float(t)
-        if plan.feasible:
+        if plan.feasible and self._within_reach(plan):
             self.n_feasible += 1
             self.ever_feasible = True
             eta = plan.eta.to(torch.float64)
             R = gram_schmidt(eta[3:6], eta[6:9])
             self.target = Target(p=eta[:3].clone(), R=R, t=float(plan.t), plan=plan)
         return True
+
+    def _within_reach(self, plan: PlanResult) -> bool:
+        """Whether the planned palm position lies within ``max_palm_reach`` of the shoulder.
+
+        The reachable-space GMM is a smooth density and leaks past the edge of the workspace; a palm
+        target beyond the stretched arm would leave the IK stuck short of it (the elbow straight).
+        """
+        if self.cfg.max_palm_reach is None:
+            return True
+        p = plan.eta[:3].to(torch.float64)
+        return float(torch.linalg.vector_norm(p - self._reach_center)) <= self.cfg.max_palm_reach
 
     @torch.no_grad()
     def control(self, t: float) -> tuple[np.ndarray, float]:
