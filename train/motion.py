@@ -43,7 +43,6 @@ from torchcatch.ds import (
     ALStepInfo,
     CDSConfig,
     CouplingModel,
-    FitInfo,
     HandFingerDemos,
     TimingController,
 )
@@ -276,19 +275,7 @@ def fit_seds(
             f"({err}); try another n_components, objective or seed"
         ) from err
     (info,) = last
-    objective = info.objective
-    if not info.converged and info.objective > solver.best_objective and solver.restore_best():
-        objective = solver.best_objective
-    with torch.no_grad():
-        lam = float(model.max_eigenvalues().max())
-    model.fit_info = FitInfo(
-        status="converged" if info.converged else "max_iterations",
-        iterations=info.iteration,
-        objective=objective,
-        violation=max(0.0, lam + model.margin),
-        max_eigenvalue=lam,
-        seconds=time.perf_counter() - t0,
-    )
+    model.finish_fit(solver, info, t0)
     return model
 
 

@@ -370,6 +370,17 @@ class SEDS(ZeroBiasGMR):
             info = solver.step()
             if info.converged:
                 break
+        return self.finish_fit(solver, info, t0)
+
+    def finish_fit(self, solver: Any, info: Any, t0: float) -> FitInfo:
+        """End a fit run through ``make_solver``/``step``: keep the best iterate if the last one is worse
+        and unconverged, and record :attr:`fit_info` (worst constraint violation included).
+
+        Args:
+            solver: the solver from :meth:`make_solver`.
+            info: its last step's info.
+            t0: ``time.perf_counter()`` at the start of the fit.
+        """
         objective = info.objective
         if not info.converged and info.objective > solver.best_objective and solver.restore_best():
             objective = solver.best_objective
