@@ -127,7 +127,7 @@ def test_water_sloshing_changes_the_measured_rotation() -> None:
 
 
 def test_sampling_is_seeded_and_within_the_ranges() -> None:
-    cfg = ThrowConfig(preset="table1")
+    cfg = ThrowConfig(preset="table1", velocity_of="measurement")
     a = [sample_throw("box", cfg, np.random.default_rng(3)) for _ in range(2)]
     assert np.array_equal(a[0].x0, a[1].x0) and np.array_equal(a[0].q0, a[1].q0)
     rng = np.random.default_rng(4)
@@ -138,6 +138,26 @@ def test_sampling_is_seeded_and_within_the_ranges() -> None:
             assert (vec >= np.array(rg.low)).all() and (vec <= np.array(rg.high)).all()
         angle = 2 * np.degrees(np.arccos(np.clip(init.q0[0], -1, 1)))
         assert angle <= cfg.orientation_spread_deg + 1e-9
+
+
+@pytest.mark.parametrize("name", ["hammer", "water_bottle"])
+def test_velocity_range_of_the_centre_of_mass(name: str) -> None:
+    # A degenerate range fixes the drawn velocity: the simulated centre of mass starts with it, whatever the spin.
+    v_com = (5.0, 0.1, 3.0)
+    cfg = ThrowConfig(velocity=Range3(v_com, v_com), angular_velocity=Range3((9, -8, 7), (9, -8, 7)))
+    init = sample_throw(name, cfg, np.random.default_rng(0))
+    f = simulate_throw(name, init.x0, init.v0, init.w0, q0=init.q0, internal_qpos=init.internal_qpos,
+                       timestep=0.0005, max_time=0.01)  # fmt: skip
+    com_velocity = (f.com[1] - f.com[0]) / f.timestep - 0.5 * G * f.timestep
+    assert np.allclose(com_velocity, v_com, atol=0.02)
+    assert (
+        np.linalg.norm(init.v0 - np.array(v_com)) > 0.5
+    )  # the origin's velocity differs: the frame is off the COM
+
+
+def test_velocity_of_is_checked() -> None:
+    with pytest.raises(ConfigError, match="velocity_of"):
+        ThrowConfig(velocity_of="origin")  # type: ignore[arg-type]
 
 
 def test_paper_simulation_ranges() -> None:

@@ -5,9 +5,13 @@ mass), with the water of ``water_bottle`` moving inside. The simulator returns t
 measurement frame at every physics step: position, quaternion, linear and angular velocity and
 acceleration, and from them the paper's xi = [p; q], xi_dot and xi_ddot (eq. 1).
 
-Initial velocities are those of the measurement frame, as a motion-capture system would measure
-them (paper Table I): ``v0`` is the velocity of the measurement-frame origin and ``w0`` the angular
-velocity, both in the world frame. Note that the centre of mass then moves at ``v0 + w0 x r_com``.
+A :class:`ThrowInit` holds the initial state of the measurement frame, as a motion-capture system
+would measure it: ``v0`` is the velocity of the measurement-frame origin and ``w0`` the angular
+velocity, both in the world frame. The velocity *range* a throw is drawn from is that of the centre
+of mass by default (``ThrowConfig.velocity_of = "com"``): a thrower aims the centre of mass, and with
+the measurement frame 15-34 cm from it and spins up to 19 rad/s, ranges read as the measurement
+frame's velocity would send the centre of mass up to ~3 m/s sideways. ``sample_throw`` converts the
+drawn centre-of-mass velocity to the origin's, ``v0 = v_com + w0 x (x0 - com)``.
 
 Speed: about 10 us per step; 20 throws of one object take well under a second (``eval.flight``
 measures ``throws_per_s``).
@@ -43,6 +47,7 @@ __all__ = [
     "TABLE1",
     "resolve_ranges",
     "sample_throw",
+    "centre_of_mass",
     "simulate_throw",
     "ballistic_deviation",
 ]
@@ -124,7 +129,8 @@ class ThrowConfig:
         preset: where unset ranges come from: ``"paper_sim"`` (section III-A, any object) or
             ``"table1"`` (Table I, the four real objects).
         position: initial measurement-frame position range (m); None takes the preset's.
-        velocity: initial measurement-frame velocity range (m/s); None takes the preset's.
+        velocity: initial velocity range (m/s) of the centre of mass or of the measurement-frame
+            origin (``velocity_of``); None takes the preset's.
         angular_velocity: initial angular velocity range, world frame (rad/s); None takes the preset's.
         orientation_spread_deg: the initial orientation is the object's modelled pose (bottle
             upright, racket face towards +x, ...) turned about a uniformly random axis by an angle
@@ -133,6 +139,8 @@ class ThrowConfig:
         max_time: the flight ends here if it has not reached z < 0 (s).
         density: air density (kg/m^3); 0 turns the fluid model off.
         viscosity: air dynamic viscosity (Pa s).
+        velocity_of: ``"com"``: the velocity range is the centre of mass's (the default);
+            ``"measurement"``: the measurement-frame origin's.
     """
 
     preset: Literal["paper_sim", "table1"] = "paper_sim"
@@ -144,8 +152,11 @@ class ThrowConfig:
     max_time: float = 1.5
     density: float = 1.2
     viscosity: float = 1.8e-5
+    velocity_of: Literal["com", "measurement"] = "com"
 
     def __post_init__(self) -> None:
+        if self.velocity_of not in ("com", "measurement"):
+            raise ConfigError(f"velocity_of must be 'com' or 'measurement', got {self.velocity_of!r}")
         if not 0.0 <= self.orientation_spread_deg <= 180.0:
             raise ConfigError(
                 f"orientation_spread_deg must be in [0, 180], got {self.orientation_spread_deg}"
@@ -214,7 +225,9 @@ def sample_throw(obj: ObjectSpec | str, cfg: ThrowConfig, rng: np.random.Generat
     """Draw one initial state for ``obj`` from ``cfg``'s ranges.
 
     The water of ``water_bottle`` starts at rest relative to the bottle at a uniformly random point
-    of its joint ranges: how a thrower's swing left it is unknown, and this spreads it.
+    of its joint ranges: how a thrower's swing left it is unknown, and this spreads it. With
+    ``cfg.velocity_of == "com"`` the drawn velocity is the centre of mass's (the water's included) and
+    the returned ``v0`` is the measurement-frame origin's that gives it.
     """
     spec = _as_spec(obj)
     ranges = resolve_ranges(cfg, spec.name)
@@ -226,10 +239,39 @@ def sample_throw(obj: ObjectSpec | str, cfg: ThrowConfig, rng: np.random.Generat
     angle = math.radians(cfg.orientation_spread_deg) * rng.uniform()
     q0 = axis_angle_to_quat(torch.as_tensor(axis * angle)).numpy()
     internal = np.zeros(0)
+    model = _model(spec, cfg.timestep, 0.0, 0.0)
     if spec.internal_joints:
-        lim = _internal_ranges(spec, _model(spec, cfg.timestep, 0.0, 0.0))
+        lim = _internal_ranges(spec, model)
         internal = rng.uniform(lim[:, 0], lim[:, 1])
+    if cfg.velocity_of == "com":
+        v0 = v0 + np.cross(w0, x0 - centre_of_mass(spec, x0, q0, internal))
     return ThrowInit(x0=x0, q0=q0, v0=v0, w0=w0, internal_qpos=internal)
+
+
+def centre_of_mass(
+    obj: ObjectSpec | str, x0: np.ndarray, q0: np.ndarray, internal_qpos: np.ndarray | None = None
+) -> np.ndarray:
+    """(3,) world position of the object's centre of mass (internal masses included) at a pose.
+
+    Args:
+        obj: object name or spec.
+        x0: (3,) measurement-frame position, world (m).
+        q0: (4,) orientation (w, x, y, z).
+        internal_qpos: (k,) internal joint positions (water); default 0.
+    """
+    spec = _as_spec(obj)
+    x0, q0 = _vec("x0", x0, 3), quat_normalize(torch.as_tensor(_vec("q0", q0, 4))).numpy()
+    nint = len(spec.internal_joints)
+    internal = np.zeros(nint) if internal_qpos is None else _vec("internal_qpos", internal_qpos, nint)
+    model = _model(spec, 0.002, 0.0, 0.0)
+    data = mujoco.MjData(model)
+    qa = model.joint(spec.prefix + "free").qposadr[0]
+    data.qpos[qa : qa + 3], data.qpos[qa + 3 : qa + 7] = x0, q0
+    for j, name in enumerate(spec.internal_joints):
+        data.qpos[model.joint(spec.prefix + name).qposadr[0]] = internal[j]
+    mujoco.mj_kinematics(model, data)
+    mujoco.mj_comPos(model, data)
+    return data.subtree_com[model.body(spec.prefix + "main").id].copy()
 
 
 @dataclasses.dataclass
