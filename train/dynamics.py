@@ -1,7 +1,9 @@
 """Learn an object's flight dynamics: ``python -m train.dynamics --config configs/dynamics/<object>.yaml``.
 
-The stage of paper section II-A: D = 7 RBF-kernel SVRs map zeta = [xi; xi_dot] (14-D) to xi_ddot
-(eq. 1-3). It
+The stage of paper section II-A: RBF-kernel SVRs learn xi_ddot = f(xi, xi_dot) (eq. 1-3), by default
+in the object's frame (``inputs: body``: 9 body-frame features -> 6 body-frame accelerations, see
+:mod:`torchcatch.flight.dynamics`), or literally as printed (``inputs: state``: D = 7 SVRs of the
+14-D zeta). It
 
 1. loads the object's throw dataset (``<data_dir>/<object>``), generating it with ``train.throws``
    from ``data_config`` if it is missing, preprocesses it and subsamples every throw with one
@@ -39,6 +41,7 @@ from torchcatch.data.dataset import MANIFEST, ThrowSamples, load_trajectories, r
 from torchcatch.data.preprocess import PreprocessConfig
 from torchcatch.exceptions import ConfigError, ConvergenceError, DataError
 from torchcatch.flight import ObjectDynamics
+from torchcatch.flight.dynamics import INPUTS, regression_data, scaling
 from torchcatch.kernels import KernelSVR
 from torchcatch.kernels.grid import GridSearch
 from torchcatch.sim.objects import get_object
@@ -150,6 +153,9 @@ class DynamicsConfig:
         stride: smallest stride (keep every ``stride``-th sample of each throw); raised to meet
             ``max_samples``.
         model_dir: the model file is ``<model_dir>/<object>.safetensors``.
+        inputs: what the SVRs see (:class:`torchcatch.flight.ObjectDynamics`): ``"body"`` (default),
+            9 body-frame features -> 6 body-frame accelerations; ``"state"``, the paper's literal
+            14-D state -> 7-D xi_ddot.
         preprocess: filter and spline options.
         grid: hyperparameter grid and folds.
         trainer: the Lightning loop of the final fit.
@@ -163,6 +169,7 @@ class DynamicsConfig:
     max_samples: int = 1200
     stride: int = 1
     model_dir: str = "models/dynamics"
+    inputs: str = "body"
     preprocess: PreprocessConfig = dataclasses.field(default_factory=PreprocessConfig)
     grid: GridConfig = dataclasses.field(default_factory=GridConfig)
     trainer: TrainLoopConfig = dataclasses.field(default_factory=TrainLoopConfig)
@@ -175,6 +182,8 @@ class DynamicsConfig:
             raise ConfigError(f"max_samples must be >= 10, got {self.max_samples}")
         if self.stride < 1:
             raise ConfigError(f"stride must be >= 1, got {self.stride}")
+        if self.inputs not in INPUTS:
+            raise ConfigError(f"inputs must be one of {', '.join(INPUTS)}, got {self.inputs!r}")
 
     @property
     def dataset_path(self) -> Path:
@@ -267,19 +276,6 @@ def load_samples(cfg: DynamicsConfig) -> Samples:
     )
 
 
-def scaling(x: Tensor) -> tuple[Tensor, Tensor]:
-    """Column mean and std as :meth:`ObjectDynamics.fit` uses them (a constant column keeps std 1).
-
-    Args:
-        x: (N, k).
-
-    Returns:
-        ``(mean, std)``, each (k,).
-    """
-    mean, std = x.mean(0), x.std(0)
-    return mean, torch.where(std > 1e-9 * (1.0 + mean.abs()), std, torch.ones_like(std))
-
-
 # --------------------------------------------------------------------------------------------------
 # grid search
 # --------------------------------------------------------------------------------------------------
@@ -289,7 +285,7 @@ class Selection:
 
     Attributes:
         best: the chosen ``{"C", "gamma", "epsilon"}``.
-        best_val_rmse: its validation RMSE (standardized output units, RMS over the 7 outputs).
+        best_val_rmse: its validation RMSE (standardized output units, RMS over the outputs).
         candidates: one dict per candidate: ``C, gamma, epsilon, val_rmse`` and ``val_rmse_per_output``.
         folds: (N,) fold of each sample (whole throws per fold).
         seconds: wall time of the search.
@@ -322,8 +318,8 @@ def grid_search(
     solver for every (C, epsilon, fold, output) problem.
 
     Args:
-        X: (N, 14) standardized inputs, float64.
-        Y: (N, 7) standardized targets, float64.
+        X: (N, n_in) standardized inputs, float64.
+        Y: (N, n_out) standardized targets, float64.
         throw_id: (N,) throw of each sample.
         grid: the grid and folds.
         seed: seed of the fold assignment.
@@ -386,8 +382,8 @@ def fit_final(
     """Fit the D SVRs at ``hparams`` with one Lightning training step per ``loop.iters_per_step`` SMO steps.
 
     Args:
-        X: (N, 14) standardized inputs.
-        Y: (N, 7) standardized targets.
+        X: (N, n_in) standardized inputs.
+        Y: (N, n_out) standardized targets.
         hparams: ``{"C", "gamma", "epsilon"}``.
         loop: loop options.
         logger: TensorBoard logger (or None).
@@ -425,10 +421,10 @@ def run(cfg: DynamicsConfig) -> dict[str, Any]:
 
     torch.manual_seed(cfg.seed)
     samples = load_samples(cfg)
-    z_mean, z_std = scaling(samples.zeta)
-    a_mean, a_std = scaling(samples.target)
-    X = (samples.zeta - z_mean) / z_std
-    Y = (samples.target - a_mean) / a_std
+    X, Y = regression_data(samples.zeta, samples.target, cfg.inputs)
+    z_mean, z_std = scaling(X)
+    a_mean, a_std = scaling(Y)
+    X, Y = (X - z_mean) / z_std, (Y - a_mean) / a_std
     logger = make_logger(_trainer_cfg(cfg.trainer), STAGE, cfg.object)
     logger.log_hyperparams({"object": cfg.object, "n_samples": len(X), "stride": samples.stride,
                             "n_throws": samples.n_throws})  # fmt: skip
@@ -451,7 +447,9 @@ def run(cfg: DynamicsConfig) -> dict[str, Any]:
     svr, module = fit_final(X, Y, grid.best, cfg.trainer, logger)
     fit_s = time.perf_counter() - t0
     info = svr.fit_info
-    model = ObjectDynamics(svr, z_mean, z_std, a_mean, a_std, hparams=grid.best, object_name=cfg.object)
+    model = ObjectDynamics(
+        svr, z_mean, z_std, a_mean, a_std, hparams=grid.best, object_name=cfg.object, inputs=cfg.inputs
+    )
     train_pred = svr.predict(X)
     train_rmse = float(((train_pred - Y) ** 2).mean().sqrt())
     logger.log_metrics({"final/train_rmse": train_rmse, "final/fit_seconds": fit_s})
@@ -464,6 +462,7 @@ def run(cfg: DynamicsConfig) -> dict[str, Any]:
         "model_bytes": path.stat().st_size,
         "log_dir": logger.log_dir,
         "n_samples": len(X),
+        "inputs": cfg.inputs,
         "n_available": samples.n_available,
         "stride": samples.stride,
         "n_throws": samples.n_throws,

@@ -107,8 +107,9 @@ def test_nan_measurement_is_rejected_never_propagated(drag_model, flight):
     a.update(4 * DT, bad)
     b.update(4 * DT, None)
     assert a.n_rejected == 1 and a.n_updates == b.n_updates
-    torch.testing.assert_close(a.state, b.state, rtol=0, atol=0)
-    torch.testing.assert_close(a.covariance, b.covariance, rtol=0, atol=0)
+    # Not bit-exact: TorchScript's profiling executor may fuse a function differently on later calls.
+    torch.testing.assert_close(a.state, b.state, rtol=0, atol=1e-12)
+    torch.testing.assert_close(a.covariance, b.covariance, rtol=0, atol=1e-12)
     a.update(5 * DT, meas[5])  # and the filter carries on
     assert bool(torch.isfinite(a.state).all()) and bool(torch.isfinite(a.covariance).all())
     zero_q = meas[5].clone()

@@ -141,3 +141,13 @@ def test_fused_svr_forecast_matches_the_generic_integrator():
     fused = forecast(model, z0, 0.5, 0.01, fused=True)
     torch.testing.assert_close(fused.zeta, generic.zeta, rtol=0, atol=1e-12)
     torch.testing.assert_close(fused.t, generic.t)
+
+
+def test_fused_body_model_forecast_matches_the_generic_integrator(random_states):
+    zeta = random_states(150, 4)
+    acc = torch.cat([torch.tanh(zeta[:, 7:10]), torch.tanh(zeta[:, 10:14])], 1)
+    model = ObjectDynamics.fit(zeta, acc, C=10.0, gamma=0.1, epsilon=0.05, inputs="body")
+    z0 = zeta[:4].clone()
+    generic = forecast(model, z0, 0.5, 0.01, fused=False)
+    fused = forecast(model, z0, 0.5, 0.01, fused=True)
+    torch.testing.assert_close(fused.zeta, generic.zeta, rtol=0, atol=1e-11)

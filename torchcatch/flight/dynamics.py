@@ -8,6 +8,18 @@ State layout used by the whole ``flight`` package (all in the robot base frame, 
 Anything with ``model(zeta) -> xi_ddot`` and ``model.jacobian(zeta) -> (B, 7, 14)`` is an
 *acceleration model* (:class:`AccelerationModel`); forecasting and the EKF accept any of them:
 :class:`ObjectDynamics` (learned), and the baselines in :mod:`torchcatch.flight.baselines`.
+
+What the regressors see (``ObjectDynamics.inputs``):
+
+* ``"state"``: the paper's eq. (1)-(3) as printed, D = 7 regressors of the 14-D state.
+* ``"body"``: the same function f(xi, xi_dot) written in the object's own frame, D = 6 regressors of
+  9 body-frame features (:func:`body_features`: angular velocity, the up direction and the
+  measurement-frame velocity, all in object axes) giving the object-frame acceleration of the
+  measurement-frame origin minus gravity and the angular acceleration (:func:`body_targets`), turned
+  back into xi_ddot by :func:`body_acceleration`. A flight's physics does not depend on where it
+  happens or which way it heads, so these features drop five input dimensions the regressors would
+  otherwise have to learn to ignore from 20 throws (position, heading) and keep the ones the physics
+  depends on (spin, attitude to gravity for the water, airspeed for the drag).
 """
 
 from __future__ import annotations
@@ -25,6 +37,13 @@ from torchcatch.io import load_model, save_model
 __all__ = [
     "STATE_DIM",
     "ACC_DIM",
+    "INPUTS",
+    "GRAVITY",
+    "body_features",
+    "body_targets",
+    "body_acceleration",
+    "regression_data",
+    "scaling",
     "AccelerationModel",
     "Regressor",
     "FunctionModel",
@@ -37,6 +56,73 @@ __all__ = [
 STATE_DIM = 14
 ACC_DIM = 7
 KIND = "object_dynamics"
+INPUTS = ("state", "body")
+GRAVITY = -9.81  # m/s^2 along the base frame's z (the simulator's gravity)
+# Regressor input and output sizes per input mode.
+_DIMS = {"state": (STATE_DIM, ACC_DIM), "body": (9, 6)}
+
+
+def _rotate(w: Tensor, u: Tensor, x: Tensor) -> Tensor:
+    """``R(q) x`` for unit quaternions ``q = (w, u)``: ``x + w t + u x t`` with ``t = 2 u x x``."""
+    t = 2.0 * torch.linalg.cross(u, x)
+    return x + w * t + torch.linalg.cross(u, t)
+
+
+def _qmul_pure(w: Tensor, u: Tensor, x: Tensor) -> Tensor:
+    """``(w, u) (x) (0, x)``, quaternion product with a pure quaternion, ``(B, 4)``."""
+    return torch.cat([-(u * x).sum(1, keepdim=True), w * x + torch.linalg.cross(u, x)], 1)
+
+
+@torch.jit.script
+def body_features(zeta: Tensor) -> Tensor:
+    """``(B, 14)`` states -> ``(B, 9)`` features ``[omega_b, up_b, v_b]`` in the object's axes.
+
+    ``omega_b = 2 vec(conj(q) (x) q_dot) / |q|^2`` (body angular velocity, rad/s), ``up_b = R^T e_z``,
+    ``v_b = R^T p_dot`` (m/s), with ``R = R(q / |q|)``.
+    """
+    q, qd = zeta[:, 3:7], zeta[:, 10:14]
+    n = (q * q).sum(1, keepdim=True).sqrt()
+    w, u = q[:, :1] / n, q[:, 1:] / n
+    a, b = qd[:, :1] / n, qd[:, 1:] / n
+    omega = 2.0 * (w * b - a * u - torch.linalg.cross(u, b))
+    up = torch.zeros_like(u)
+    up[:, 2] = 1.0
+    return torch.cat([omega, _rotate(w, -u, up), _rotate(w, -u, zeta[:, 7:10])], 1)
+
+
+@torch.jit.script
+def body_acceleration(zeta: Tensor, y: Tensor) -> Tensor:
+    """``xi_ddot (B, 7)`` from states ``(B, 14)`` and body outputs ``y = [a_b, alpha_b] (B, 6)``.
+
+    ``p_ddot = g + R a_b``; ``q_ddot = (q_dot (x) (0, omega_b) + q (x) (0, alpha_b)) / 2``, the derivative
+    of ``q_dot = q (x) (0, omega_b) / 2``.
+    """
+    q, qd = zeta[:, 3:7], zeta[:, 10:14]
+    n = (q * q).sum(1, keepdim=True).sqrt()
+    w, u = q[:, :1] / n, q[:, 1:] / n
+    a, b = qd[:, :1] / n, qd[:, 1:] / n
+    omega = 2.0 * (w * b - a * u - torch.linalg.cross(u, b))
+    p_ddot = _rotate(w, u, y[:, :3])
+    p_ddot[:, 2] += -9.81  # GRAVITY (TorchScript cannot read module floats)
+    q_ddot = 0.5 * (_qmul_pure(qd[:, :1], qd[:, 1:], omega) + _qmul_pure(q[:, :1], q[:, 1:], y[:, 3:6]))
+    return torch.cat([p_ddot, q_ddot], 1)
+
+
+def body_targets(zeta: Tensor, xi_ddot: Tensor) -> Tensor:
+    """The inverse of :func:`body_acceleration`: ``(B, 6)`` body outputs ``[a_b, alpha_b]``.
+
+    ``a_b = R^T (p_ddot - g)``; ``alpha_b = vec(2 conj(q) (x) (q_ddot - q_dot (x) (0, omega_b) / 2)) / |q|^2``.
+    """
+    q, qd = zeta[:, 3:7], zeta[:, 10:14]
+    n = (q * q).sum(1, keepdim=True).sqrt()
+    w, u = q[:, :1] / n, q[:, 1:] / n
+    a, b = qd[:, :1] / n, qd[:, 1:] / n
+    omega = 2.0 * (w * b - a * u - torch.linalg.cross(u, b))
+    specific = xi_ddot[:, :3].clone()
+    specific[:, 2] -= GRAVITY
+    r = (xi_ddot[:, 3:7] - 0.5 * _qmul_pure(qd[:, :1], qd[:, 1:], omega)) / n
+    alpha = 2.0 * (w * r[:, 1:] - r[:, :1] * u - torch.linalg.cross(u, r[:, 1:]))
+    return torch.cat([_rotate(w, -u, specific), alpha], 1)
 
 
 @runtime_checkable
@@ -63,6 +149,28 @@ class Regressor(Protocol):
     def predict(self, X: Tensor) -> Tensor:
         """``X: (M, d) -> (M, D)``."""
         ...
+
+
+def scaling(x: Tensor) -> tuple[Tensor, Tensor]:
+    """Column mean and std for standardizing regressor inputs or outputs.
+
+    A coordinate that never varies (e.g. a quaternion component of a non-spinning object) keeps unit
+    scale instead of blowing rounding noise up to order one.
+    """
+    mean, std = x.mean(0), x.std(0)
+    return mean, torch.where(std > 1e-9 * (1.0 + mean.abs()), std, torch.ones_like(std))
+
+
+def regression_data(zeta: Tensor, xi_ddot: Tensor, inputs: str = "state") -> tuple[Tensor, Tensor]:
+    """The regressors' inputs and targets for states ``(N, 14)`` and accelerations ``(N, 7)``.
+
+    ``"state"``: ``(zeta, xi_ddot)`` unchanged; ``"body"``: ``(body_features(zeta), body_targets(zeta, xi_ddot))``.
+    """
+    if inputs == "state":
+        return zeta, xi_ddot
+    if inputs == "body":
+        return body_features(zeta), body_targets(zeta, xi_ddot)
+    raise ConfigError(f"inputs must be one of {INPUTS}, got {inputs!r}")
 
 
 def check_state(zeta: Any, name: str = "zeta", allow_single: bool = True) -> Tensor:
@@ -197,13 +305,18 @@ class ObjectDynamics(nn.Module):
     Standardization makes one RBF width ``gamma`` sensible for positions (m), quaternions (unitless)
     and their rates, and makes ``epsilon`` a fraction of each output's standard deviation.
 
+    With ``inputs="body"`` the regressors see :func:`body_features` instead of ``zeta`` and give the 6
+    body outputs of :func:`body_targets`, which :func:`body_acceleration` turns into ``xi_ddot``
+    (same formula, ``zeta`` replaced by the 9 features and the 7 outputs by 6).
+
     Args:
-        regressor: fitted regressor, ``predict(X: (M, 14)) -> (M, 7)``, optionally ``jacobian``.
-        zeta_mean, zeta_std: ``(14,)`` input scaling (default 0 and 1).
-        acc_mean, acc_std: ``(7,)`` output scaling (default 0 and 1).
+        regressor: fitted regressor, ``predict(X: (M, n_in)) -> (M, n_out)``, optionally ``jacobian``.
+        zeta_mean, zeta_std: ``(n_in,)`` input scaling (default 0 and 1); n_in = 14 or 9.
+        acc_mean, acc_std: ``(n_out,)`` output scaling (default 0 and 1); n_out = 7 or 6.
         hparams: what ``type(regressor)(**hparams)`` needs to rebuild it when loading a file.
         dtype: dtype of the scaling buffers; inputs are cast to it and outputs cast back.
         object_name: the object the model is for (set by :meth:`load`).
+        inputs: ``"state"`` (the paper's 14-D state) or ``"body"`` (body-frame features).
     """
 
     def __init__(
@@ -216,8 +329,13 @@ class ObjectDynamics(nn.Module):
         hparams: Mapping[str, Any] | None = None,
         dtype: torch.dtype = torch.float64,
         object_name: str | None = None,
+        inputs: str = "state",
     ):
         super().__init__()
+        if inputs not in INPUTS:
+            raise ConfigError(f"ObjectDynamics: inputs must be one of {INPUTS}, got {inputs!r}")
+        self.inputs = inputs
+        n_in, n_out = _DIMS[inputs]
         if not callable(getattr(regressor, "predict", None)):
             raise ConfigError(
                 f"ObjectDynamics: regressor must have predict(X), got {type(regressor).__name__}"
@@ -238,10 +356,10 @@ class ObjectDynamics(nn.Module):
                 raise DataError(f"ObjectDynamics: {name} must be positive, got {out.tolist()}")
             return out.clone()
 
-        self.register_buffer("zeta_mean", vec(zeta_mean, STATE_DIM, 0.0, "zeta_mean"))
-        self.register_buffer("zeta_std", vec(zeta_std, STATE_DIM, 1.0, "zeta_std"))
-        self.register_buffer("acc_mean", vec(acc_mean, ACC_DIM, 0.0, "acc_mean"))
-        self.register_buffer("acc_std", vec(acc_std, ACC_DIM, 1.0, "acc_std"))
+        self.register_buffer("zeta_mean", vec(zeta_mean, n_in, 0.0, "zeta_mean"))
+        self.register_buffer("zeta_std", vec(zeta_std, n_in, 1.0, "zeta_std"))
+        self.register_buffer("acc_mean", vec(acc_mean, n_out, 0.0, "acc_mean"))
+        self.register_buffer("acc_std", vec(acc_std, n_out, 1.0, "acc_std"))
         # Derived once so that the hot path (4 calls per RK4 step) is two fused multiply-adds.
         self.register_buffer("_in_scale", 1.0 / self.zeta_std, persistent=False)
         self.register_buffer("_in_shift", -self.zeta_mean / self.zeta_std, persistent=False)
@@ -251,16 +369,22 @@ class ObjectDynamics(nn.Module):
         self._in_scale = 1.0 / self.zeta_std
         self._in_shift = -self.zeta_mean / self.zeta_std
 
+    def features(self, zeta: Tensor) -> Tensor:
+        """What the regressors are a function of: ``zeta`` itself or :func:`body_features` ``(B, 9)``."""
+        return body_features(zeta) if self.inputs == "body" else zeta
+
     def standardize(self, zeta: Tensor) -> Tensor:
-        """``zeta: (B, 14)`` -> the regressor's input ``(B, 14)``."""
-        return torch.addcmul(self._in_shift, zeta.to(self._in_scale.dtype), self._in_scale)
+        """``zeta: (B, 14)`` -> the regressor's input ``(B, n_in)`` (features, standardized)."""
+        return torch.addcmul(self._in_shift, self.features(zeta.to(self._in_scale.dtype)), self._in_scale)
 
     def forward(self, zeta: Tensor) -> Tensor:
         """Acceleration ``xi_ddot: (B, 7)`` at states ``zeta: (B, 14)``."""
         if zeta.ndim != 2 or zeta.shape[-1] != STATE_DIM:
             raise ShapeError(f"ObjectDynamics: zeta must have shape (B, 14), got {tuple(zeta.shape)}")
-        y = self.regressor.predict(self.standardize(zeta))
-        return torch.addcmul(self.acc_mean, y, self.acc_std).to(zeta.dtype)
+        y = torch.addcmul(self.acc_mean, self.regressor.predict(self.standardize(zeta)), self.acc_std)
+        if self.inputs == "body":
+            y = body_acceleration(zeta.to(y.dtype), y)
+        return y.to(zeta.dtype)
 
     def jacobian(self, zeta: Tensor) -> Tensor:
         """``d xi_ddot / d zeta: (B, 7, 14)`` at ``zeta: (B, 14)``.
@@ -271,7 +395,7 @@ class ObjectDynamics(nn.Module):
         if zeta.ndim != 2 or zeta.shape[-1] != STATE_DIM:
             raise ShapeError(f"ObjectDynamics: zeta must have shape (B, 14), got {tuple(zeta.shape)}")
         reg_jac = getattr(self.regressor, "jacobian", None)
-        if reg_jac is None:
+        if reg_jac is None or self.inputs == "body":
             return autograd_jacobian(self.forward, zeta)
         jac = reg_jac(self.standardize(zeta))
         if jac.shape != (zeta.shape[0], ACC_DIM, STATE_DIM):
@@ -289,6 +413,7 @@ class ObjectDynamics(nn.Module):
         gamma: float,
         epsilon: float,
         regressor_factory: Callable[..., Any] | None = None,
+        inputs: str = "state",
     ) -> ObjectDynamics:
         """Standardize the data, then fit one regressor per output (``KernelSVR`` by default).
 
@@ -300,6 +425,7 @@ class ObjectDynamics(nn.Module):
             epsilon: tube half-width (>= 0) in units of each output's standard deviation.
             regressor_factory: ``factory(C=, gamma=, epsilon=)`` returning an unfitted regressor with
                 ``fit(X, Y)``; default ``torchcatch.kernels.KernelSVR``.
+            inputs: ``"state"`` or ``"body"`` (see the class).
 
         Returns:
             A fitted model (float64 scaling).
@@ -330,22 +456,19 @@ class ObjectDynamics(nn.Module):
         if not epsilon >= 0:
             raise ConfigError(f"ObjectDynamics.fit: epsilon must be >= 0, got {epsilon!r}")
 
-        def scaling(x: Tensor) -> tuple[Tensor, Tensor]:
-            mean, std = x.mean(0), x.std(0)
-            # A coordinate that never varies (e.g. a quaternion component of a non-spinning object)
-            # keeps unit scale instead of blowing rounding noise up to order one.
-            return mean, torch.where(std > 1e-9 * (1.0 + mean.abs()), std, torch.ones_like(std))
-
-        z_mean, z_std = scaling(zeta)
-        a_mean, a_std = scaling(xi_ddot)
+        if inputs not in INPUTS:
+            raise ConfigError(f"ObjectDynamics.fit: inputs must be one of {INPUTS}, got {inputs!r}")
+        X, Y = regression_data(zeta, xi_ddot, inputs)
+        z_mean, z_std = scaling(X)
+        a_mean, a_std = scaling(Y)
         if regressor_factory is None:
             from torchcatch.kernels import KernelSVR  # late: baselines must work without kernels
 
             regressor_factory = KernelSVR
         hparams = {"C": float(C), "gamma": float(gamma), "epsilon": float(epsilon)}
         regressor = regressor_factory(**hparams)
-        regressor.fit((zeta - z_mean) / z_std, (xi_ddot - a_mean) / a_std)
-        return cls(regressor, z_mean, z_std, a_mean, a_std, hparams=hparams)
+        regressor.fit((X - z_mean) / z_std, (Y - a_mean) / a_std)
+        return cls(regressor, z_mean, z_std, a_mean, a_std, hparams=hparams, inputs=inputs)
 
     def save(self, path: str | Path, object_name: str, config: Mapping[str, Any] | None = None) -> Path:
         """Write the model (scaling and regressor state) as a safetensors model file.
@@ -370,7 +493,8 @@ class ObjectDynamics(nn.Module):
             )
         tensors = {name: getattr(self, name) for name in ("zeta_mean", "zeta_std", "acc_mean", "acc_std")}
         tensors.update({f"regressor.{k}": v for k, v in reg.state_dict().items()})
-        meta = {"object": object_name, "regressor": type(reg).__name__, "hparams": self.hparams}
+        meta = {"object": object_name, "regressor": type(reg).__name__, "hparams": self.hparams,
+                "inputs": self.inputs}  # fmt: skip
         return save_model(path, tensors, KIND, config=config, meta=meta)
 
     @classmethod
@@ -403,6 +527,7 @@ class ObjectDynamics(nn.Module):
                 hparams=meta.get("hparams"),
                 dtype=tensors["zeta_mean"].dtype,
                 object_name=meta["object"],
+                inputs=meta.get("inputs", "state"),  # files written before body features were state models
             )
         except (KeyError, RuntimeError, TypeError, TorchcatchError) as err:
             raise ModelFileError(

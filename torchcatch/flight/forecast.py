@@ -14,7 +14,7 @@ import torch
 from torch import Tensor
 
 from torchcatch.exceptions import ConfigError
-from torchcatch.flight.dynamics import AccelerationModel, check_state
+from torchcatch.flight.dynamics import AccelerationModel, body_acceleration, body_features, check_state
 from torchcatch.geometry import pose9_from_pR, quat_rate_to_angular_velocity, quat_to_matrix
 
 __all__ = ["Forecast", "forecast", "rk4_step", "project_quaternion_", "rbf_expansion"]
@@ -120,7 +120,10 @@ def rk4_step(model: AccelerationModel, zeta: Tensor, h: float, out: Tensor | Non
 
 
 def rbf_expansion(model: object, dtype: torch.dtype) -> tuple[Tensor, ...] | None:
-    """The learned dynamics as one RBF expansion in raw state units, or ``None`` if it is not one.
+    """The learned dynamics as one RBF expansion in raw input units, or ``None`` if it is not one.
+
+    The inputs are the model's features: ``zeta`` itself, or the body features for ``inputs="body"``
+    (whose outputs then go through :func:`~torchcatch.flight.dynamics.body_acceleration`).
 
     For an :class:`~torchcatch.flight.ObjectDynamics` wrapping a fitted multi-output
     :class:`~torchcatch.kernels.KernelSVR`, ``f(zeta) = b' + exp(2g u S^T - g|S|^2 - g|u|^2) A'`` with
@@ -173,6 +176,23 @@ def _rbf_accel(
 
 
 @torch.jit.script
+def _accel(
+    z: Tensor,
+    S_t: Tensor,
+    s_term: Tensor,
+    A: Tensor,
+    b: Tensor,
+    scale: Tensor,
+    shift: Tensor,
+    gamma: float,
+    body: bool,
+) -> Tensor:
+    if body:  # ObjectDynamics(inputs="body"): features in, body accelerations out
+        return body_acceleration(z, _rbf_accel(body_features(z), S_t, s_term, A, b, scale, shift, gamma))
+    return _rbf_accel(z, S_t, s_term, A, b, scale, shift, gamma)
+
+
+@torch.jit.script
 def _rbf_rk4(
     traj: Tensor,
     hs: list[float],
@@ -183,6 +203,7 @@ def _rbf_rk4(
     scale: Tensor,
     shift: Tensor,
     gamma: float,
+    body: bool,
 ) -> Tensor:
     # The same Runge-Kutta-Nystrom form and quaternion projection as rk4_step, in one TorchScript loop:
     # a forecast is ~100 steps of ~40 tiny ops, where Python's per-op overhead would dominate.
@@ -191,11 +212,19 @@ def _rbf_rk4(
         z = traj[k]
         x = z[:, :7]
         v = z[:, 7:]
-        a1 = _rbf_accel(z, S_t, s_term, A, b, scale, shift, gamma)
-        a2 = _rbf_accel(
-            torch.cat([x + (0.5 * h) * v, v + (0.5 * h) * a1], 1), S_t, s_term, A, b, scale, shift, gamma
+        a1 = _accel(z, S_t, s_term, A, b, scale, shift, gamma, body)
+        a2 = _accel(
+            torch.cat([x + (0.5 * h) * v, v + (0.5 * h) * a1], 1),
+            S_t,
+            s_term,
+            A,
+            b,
+            scale,
+            shift,
+            gamma,
+            body,
         )
-        a3 = _rbf_accel(
+        a3 = _accel(
             torch.cat([x + (0.5 * h) * v + (0.25 * h * h) * a1, v + (0.5 * h) * a2], 1),
             S_t,
             s_term,
@@ -204,9 +233,18 @@ def _rbf_rk4(
             scale,
             shift,
             gamma,
+            body,
         )
-        a4 = _rbf_accel(
-            torch.cat([x + h * v + (0.5 * h * h) * a2, v + h * a3], 1), S_t, s_term, A, b, scale, shift, gamma
+        a4 = _accel(
+            torch.cat([x + h * v + (0.5 * h * h) * a2, v + h * a3], 1),
+            S_t,
+            s_term,
+            A,
+            b,
+            scale,
+            shift,
+            gamma,
+            body,
         )
         a23 = a2 + a3
         out = traj[k + 1]
@@ -268,7 +306,7 @@ def forecast(
     expansion = rbf_expansion(model, zeta0.dtype) if fused else None
     if expansion is not None and steps:
         *tensors, gamma = expansion
-        _rbf_rk4(traj, steps, *tensors, float(gamma))
+        _rbf_rk4(traj, steps, *tensors, float(gamma), getattr(model, "inputs", "state") == "body")
     else:
         for k, h in enumerate(steps):
             rk4_step(model, traj[k], h, out=traj[k + 1])
