@@ -5,7 +5,9 @@ the paper's eq. 1-3) with both solvers on the same standardized data and hyperpa
 on one thread, then runs the grouped cross-validated grid search (:func:`torchcatch.kernels.grid.grid_search_cv`)
 against sklearn's SVR looped over the same candidates, folds and outputs, and writes ``metrics.json``
 (see :func:`run`). ``--grid_samples 300 --grid_Cs "[1, 10]"`` etc. shrink the grid part for a quick run;
-``--grid_samples 0`` skips it.
+``--grid_samples 0`` skips it. The forecast part times one 1-s RK4 forecast (10 ms steps) of the shipped
+model ``forecast_model`` from a recorded state of its object, the fused TorchScript path against the
+generic one (``--forecast_model ""`` skips it).
 """
 
 from __future__ import annotations
@@ -34,6 +36,12 @@ class BenchDynamicsConfig:
     grid_gammas: list[float] = dataclasses.field(default_factory=lambda: [0.05, 0.1])
     grid_epsilons: list[float] = dataclasses.field(default_factory=lambda: [0.05, 0.1])
     grid_folds: int = 5
+    # forecast latency: a shipped model, a state of one of its object's recorded test throws
+    forecast_model: str = "models/dynamics/bottle.safetensors"
+    forecast_data: str = "data/bottle"
+    forecast_horizon: float = 1.0
+    forecast_dt: float = 0.01
+    forecast_repeats: int = 50
     out_dir: str = "runs/bench_dynamics"
 
 
@@ -129,6 +137,30 @@ def grid_benchmark(cfg: BenchDynamicsConfig) -> dict:
     }
 
 
+def forecast_benchmark(cfg: BenchDynamicsConfig) -> dict:
+    """Latency of one forecast of the shipped model, fused (the online loop's path) and generic, same run."""
+    from torchcatch.data.dataset import load_recordings
+    from torchcatch.flight import ObjectDynamics, forecast
+
+    model = ObjectDynamics.load(cfg.forecast_model)
+    rec = load_recordings(cfg.forecast_data, "test")[0]
+    z0 = torch.as_tensor(np.concatenate([rec.true_xi[:1], rec.true_xi_dot[:1]], 1))
+    kw = {"horizon": cfg.forecast_horizon, "dt": cfg.forecast_dt}
+    fused = time_ms(lambda: forecast(model, z0, **kw), repeats=cfg.forecast_repeats, warmup=5)
+    generic = time_ms(
+        lambda: forecast(model, z0, fused=False, **kw), repeats=max(5, cfg.forecast_repeats // 5)
+    )
+    return {
+        "forecast_ms_median": median(fused),
+        "forecast_ms_p90": float(np.percentile(fused, 90)),
+        "forecast_ms_generic_median": median(generic),
+        "forecast_model": cfg.forecast_model,
+        "forecast_inputs": model.inputs,
+        "forecast_support_vectors": int(model.regressor.support_vectors.shape[0]),
+        "forecast_steps": int(np.ceil(cfg.forecast_horizon / cfg.forecast_dt - 1e-9)),
+    }
+
+
 def run(cfg: BenchDynamicsConfig) -> dict:
     """Measure fit time, support vectors and prediction latency of KernelSVR and sklearn's SVR.
 
@@ -138,7 +170,8 @@ def run(cfg: BenchDynamicsConfig) -> dict:
         ``predict_single_ms_median``, ``predict_batch_ms_median`` (1000 states), ``predict_single_ms_sklearn``,
         ``max_abs_pred_diff_over_std`` and the iteration counts; with ``grid_samples > 0`` also
         ``grid_time_ratio`` (our grid search / sklearn's loop), both times, the best candidates of both and
-        ``grid_max_rel_mse_diff`` (largest relative difference of a candidate's validation MSE).
+        ``grid_max_rel_mse_diff`` (largest relative difference of a candidate's validation MSE); with a
+        ``forecast_model``, ``forecast_ms_median`` (one 1-s forecast, fused path) and the generic path's.
     """
     from sklearn.svm import SVR  # a reference for benchmarks only
 
@@ -183,8 +216,9 @@ def run(cfg: BenchDynamicsConfig) -> dict:
         "predict_single_ms_median": median(single),
         "predict_batch_ms_median": median(batch),
         "predict_single_ms_sklearn": median(single_sk),
-        # forecast_ms_median: left for the lead (torchcatch.flight forecasting)
     }
+    if cfg.forecast_model:
+        metrics.update(forecast_benchmark(cfg))
     if cfg.grid_samples > 0:
         metrics.update(grid_benchmark(cfg))
     emit_metrics(cfg.out_dir, metrics)

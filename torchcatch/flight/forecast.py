@@ -7,6 +7,7 @@ norm-changing rate. Forecasts are batched over starting states and run without a
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -14,8 +15,8 @@ import torch
 from torch import Tensor
 
 from torchcatch.exceptions import ConfigError
-from torchcatch.flight.dynamics import AccelerationModel, body_acceleration, body_features, check_state
-from torchcatch.geometry import pose9_from_pR, quat_rate_to_angular_velocity, quat_to_matrix
+from torchcatch.flight.dynamics import AccelerationModel, body_features, check_state
+from torchcatch.geometry import pose9_from_pR, quat_mul, quat_rate_to_angular_velocity, quat_to_matrix
 
 __all__ = ["Forecast", "forecast", "rk4_step", "project_quaternion_", "rbf_expansion"]
 
@@ -175,6 +176,97 @@ def _rbf_accel(
     return torch.addmm(b, torch.exp_(arg), A)
 
 
+def _outer(a: Tensor, b: Tensor) -> Tensor:
+    """Row-wise outer products, flattened: ``(B, m), (B, n) -> (B, m n)``."""
+    return (a[:, :, None] * b[:, None, :]).flatten(1)
+
+
+@functools.lru_cache(maxsize=4)
+def body_maps(dtype: torch.dtype = torch.float64) -> tuple[Tensor, Tensor, Tensor]:
+    """The body-frame maps as constant tensors of their multilinear forms (the fused path's few big ops).
+
+    Every map of :func:`~torchcatch.flight.dynamics.body_features` and
+    :func:`~torchcatch.flight.dynamics.body_acceleration` is multilinear in ``q``, ``q_dot`` and a vector once
+    written homogeneously (``|q|^2 R(q / |q|)`` is quadratic in ``q``), so it is a matrix product with
+    outer products of its arguments. Returns ``(C_feat (80, 9), C_pos (48, 3), C_quat (12, 4))``:
+
+    * features = ``[q (x) q_dot, q (x) q, q (x) q (x) v] @ C_feat / |q|^2``;
+    * ``p_ddot = (q (x) q (x) a_b) @ C_pos / |q|^2 + g``;
+    * ``q_ddot = (q_dot (x) omega_b + q (x) alpha_b) @ C_quat``  (``C_quat``: ``(p, x) -> p (x) (0, x) / 2``).
+
+    Built by evaluating the reference functions on basis vectors, so they cannot drift apart.
+    """
+    eye4, eye3 = torch.eye(4, dtype=torch.float64), torch.eye(3, dtype=torch.float64)
+
+    def rot(q: Tensor) -> Tensor:  # |q|^2 R(q / |q|), (3, 3)
+        return (q @ q) * quat_to_matrix(q / torch.linalg.vector_norm(q))
+
+    def quadratic(fn) -> Tensor:  # (4, 4, ...) symmetric bilinear form of a quadratic map, by polarization
+        diag = [fn(eye4[j]) for j in range(4)]
+        return torch.stack(
+            [
+                torch.stack(
+                    [
+                        diag[j] if j == k else 0.5 * (fn(eye4[j] + eye4[k]) - diag[j] - diag[k])
+                        for k in range(4)
+                    ]
+                )
+                for j in range(4)
+            ]  # fmt: skip
+        )
+
+    c_omega = torch.stack([
+        torch.stack([body_features(torch.cat([torch.zeros(3), eye4[j], torch.zeros(3), eye4[k]]).to(torch.float64)[None])[0, :3]
+                     for k in range(4)]) for j in range(4)
+    ])  # fmt: skip  # (4, 4, 3): 2 vec(conj(q) (x) q_dot) at unit q is bilinear
+    c_up = quadratic(lambda q: rot(q).T @ eye3[2])  # (4, 4, 3)
+    c_v = quadratic(lambda q: rot(q).T)  # (4, 4, 3, 3): [j, k, i, l] -> R^T[i, l]
+    c_feat = torch.zeros(80, 9, dtype=torch.float64)
+    c_feat[:16, :3] = c_omega.reshape(16, 3)
+    c_feat[16:32, 3:6] = c_up.reshape(16, 3)
+    c_feat[32:, 6:] = c_v.permute(0, 1, 3, 2).reshape(48, 3)  # rows (j, k, l), columns i
+    c_pos = quadratic(lambda q: rot(q)).permute(0, 1, 3, 2).reshape(48, 3)
+    c_quat = 0.5 * torch.stack(
+        [
+            torch.stack(
+                [
+                    quat_mul(eye4[j], torch.cat([torch.zeros(1, dtype=torch.float64), eye3[l]]))
+                    for l in range(3)
+                ]
+            )
+            for j in range(4)
+        ]  # fmt: skip
+    ).reshape(12, 4)
+    return tuple(t.to(dtype).contiguous() for t in (c_feat, c_pos, c_quat))
+
+
+@torch.jit.script
+def _body_rbf_accel(
+    z: Tensor,
+    S_t: Tensor,
+    s_term: Tensor,
+    A: Tensor,
+    b: Tensor,
+    scale: Tensor,
+    shift: Tensor,
+    gamma: float,
+    c_feat: Tensor,
+    c_pos: Tensor,
+    c_quat: Tensor,
+) -> Tensor:
+    # body_acceleration(z, rbf(body_features(z))) in ~25 ops instead of ~80 (see body_maps).
+    q = z[:, 3:7]
+    qd = z[:, 10:14]
+    inv_n2 = 1.0 / (q * q).sum(1, keepdim=True)
+    qq = _outer(q, q)
+    feat = torch.cat([_outer(q, qd), qq, _outer(qq, z[:, 7:10])], 1).mm(c_feat).mul_(inv_n2)
+    y = _rbf_accel(feat, S_t, s_term, A, b, scale, shift, gamma)
+    p_ddot = _outer(qq, y[:, :3]).mm(c_pos).mul_(inv_n2)
+    p_ddot[:, 2] += -9.81  # GRAVITY
+    q_ddot = (_outer(qd, feat[:, :3]) + _outer(q, y[:, 3:6])).mm(c_quat)
+    return torch.cat([p_ddot, q_ddot], 1)
+
+
 @torch.jit.script
 def _accel(
     z: Tensor,
@@ -185,10 +277,10 @@ def _accel(
     scale: Tensor,
     shift: Tensor,
     gamma: float,
-    body: bool,
+    maps: list[Tensor],
 ) -> Tensor:
-    if body:  # ObjectDynamics(inputs="body"): features in, body accelerations out
-        return body_acceleration(z, _rbf_accel(body_features(z), S_t, s_term, A, b, scale, shift, gamma))
+    if len(maps) == 3:  # ObjectDynamics(inputs="body"): features in, body accelerations out
+        return _body_rbf_accel(z, S_t, s_term, A, b, scale, shift, gamma, maps[0], maps[1], maps[2])
     return _rbf_accel(z, S_t, s_term, A, b, scale, shift, gamma)
 
 
@@ -203,7 +295,7 @@ def _rbf_rk4(
     scale: Tensor,
     shift: Tensor,
     gamma: float,
-    body: bool,
+    maps: list[Tensor],
 ) -> Tensor:
     # The same Runge-Kutta-Nystrom form and quaternion projection as rk4_step, in one TorchScript loop:
     # a forecast is ~100 steps of ~40 tiny ops, where Python's per-op overhead would dominate.
@@ -212,7 +304,7 @@ def _rbf_rk4(
         z = traj[k]
         x = z[:, :7]
         v = z[:, 7:]
-        a1 = _accel(z, S_t, s_term, A, b, scale, shift, gamma, body)
+        a1 = _accel(z, S_t, s_term, A, b, scale, shift, gamma, maps)
         a2 = _accel(
             torch.cat([x + (0.5 * h) * v, v + (0.5 * h) * a1], 1),
             S_t,
@@ -222,7 +314,7 @@ def _rbf_rk4(
             scale,
             shift,
             gamma,
-            body,
+            maps,
         )
         a3 = _accel(
             torch.cat([x + (0.5 * h) * v + (0.25 * h * h) * a1, v + (0.5 * h) * a2], 1),
@@ -233,7 +325,7 @@ def _rbf_rk4(
             scale,
             shift,
             gamma,
-            body,
+            maps,
         )
         a4 = _accel(
             torch.cat([x + h * v + (0.5 * h * h) * a2, v + h * a3], 1),
@@ -244,7 +336,7 @@ def _rbf_rk4(
             scale,
             shift,
             gamma,
-            body,
+            maps,
         )
         a23 = a2 + a3
         out = traj[k + 1]
@@ -306,7 +398,8 @@ def forecast(
     expansion = rbf_expansion(model, zeta0.dtype) if fused else None
     if expansion is not None and steps:
         *tensors, gamma = expansion
-        _rbf_rk4(traj, steps, *tensors, float(gamma), getattr(model, "inputs", "state") == "body")
+        maps = list(body_maps(zeta0.dtype)) if getattr(model, "inputs", "state") == "body" else []
+        _rbf_rk4(traj, steps, *tensors, float(gamma), maps)
     else:
         for k, h in enumerate(steps):
             rk4_step(model, traj[k], h, out=traj[k + 1])
