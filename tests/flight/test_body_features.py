@@ -8,7 +8,13 @@ import torch
 
 from torchcatch.exceptions import ConfigError
 from torchcatch.flight import ObjectDynamics, forecast
-from torchcatch.flight.dynamics import body_acceleration, body_features, body_targets, regression_data
+from torchcatch.flight.dynamics import (
+    autograd_jacobian,
+    body_acceleration,
+    body_features,
+    body_targets,
+    regression_data,
+)
 from torchcatch.geometry import axis_angle_to_quat, quat_mul, quat_to_matrix
 from torchcatch.sim.throws import simulate_throw
 
@@ -57,17 +63,14 @@ def test_a_body_model_is_invariant_to_where_and_which_way_a_flight_goes(random_s
     torch.testing.assert_close(b[:, 3:], quat_mul(q_rot.expand(10, 4), a[:, 3:]), rtol=0, atol=1e-9)
 
 
-def test_body_model_jacobian_matches_finite_differences(random_states):
+def test_body_model_jacobian_matches_autograd(random_states):
     zeta = random_states(100, 1)
     acc = torch.cat([torch.tanh(zeta[:, 7:10]), torch.tanh(zeta[:, 10:14])], 1)
     model = ObjectDynamics.fit(zeta, acc, C=10.0, gamma=0.2, epsilon=0.01, inputs="body")
     z = zeta[:3]
-    J = model.jacobian(z)
-    h = 1e-6
-    fd = torch.stack(
-        [(model(z + h * e) - model(z - h * e)) / (2 * h) for e in torch.eye(14, dtype=z.dtype)], 2
-    )
-    torch.testing.assert_close(J, fd, rtol=1e-5, atol=1e-6)
+    J = model.jacobian(z)  # central differences
+    assert J.shape == (3, 7, 14)
+    torch.testing.assert_close(J, autograd_jacobian(model, z), rtol=1e-6, atol=1e-7)
 
 
 def test_body_model_forecasts_a_tumbling_hammer_thrown_another_way():
