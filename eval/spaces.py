@@ -4,11 +4,16 @@
 
 * ``reach_outside_fraction``: of ``reach_fresh`` (1,000,000) fresh uniform joint configurations,
   after the same z and palm filters the model was trained under (read from the model file), the
-  fraction whose palm pose the model rejects (the paper: 0.13% for the LWR 4+);
+  fraction whose palm pose the model rejects (:meth:`ReachableSpace.accepts`: the density threshold,
+  the filter and the wrist shell; the paper: 0.13% for the LWR 4+); ``reach_outside_fraction_density``
+  is the density threshold's share alone and ``reach_fresh_infeasible`` the fraction the filter or
+  the shell reject (a sound shell rejects none);
 * ``reach_false_accept_rate``: of ``false_accept_samples`` poses drawn from the model (projected onto
   valid rotations) that the model accepts, the fraction DLS IK cannot reach within the joint limits
   (restarts from seeded random configurations); ``reach_false_accept_rate_filtered`` also counts the
-  accepted poses that break the z or palm filter as false;
+  accepted poses that break the z or palm filter as false (the same figure now that acceptance
+  includes the filter); ``reach_false_accept_rate_density_only`` is the paper's rule, the density
+  threshold alone, on draws accepted by it;
 * both at the model's own threshold, and ``reach_tradeoff``: the same two figures at the thresholds of
   the ``tradeoff_quantiles`` (taken on ``em_samples`` fresh reachable poses, not on the training set);
 * ``em_fit_s`` / ``em_fit_s_sklearn``: EM on the same ``em_samples`` (200,000) reachable poses with
@@ -130,14 +135,17 @@ def _peak_rss_mb() -> float:
 
 def _fresh_log_likelihood(
     space: ReachableSpace, chain: RobotChain, n: int, gen: torch.Generator, chunk_size: int
-) -> tuple[torch.Tensor, int]:
-    """log p of the kept poses among ``n`` fresh uniform configurations, chunk by chunk: ``(M,)``, drawn."""
-    out, drawn = [], 0
+) -> tuple[torch.Tensor, torch.Tensor, int]:
+    """log p and :meth:`ReachableSpace.feasible` of the kept poses among ``n`` fresh uniform
+    configurations, chunk by chunk: ``(M,)``, ``(M,)`` bool, drawn."""
+    out, ok, drawn = [], [], 0
     with torch.no_grad():
         for eta, _, m in iter_reachable(chain, space.limits, n, space.filt, gen, chunk_size):
-            out.append(space.log_prob(eta.to(torch.float64)))
+            eta = eta.to(torch.float64)
+            out.append(space.log_prob(eta))
+            ok.append(space.feasible(eta))
             drawn += m
-    return torch.cat(out), drawn
+    return torch.cat(out), torch.cat(ok), drawn
 
 
 def _false_accept(
@@ -147,9 +155,13 @@ def _false_accept(
     n: int,
     gen: torch.Generator,
     log_threshold: float,
+    density_only: bool = False,
 ) -> dict[str, Any]:
-    """Draw ``n`` accepted poses from the model and solve IK for each: the fraction not reached."""
-    eta = space.sample_accepted(n, gen, log_threshold=log_threshold).to(torch.float64)
+    """Draw ``n`` accepted poses from the model and solve IK for each: the fraction not reached.
+
+    ``density_only`` accepts on the density threshold alone (without the filter and the shell)."""
+    eta = space.sample_accepted(n, gen, log_threshold=log_threshold, density_only=density_only)
+    eta = eta.to(torch.float64)
     p, R = pose9_to_pR(eta)
     t0 = time.perf_counter()
     _, info = ik.solve(p, R, home.expand(n, -1).clone())
@@ -184,7 +196,7 @@ def reach_metrics(
     gen = torch.Generator().manual_seed(cfg.seed)
 
     t0 = time.perf_counter()
-    ll, drawn = _fresh_log_likelihood(space, chain, cfg.reach_fresh, gen, cfg.chunk_size)
+    ll, feasible, drawn = _fresh_log_likelihood(space, chain, cfg.reach_fresh, gen, cfg.chunk_size)
     fresh_s = time.perf_counter() - t0
     thr = space.log_threshold
     metrics: dict[str, Any] = {
@@ -192,9 +204,12 @@ def reach_metrics(
         "reach_n_components": space.n_components,
         "reach_threshold_quantile": space.threshold_quantile,
         "reach_log_threshold": thr,
+        "reach_shell": None if space.shell is None else space.shell.to_dict(),
         "reach_fresh_configs": drawn,
         "reach_fresh_kept": int(ll.numel()),
-        "reach_outside_fraction": float((ll < thr).double().mean()),
+        "reach_outside_fraction": float(((ll < thr) | ~feasible).double().mean()),
+        "reach_outside_fraction_density": float((ll < thr).double().mean()),
+        "reach_fresh_infeasible": float((~feasible).double().mean()),
         "reach_fresh_s": fresh_s,
     }
     fa = _false_accept(space, ik, home, cfg.false_accept_samples, gen, thr)
@@ -205,6 +220,9 @@ def reach_metrics(
         reach_false_accept_ik_s=fa["ik_s"],
         reach_false_accept_samples=cfg.false_accept_samples,
     )
+    if space.shell is not None:
+        fa_d = _false_accept(space, ik, home, cfg.false_accept_samples, gen, thr, density_only=True)
+        metrics["reach_false_accept_rate_density_only"] = fa_d["false_accept_rate"]
     if cfg.tradeoff_quantiles:
         if em_X is None:
             em_X = reachable_samples(
@@ -221,7 +239,7 @@ def reach_metrics(
                 {
                     "quantile": q,
                     "log_threshold": thr_q,
-                    "outside_fraction": float((ll < thr_q).double().mean()),
+                    "outside_fraction": float(((ll < thr_q) | ~feasible).double().mean()),
                     "false_accept_rate": fa_q["false_accept_rate"],
                     "false_accept_rate_filtered": fa_q["false_accept_rate_filtered"],
                 }

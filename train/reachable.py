@@ -8,7 +8,9 @@
    (:func:`train.mixtures.sweep_bic`); with ``sweep_samples`` set, the sweep runs on a random subset
    and the chosen K is refitted on every sample;
 3. set the likelihood threshold at ``threshold_quantile`` of the training samples;
-4. write the model file (kind ``"reach_gmm"``), the BIC curve and the position contours (like Fig. 7)
+4. learn the wrist shell from FK of the same chain and set its radii on the training samples
+   (:class:`torchcatch.catching.reachable.WristShell`): the kinematic bound the density cannot express;
+5. write the model file (kind ``"reach_gmm"``), the BIC curve and the position contours (like Fig. 7)
    to the run folder ``<trainer.log_dir>/reach/<name>/version_N``, with a ``summary.json``.
 """
 
@@ -25,7 +27,7 @@ from typing import Any, Literal
 import torch
 
 from torchcatch import config
-from torchcatch.catching.reachable import ReachableSpace, ReachFilter, reachable_samples
+from torchcatch.catching.reachable import ReachableSpace, ReachFilter, WristShell, reachable_samples
 from torchcatch.exceptions import ConfigError
 from torchcatch.io import write_json
 from torchcatch.mixtures import GaussianMixture
@@ -33,7 +35,15 @@ from torchcatch.robot.chain import RobotChain, RobotConfig
 from train.base import TrainerConfig, log_figure, make_logger
 from train.mixtures import GMMStageConfig, fit_gmm, sweep_bic
 
-__all__ = ["ReachSamplingConfig", "ReachStageConfig", "run", "main", "contour_figure", "load_robot_config"]
+__all__ = [
+    "ReachSamplingConfig",
+    "ShellConfig",
+    "ReachStageConfig",
+    "run",
+    "main",
+    "contour_figure",
+    "load_robot_config",
+]
 
 _REPO = Path(__file__).resolve().parents[1]
 
@@ -71,6 +81,31 @@ class ReachSamplingConfig:
 
 
 @dataclasses.dataclass
+class ShellConfig:
+    """The wrist shell stored with the model (:class:`~torchcatch.catching.reachable.WristShell`).
+
+    Attributes:
+        enabled: learn it and make it part of the model's acceptance test; ``false`` ships the
+            density and the filter alone (the paper's rule).
+        margin: widening of the training samples' wrist-distance range on both sides, m. It covers
+            float32 FK and the gap between the samples' extremes and the true ones (micrometres);
+            a wider one admits poses just past the workspace edge (2 mm: 4 of 3000 accepted poses
+            unreachable, all in the margin band).
+        n_fit: configurations per least-squares fit of the wrist and shoulder centres.
+    """
+
+    enabled: bool = True
+    margin: float = 0.0005
+    n_fit: int = 2000
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.margin, (int, float)) and 0.0 <= self.margin < 0.1):
+            raise ConfigError(f"shell: 'margin' must be in [0, 0.1) m, got {self.margin!r}")
+        if isinstance(self.n_fit, bool) or not isinstance(self.n_fit, int) or self.n_fit < 10:
+            raise ConfigError(f"shell: 'n_fit' must be an integer >= 10, got {self.n_fit!r}")
+
+
+@dataclasses.dataclass
 class ReachStageConfig:
     """Options of the reachable-space stage (``configs/reach/*.yaml``).
 
@@ -86,6 +121,7 @@ class ReachStageConfig:
             refitted on all of them (``null``: the sweep uses every sample).
         threshold_quantile: fraction of the training samples below the likelihood threshold
             (the paper's 99% threshold is 0.01).
+        shell: the wrist shell learned with the model.
         model_path: where the model file is written.
         plot_samples: samples drawn in the contour figure.
         trainer: the Lightning loop's options.
@@ -100,6 +136,7 @@ class ReachStageConfig:
     gmm: GMMStageConfig = dataclasses.field(default_factory=GMMStageConfig)
     sweep_samples: int | None = 50_000
     threshold_quantile: float = 0.001
+    shell: ShellConfig = dataclasses.field(default_factory=ShellConfig)
     model_path: Path = Path("models/reach/iiwa.safetensors")
     plot_samples: int = 4000
     trainer: TrainerConfig = dataclasses.field(default_factory=TrainerConfig)
@@ -232,7 +269,12 @@ def run(cfg: ReachStageConfig) -> dict[str, Any]:
         final = next(row for row in table if row["K"] == best.n_components)
     fit_s = time.perf_counter() - t0
     log_threshold = best.fit_threshold(X, cfg.threshold_quantile)
-    space = ReachableSpace(best, robot.robot, robot.hand, cfg.filter, robot.limits)
+    shell = None
+    if cfg.shell.enabled:
+        # Its own generator: the joint-space samples and the sweep subset stay those of a run without it.
+        shell_gen = torch.Generator().manual_seed(cfg.seed + 1)
+        shell = WristShell.fit(chain, robot.limits, X, shell_gen, cfg.shell.margin, cfg.shell.n_fit)
+    space = ReachableSpace(best, robot.robot, robot.hand, cfg.filter, robot.limits, shell)
 
     fig = contour_figure(
         best, X, cfg.plot_samples, cfg.seed, title=f"reachable space: {robot.robot} + {robot.hand}"
@@ -253,13 +295,15 @@ def run(cfg: ReachStageConfig) -> dict[str, Any]:
         "log_threshold": log_threshold,
         "threshold_quantile": cfg.threshold_quantile,
         "train_accept_fraction": float(space.accepts(X).double().mean()),
+        "train_density_accept_fraction": float(space.accepts(X, density_only=True).double().mean()),
+        "shell": None if shell is None else shell.to_dict(),
         "sample_s": sample_s,
         "fit_s": fit_s,
     }
     space.save(
         cfg.model_path,
         config=config.to_dict(cfg),
-        meta={k: summary[k] for k in ("n_samples", "n_components", "bic_table", "final_fit")},
+        meta={k: summary[k] for k in ("n_samples", "n_components", "bic_table", "final_fit", "fit_s")},
     )
     summary["model_path"] = str(cfg.model_path)
     summary["run_dir"] = str(run_dir)

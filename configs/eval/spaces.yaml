@@ -3,7 +3,8 @@
 reach_model: models/reach/iiwa.safetensors   # written by python -m train.reachable --config configs/reach/iiwa.yaml
 robot_config: configs/robot/iiwa.yaml        # home configuration = the IK's start
 reach_fresh: 1000000          # fresh uniform joint configurations; those passing the model's z/palm filter are scored
-false_accept_samples: 1000    # model-accepted poses (drawn from the model, projected onto rotations) checked with IK
+false_accept_samples: 1000    # model-accepted poses (drawn from the model, projected onto rotations, above the
+                              # threshold, passing the filter and the model's wrist shell) checked with IK
 tradeoff_quantiles: [0.5, 0.2, 0.05, 0.01, 0.002, 0.0005]   # other thresholds: fraction of fresh reachable poses below them
 ik:
   max_iters: 100

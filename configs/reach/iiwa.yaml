@@ -22,6 +22,10 @@ gmm:
   seed: 0
 sweep_samples: 50000     # the sweep fits on this many samples, the chosen K is refitted on all; null: all
 threshold_quantile: 0.001  # fraction of training poses below the likelihood threshold (paper's 99%: 0.01)
+shell:                   # wrist shell: the wrist centre's distance from the shoulder, learned from FK (WristShell)
+  enabled: true          # part of the model's acceptance test; without it ~45% of accepted poses are unreachable
+  margin: 0.0005         # m on both sides of the training range (covers rounding and sampling, not IK slack)
+  n_fit: 2000            # configurations per least-squares fit of the wrist and shoulder centres
 model_path: models/reach/iiwa.safetensors
 plot_samples: 4000
 trainer:

@@ -94,6 +94,8 @@ def test_sweep_bad_input():
             "more components than sampling.n_samples",
         ),
         ({"filter": {"palm_down_cone_deg": -5}}, "palm_down_cone_deg"),
+        ({"shell": {"margin": -0.001}}, r"shell: 'margin' must be in \[0, 0.1\) m, got -0.001"),
+        ({"shell": {"n_fit": 3}}, "shell: 'n_fit' must be an integer >= 10, got 3"),
     ],
 )
 def test_bad_stage_config(data, match):
@@ -108,6 +110,7 @@ def test_shipped_config_loads():
     assert cfg.model_path == Path("models/reach/iiwa.safetensors")
     assert cfg.filter.z_min == 0.1 and cfg.filter.palm_normal == "+x"
     assert 22 in cfg.gmm.components
+    assert cfg.shell.enabled and 0.0 < cfg.shell.margin <= 0.005
 
 
 def _tiny(tmp_path: Path) -> ReachStageConfig:
@@ -146,6 +149,8 @@ def test_stage_end_to_end(tmp_path: Path):
 
     space = ReachableSpace.load(cfg.model_path, robot="iiwa", hand="bare")
     assert space.n_components == summary["n_components"]
+    assert space.shell is not None and space.shell.to_dict() == summary["shell"]
+    assert summary["train_accept_fraction"] == summary["train_density_accept_fraction"]  # all feasible
     # The same seed draws the same training samples; the model accepts all but its quantile of them.
     chain = RobotChain.from_name("iiwa", "bare")
     X = reachable_samples(
@@ -193,6 +198,11 @@ def test_eval_spaces_on_the_tiny_model(tmp_path: Path, capsys):
     assert metrics["reach_fresh_configs"] == 4000
     # The threshold is at 1% of the training samples, so about 1% of fresh reachable poses fall below it.
     assert 0.0 <= metrics["reach_outside_fraction"] < 0.05
+    # the shell rejects no reachable pose, so the outside fraction is the density threshold's
+    assert metrics["reach_fresh_infeasible"] == 0.0
+    assert metrics["reach_outside_fraction"] == metrics["reach_outside_fraction_density"]
+    assert metrics["reach_shell"]["r_min"] < metrics["reach_shell"]["r_max"]
+    assert 0.0 <= metrics["reach_false_accept_rate_density_only"] <= 1.0
     assert 0.0 <= metrics["reach_false_accept_rate"] <= metrics["reach_false_accept_rate_filtered"] <= 1.0
     assert metrics["reach_tradeoff"][0]["quantile"] == 0.05
     assert metrics["em_n_iter"] == metrics["em_n_iter_sklearn"]

@@ -7,8 +7,10 @@ per joint), runs forward kinematics of the hand, discards the poses with the pal
 
 :func:`reachable_samples` draws those samples (uniformly at random, or on the paper's grid) with the
 torch chain in chunks, so memory stays bounded whatever the number of configurations.
-:class:`ReachableSpace` holds the fitted mixture, its threshold and the filter it was trained under,
-and reads and writes the ``"reach_gmm"`` model file.
+:class:`WristShell` is the kinematic bound the mixture cannot express (the wrist centre's distance from
+the shoulder), learned from FK of the same chain. :class:`ReachableSpace` holds the fitted mixture, its
+threshold, the filter it was trained under and the shell, and reads and writes the ``"reach_gmm"``
+model file.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from torch import Tensor, nn
 
 from torchcatch.catching.spaces import sample_accepted_poses
 from torchcatch.exceptions import ConfigError, DataError, ModelFileError, NotFittedError, ShapeError, unknown
-from torchcatch.geometry import pose9_from_pR
+from torchcatch.geometry import pose9_from_pR, pose9_to_pR
 from torchcatch.io import load_model, save_model
 from torchcatch.mixtures import GaussianMixture
 from torchcatch.robot.chain import RobotChain, sample_joint_grid, sample_joint_uniform
@@ -39,6 +41,7 @@ __all__ = [
     "reach_mask",
     "reachable_samples",
     "iter_reachable",
+    "WristShell",
     "ReachableSpace",
 ]
 
@@ -269,15 +272,191 @@ def reachable_samples(
     return ReachSamples(eta_all, q_all, drawn, kept)
 
 
+# Joints of a 7-DOF S-R-S arm (IIWA, LWR 4+): 1-3 meet in the shoulder, 4 is the elbow, 5-7 meet in the wrist.
+_ELBOW_JOINT = 3
+_WRIST_JOINTS = slice(4, 7)
+# A fit residual above this (m) means the axes do not meet in a point: the arm is not S-R-S.
+_SPHERICAL_TOL = 1e-6
+
+
+@dataclasses.dataclass(frozen=True)
+class WristShell:
+    """A kinematic bound of the reachable space that a Gaussian mixture cannot express: the wrist shell.
+
+    The IIWA (like the paper's LWR 4+) is a spherical-shoulder, revolute-elbow, spherical-wrist arm:
+    joints 1-3 meet in the shoulder centre ``s`` and joints 5-7 in the wrist centre, a point fixed in
+    the palm frame at ``offset``. Whatever the other joints do, the wrist centre
+    ``w(eta) = p + R offset`` lies at a distance from ``s`` that depends on the elbow angle alone, so
+    every reachable pose has ``r_min <= |w(eta) - s| <= r_max``. This couples the palm position with
+    its orientation: a palm 0.9 m away is reachable pointing outward but not pointing back at the
+    shoulder. The mixture's smooth density leaks past this edge in position *and* orientation (most
+    model-accepted poses the IK cannot reach break it), so the reachable space is the mixture's
+    super-level set intersected with the shell.
+
+    Everything is learned from forward kinematics of the chain (:meth:`fit`); nothing comes from a
+    hand-entered link length.
+
+    Attributes:
+        offset: ``(3,)`` the wrist centre in the palm frame, m.
+        center: ``(3,)`` the shoulder centre in the base frame, m.
+        r_min: smallest wrist-centre distance from the shoulder (folded elbow), m, margin included.
+        r_max: largest (straight elbow), m, margin included.
+        margin: what was added on both sides of the training samples' range, m.
+        residual: largest residual of the two fits, m (how far the joint axes are from meeting in
+            a shoulder and a wrist point; ~1e-15 for the IIWA).
+    """
+
+    offset: tuple[float, float, float]
+    center: tuple[float, float, float]
+    r_min: float
+    r_max: float
+    margin: float = 0.0
+    residual: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("offset", "center"):
+            v = getattr(self, name)
+            if len(v) != 3 or not all(math.isfinite(float(x)) for x in v):
+                raise ConfigError(f"wrist shell: '{name}' must be 3 finite numbers (m), got {v!r}")
+            object.__setattr__(self, name, tuple(float(x) for x in v))
+        if not (math.isfinite(self.r_min) and math.isfinite(self.r_max) and 0.0 <= self.r_min < self.r_max):
+            raise ConfigError(
+                f"wrist shell: need finite 0 <= r_min < r_max (m), got r_min={self.r_min!r}, r_max={self.r_max!r}"
+            )
+
+    def wrist_center(self, eta: Tensor | np.ndarray) -> Tensor:
+        """Wrist centre ``p + R offset`` of palm poses ``eta (..., 9)`` (columns orthonormalized), ``(..., 3)``."""
+        eta = torch.as_tensor(eta)
+        p, R = pose9_to_pR(eta)
+        return p + R @ torch.tensor(self.offset, dtype=eta.dtype, device=eta.device)
+
+    def distance(self, eta: Tensor | np.ndarray) -> Tensor:
+        """Distance of the wrist centre from the shoulder centre, ``eta (..., 9)`` -> ``(...)`` m."""
+        w = self.wrist_center(eta)
+        return torch.linalg.vector_norm(w - torch.tensor(self.center, dtype=w.dtype, device=w.device), dim=-1)
+
+    def contains(self, eta: Tensor | np.ndarray) -> Tensor:
+        """Whether each pose's wrist centre lies in the shell, ``eta (..., 9)`` -> ``(...)`` bool."""
+        with torch.no_grad():
+            d = self.distance(eta)
+        return (d >= self.r_min) & (d <= self.r_max)
+
+    def project(self, eta: Tensor | np.ndarray) -> Tensor:
+        """The nearest pose with the same orientation whose wrist centre lies in the shell, ``(..., 9)``.
+
+        The palm moves along the shoulder-to-wrist ray until the wrist distance is within
+        ``[r_min, r_max]`` (poses inside are returned unchanged, with orthonormalized columns): for a
+        planner whose density ascent ended just outside the shell. Differentiable in ``eta``.
+        """
+        eta = torch.as_tensor(eta)
+        p, R = pose9_to_pR(eta)
+        center = torch.tensor(self.center, dtype=p.dtype, device=p.device)
+        v = self.wrist_center(eta) - center
+        r = torch.linalg.vector_norm(v, dim=-1, keepdim=True)
+        shift = v * (r.clamp(self.r_min, self.r_max) / r.clamp_min(1e-12) - 1.0)
+        return pose9_from_pR(p + shift, R)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
+
+    @classmethod
+    def fit(
+        cls,
+        chain: RobotChain,
+        limits: JointLimits,
+        eta: Tensor,
+        generator: torch.Generator | None = None,
+        margin: float = 0.0005,
+        n_fit: int = 2000,
+    ) -> WristShell:
+        """Learn the shell from forward kinematics and set its radii on the training poses.
+
+        1. wrist centre: pairs of configurations that differ only in joints 5-7 put the wrist centre
+           at the same place, ``p_a + R_a c = p_b + R_b c``: least squares in ``c``;
+        2. shoulder centre: configurations sharing the elbow angle keep ``|w - s|`` constant,
+           ``2 w . s + k_g = |w|^2`` per elbow group ``g``: least squares in ``s`` and the ``k_g``;
+        3. ``r_min``, ``r_max``: the range of ``|w(eta) - s|`` over the training poses, widened by
+           ``margin`` on both sides (float32 FK and the samples' distance from the true extremes).
+
+        Args:
+            chain: the palm chain the poses come from.
+            limits: its joint ranges.
+            eta: ``(N, 9)`` training poses (FK samples within ``limits``).
+            generator: seeds the fitting configurations.
+            margin: widening of the radius range, m, >= 0.
+            n_fit: configurations per least-squares fit.
+
+        Raises:
+            ConfigError: bad margin or n_fit; DataError: the axes do not meet in a shoulder and a
+            wrist point (not a spherical-shoulder, spherical-wrist arm), or no poses.
+        """
+        if isinstance(margin, bool) or not isinstance(margin, (int, float)) or not 0.0 <= margin < math.inf:
+            raise ConfigError(f"wrist shell: 'margin' must be a finite number >= 0 (m), got {margin!r}")
+        _check_positive_int("wrist shell: 'n_fit'", n_fit)
+        eta = torch.as_tensor(eta, dtype=torch.float64)
+        if eta.ndim != 2 or eta.shape[1] != 9 or eta.shape[0] == 0:
+            raise DataError(
+                f"wrist shell: need training poses of shape (N, 9) with N >= 1, got {tuple(eta.shape)}"
+            )
+
+        def draw(m: int) -> Tensor:
+            return next(sample_joint_uniform(limits, m, generator, chunk_size=m, dtype=torch.float64))
+
+        qa, qb = draw(n_fit), draw(n_fit)
+        qb[:, : _WRIST_JOINTS.start] = qa[:, : _WRIST_JOINTS.start]
+        (pa, Ra), (pb, Rb) = chain.fk(qa), chain.fk(qb)
+        A, b = (Ra - Rb).reshape(-1, 3), (pb - pa).reshape(-1)
+        offset = torch.linalg.lstsq(A, b[:, None]).solution[:, 0]
+        res_w = float((A @ offset - b).abs().max())
+
+        groups = 20
+        per = max(2, -(-n_fit // groups))
+        q = draw(groups * per)
+        q[:, _ELBOW_JOINT] = q[::per, _ELBOW_JOINT].repeat_interleave(per)
+        p, R = chain.fk(q)
+        w = p + R @ offset
+        onehot = torch.eye(groups, dtype=torch.float64).repeat_interleave(per, dim=0)
+        A2, b2 = torch.cat([2.0 * w, onehot], dim=1), (w * w).sum(-1)
+        center = torch.linalg.lstsq(A2, b2[:, None]).solution[:3, 0]
+        # Within an elbow group the distance must not vary: its spread is the shoulder fit's residual.
+        spread = torch.linalg.vector_norm(w - center, dim=-1).view(groups, per)
+        res_s = float((spread.amax(1) - spread.amin(1)).max())
+        residual = max(res_w, res_s)
+        if not residual <= _SPHERICAL_TOL:
+            raise DataError(
+                f"wrist shell: the arm's joint axes do not meet in a shoulder and a wrist point (fit residual "
+                f"{residual:.3g} m > {_SPHERICAL_TOL:g} m); the shell needs a spherical-shoulder, "
+                f"spherical-wrist 7-joint arm"
+            )
+        shell = cls(tuple(offset.tolist()), tuple(center.tolist()), 0.0, 1.0)
+        d = shell.distance(eta)
+        return cls(
+            shell.offset,
+            shell.center,
+            max(0.0, float(d.min()) - margin),
+            float(d.max()) + margin,
+            float(margin),
+            residual,
+        )
+
+
 class ReachableSpace(nn.Module):
     """The reachable space as a GMM over palm poses, with the likelihood threshold of Sec. II-B2:
 
         P(eta | M_reach) = sum_{l=1}^{L} pi_l N(eta | mu_l, Sigma_l)   (eq. 4 with the reach mixture),
-        eta is reachable  <=>  log P(eta | M_reach) >= log rho.
+        eta is reachable  <=>  log P(eta | M_reach) >= log rho  and  eta is feasible.
 
     ``log rho`` is the mixture's ``log_threshold``, set on the training samples at a quantile
-    (:meth:`GaussianMixture.fit_threshold`). The filter the samples were drawn under travels with the
-    model, so an evaluation can draw fresh samples under the same rules.
+    (:meth:`GaussianMixture.fit_threshold`). "Feasible" (:meth:`feasible`) is what the density cannot
+    say: the pose passes the filter the training samples were drawn under (above the table, palm not
+    facing the ground) and, when the model has one, its wrist centre lies in the :class:`WristShell`.
+    Without the shell, 42-44% of the poses drawn from the IIWA's K = 48 mixture above its 0.1%
+    threshold are unreachable (IK with many restarts fails, and so does position-only IK for 40% of
+    them): the density leaks past the edge of the workspace, in position and in orientation. The
+    filter and the shell travel with the model, so an evaluation or a planner applies the same rules.
+
+    A planner that climbs the mixture density (:class:`~torchcatch.catching.planner.CatchPlanner`)
+    must also require :meth:`feasible` of its chosen pose: the density alone is not the reachable set.
 
     Args:
         gmm: fitted 9-D mixture with a threshold.
@@ -285,6 +464,8 @@ class ReachableSpace(nn.Module):
         hand: hand name (e.g. ``"torchcatch_hand"``), checked when loading.
         filt: the z and palm filter of the training samples.
         limits: the joint ranges the training samples were drawn within.
+        shell: the wrist shell learned from the same FK samples (:meth:`WristShell.fit`); ``None``
+            leaves the density and the filter as the only tests.
     """
 
     def __init__(
@@ -294,6 +475,7 @@ class ReachableSpace(nn.Module):
         hand: str,
         filt: ReachFilter | None = None,
         limits: JointLimits | None = None,
+        shell: WristShell | None = None,
     ) -> None:
         super().__init__()
         if not isinstance(gmm, GaussianMixture):
@@ -302,11 +484,14 @@ class ReachableSpace(nn.Module):
             raise NotFittedError("ReachableSpace needs a fitted GaussianMixture")
         if gmm.dim != 9:
             raise ShapeError(f"the reachable space is over 9-D poses; the mixture has dim {gmm.dim}")
+        if shell is not None and not isinstance(shell, WristShell):
+            raise TypeError(f"shell must be a WristShell or None, got {type(shell).__name__}")
         self.gmm = gmm
         self.robot = robot
         self.hand = hand
         self.filt = filt if filt is not None else ReachFilter()
         self.limits = limits if limits is not None else JointLimits()
+        self.shell = shell
 
     @property
     def log_threshold(self) -> float:
@@ -333,18 +518,40 @@ class ReachableSpace(nn.Module):
     def forward(self, eta: Tensor | np.ndarray) -> Tensor:
         return self.log_prob(eta)
 
-    def accepts(self, eta: Tensor | np.ndarray, log_threshold: float | None = None) -> Tensor:
+    @torch.no_grad()
+    def feasible(self, eta: Tensor | np.ndarray) -> Tensor:
+        """The tests besides the density: filter and wrist shell, ``eta (..., 9)`` -> ``(...)`` bool.
+
+        The rotation columns are orthonormalized first (:func:`pose9_to_pR`), as everywhere a 9-D
+        vector is read as a pose.
+        """
+        eta = torch.as_tensor(eta)
+        if eta.shape[-1:] != (9,):
+            raise ShapeError(f"eta must be (..., 9) palm poses, got shape {tuple(eta.shape)}")
+        p, R = pose9_to_pR(eta)
+        ok = reach_mask(p, R, self.filt)
+        if self.shell is not None:
+            ok = ok & self.shell.contains(eta)
+        return ok
+
+    def accepts(
+        self, eta: Tensor | np.ndarray, log_threshold: float | None = None, density_only: bool = False
+    ) -> Tensor:
         """Whether each pose is in the reachable space: ``eta (..., 9)`` -> ``(...)`` bool.
 
         Args:
             eta: palm poses in the base frame.
             log_threshold: another threshold to test against (default: the model's own).
+            density_only: test the density alone, without :meth:`feasible` (the paper's rule; for
+                measuring what the filter and the shell add).
         """
         if log_threshold is None:
             self._check_threshold()
-            return self.gmm.accepts(eta)
-        with torch.no_grad():
-            return self.gmm.log_prob(eta) >= log_threshold
+            dense = self.gmm.accepts(eta)
+        else:
+            with torch.no_grad():
+                dense = self.gmm.log_prob(eta) >= log_threshold
+        return dense if density_only else dense & self.feasible(eta)
 
     @torch.no_grad()
     def sample_accepted(
@@ -354,28 +561,47 @@ class ReachableSpace(nn.Module):
         log_threshold: float | None = None,
         batch: int = 4096,
         max_batches: int = 1000,
+        density_only: bool = False,
     ) -> Tensor:
         """``n`` valid poses drawn from the mixture that the model accepts, ``(n, 9)``.
 
         A draw from a 9-D Gaussian has non-orthonormal rotation columns; each is projected onto a valid
         pose (Gram-Schmidt, :func:`orthonormalize_pose9`) and kept if the projected pose is accepted, as
-        a planner would query it.
+        a planner would query it: above the threshold and (unless ``density_only``) :meth:`feasible`.
 
         Raises:
             DataError: fewer than ``n`` accepted poses within ``max_batches`` draws.
         """
         _check_positive_int("n", n)
+        _check_positive_int("batch", batch)
+        _check_positive_int("max_batches", max_batches)
         thr = self.log_threshold if log_threshold is None else float(log_threshold)
         if math.isnan(thr):
             self._check_threshold()
-        return sample_accepted_poses(self.gmm, n, thr, generator, batch, max_batches)
+        if density_only:
+            return sample_accepted_poses(self.gmm, n, thr, generator, batch, max_batches)
+        out: list[Tensor] = []
+        got = 0
+        for _ in range(max_batches):
+            # One batch of density-accepted projected draws, then the feasibility tests.
+            eta = sample_accepted_poses(self.gmm, batch, thr, generator, batch, max_batches)
+            eta = eta[self.feasible(eta)]
+            out.append(eta)
+            got += eta.shape[0]
+            if got >= n:
+                return torch.cat(out)[:n]
+        raise DataError(
+            f"only {got} of {max_batches * batch} density-accepted samples are feasible (filter and wrist "
+            f"shell); wanted {n}"
+        )
 
     # ------------------------------------------------------------------ files
     def save(
         self, path: str | Path, config: Mapping[str, Any] | None = None, meta: Mapping[str, Any] | None = None
     ) -> Path:
         """Write the model file (kind ``"reach_gmm"``): mixture tensors, the config that produced it,
-        and meta with the robot, hand, filter, joint limits and the mixture's constructor arguments."""
+        and meta with the robot, hand, filter, joint limits, wrist shell (``null`` when there is
+        none) and the mixture's constructor arguments."""
         self._check_threshold()
         header_meta = {
             **dict(meta or {}),
@@ -383,6 +609,7 @@ class ReachableSpace(nn.Module):
             "hand": self.hand,
             "filter": self.filt.to_dict(),
             "limits": {"lower": list(self.limits.lower), "upper": list(self.limits.upper)},
+            "shell": None if self.shell is None else self.shell.to_dict(),
             "gmm": self.gmm.config_dict(),
             "log_threshold": self.log_threshold,
             "threshold_quantile": self.threshold_quantile,
@@ -418,12 +645,14 @@ class ReachableSpace(nn.Module):
             gmm.load_state_dict(tensors)
             filt = ReachFilter(**meta["filter"])
             limits = JointLimits(lower=list(meta["limits"]["lower"]), upper=list(meta["limits"]["upper"]))
-            return cls(gmm, meta["robot"], meta["hand"], filt, limits)
-        except (KeyError, TypeError, RuntimeError) as err:
+            # Files written before the wrist shell existed have no "shell" key: density and filter only.
+            shell = None if meta.get("shell") is None else WristShell(**meta["shell"])
+            return cls(gmm, meta["robot"], meta["hand"], filt, limits, shell)
+        except (KeyError, TypeError, RuntimeError, ConfigError) as err:
             raise ModelFileError(f"{path}: incomplete or inconsistent reach_gmm model file: {err}") from err
 
     def extra_repr(self) -> str:
         return (
             f"robot={self.robot!r}, hand={self.hand!r}, n_components={self.n_components}, "
-            f"threshold_quantile={self.threshold_quantile:g}"
+            f"threshold_quantile={self.threshold_quantile:g}, shell={self.shell is not None}"
         )
