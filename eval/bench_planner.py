@@ -11,10 +11,13 @@ Until trained models exist, the mixtures are built here: the grasp mixture from 
 cylindrical handle (palm facing the handle axis), the reach mixture from arm-like poses in a shell
 in front of the base, each component fitted to local samples (sample mean and covariance), so the
 covariances have the near-singular orientation structure of real 9-D pose data. Set
-``grasp_model`` / ``reach_model`` to GaussianMixture files to use trained models instead.
+``grasp_model`` / ``reach_model`` to model files (graspable or reachable spaces, e.g.
+``models/grasp/bottle.safetensors`` and ``models/reach/iiwa.safetensors``, or GaussianMixture
+files) to use trained models instead.
 
 ``metrics.json``: ``planner_ms_median``, ``planner_ms_p99``, ``numpy_ms_median``, ``speedup``,
-``agree_rate``, ``feasible_rate`` and the settings.
+``agree_rate``, ``feasible_rate``, the CPU-time medians ``planner_cpu_ms_median`` and
+``numpy_cpu_ms_median`` (less disturbed by other processes) and the settings.
 """
 
 from __future__ import annotations
@@ -300,13 +303,30 @@ def pose_error(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     return float(np.linalg.norm(a[:3] - b[:3])), float(np.degrees(np.arccos(cos)))
 
 
+def _load_gmm(path: Path):
+    """The mixture of a model file: a graspable or reachable space (their ``gmm``) or a plain GaussianMixture."""
+    from torchcatch.catching.graspable import GraspableSpace
+    from torchcatch.catching.reachable import ReachableSpace
+    from torchcatch.exceptions import ModelFileError
+    from torchcatch.mixtures import GaussianMixture
+
+    errors = []
+    for load in (lambda: GraspableSpace.load(path).gmm, lambda: ReachableSpace.load(path).gmm):
+        try:
+            return load()
+        except ModelFileError as err:
+            errors.append(str(err))
+    try:
+        return GaussianMixture.load(path)
+    except ModelFileError as err:
+        raise ModelFileError("; ".join(errors + [str(err)])) from err
+
+
 def _load_or_build(path: Path | None, build, rng) -> tuple[RawMixture, float]:
     if path is None:
         mix = build(rng)
         return mix, log_threshold(mix, rng)
-    from torchcatch.mixtures import GaussianMixture
-
-    gmm = GaussianMixture.load(path)
+    gmm = _load_gmm(path)
     mix = RawMixture(
         gmm.weights.detach().double(), gmm.means.detach().double(), gmm.covariances.detach().double()
     )
@@ -334,17 +354,20 @@ def run(cfg: BenchPlannerConfig) -> dict:
         call(pr)
     import time
 
-    times = []
+    # Wall time (the metric) and this process's CPU time (less disturbed on a shared machine).
+    times, cpu_times = [], []
     for i in range(cfg.repeats):
         pr = tensors[i % len(tensors)]
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         call(pr)
         times.append((time.perf_counter() - t0) * 1e3)
-    np_times = []
+        cpu_times.append((time.process_time() - c0) * 1e3)
+    np_times, np_cpu_times = [], []
     for i in range(cfg.numpy_repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         numpy_plan(grasp, reach, pcfg, (g_thr, r_thr), problems[i % len(problems)], cfg.numpy_steps)
         np_times.append((time.perf_counter() - t0) * 1e3)
+        np_cpu_times.append((time.process_time() - c0) * 1e3)
 
     agree, feasible, worst_cm, worst_deg = 0, 0, 0.0, 0.0
     for pr, prt in zip(problems, tensors, strict=True):
@@ -364,6 +387,8 @@ def run(cfg: BenchPlannerConfig) -> dict:
         "planner_ms_p99": float(np.percentile(times, 99)),
         "numpy_ms_median": numpy_med,
         "speedup": numpy_med / planner_med,
+        "planner_cpu_ms_median": median(cpu_times),
+        "numpy_cpu_ms_median": median(np_cpu_times),
         "agree_rate": agree / len(problems),
         "feasible_rate": feasible / len(problems),
         "worst_agreeing_cm": worst_cm,
@@ -375,6 +400,8 @@ def run(cfg: BenchPlannerConfig) -> dict:
         "numpy_steps": cfg.numpy_steps,
         "candidates": pcfg.candidates,
         "dtype": pcfg.dtype,
+        "backend": planner.backend,
+        "ascent": pcfg.ascent,
         "threads": cfg.threads,
     }
     out = Path(cfg.out_dir)

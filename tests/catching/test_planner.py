@@ -126,9 +126,11 @@ def test_planner_accepts_gaussian_mixture_and_reads_its_threshold() -> None:
 
 
 # ---------------------------------------------------------------------- the search
-def test_factored_ascent_equals_explicit_product_reference() -> None:
+@pytest.mark.parametrize("backend", ["torch", "numba"])
+def test_factored_ascent_equals_explicit_product_reference(backend: str) -> None:
     # With every product component short-listed the start is the same as the NumPy search's, so the
-    # factored fixed point (K + L Gaussians) must retrace the explicit J = K x L one step by step.
+    # factored fixed point (K + L Gaussians) must retrace the explicit J = K x L one step by step
+    # (mean-shift steps, every slice searched).
     for seed in range(3):
         grasp, reach, thr, pr = _problem(10 + seed, K=3, L=4, T=10)
         cfg = PlannerConfig(
@@ -138,6 +140,9 @@ def test_factored_ascent_equals_explicit_product_reference() -> None:
             keep_top=12,
             dtype="float64",
             steps=8,
+            backend=backend,
+            ascent="mean_shift",
+            prune_slices=False,
         )
         got = _plan(CatchPlanner(grasp, reach, dataclasses.replace(cfg, threshold_samples=500)), pr)
         ref = numpy_plan(grasp, reach, cfg, thr, pr, steps=8)
@@ -256,15 +261,75 @@ def test_nothing_feasible_gives_infeasible_result_without_nan() -> None:
         assert torch.isfinite(x).all()
 
 
-def test_batched_slices_equal_per_slice_loop() -> None:
+@pytest.mark.parametrize("backend", ["torch", "numba"])
+def test_batched_slices_equal_per_slice_loop(backend: str) -> None:
     grasp, reach, thr, pr = _problem(7, T=8)
-    planner = _planner(grasp, reach, thr, dtype="float64")
+    planner = _planner(grasp, reach, thr, dtype="float64", backend=backend)
     res = _plan(planner, pr)
+    searched = res.slice_kept > 0  # numba skips slices that provably cannot be chosen (kept = 0)
+    assert searched.sum() >= 2
     for t in range(8):
         one = {k: (v[t : t + 1] if k != "hand" else v) for k, v in pr.items()}
         r1 = _plan(planner, one)
-        torch.testing.assert_close(r1.slice_eta[0], res.slice_eta[t], atol=1e-9, rtol=0)
-        torch.testing.assert_close(r1.slice_log_likelihood[0], res.slice_log_likelihood[t])
+        assert r1.slice_kept[0] > 0  # a lone slice is always searched
+        if searched[t]:
+            torch.testing.assert_close(r1.slice_eta[0], res.slice_eta[t], atol=1e-9, rtol=0)
+            torch.testing.assert_close(r1.slice_log_likelihood[0], res.slice_log_likelihood[t])
+        else:
+            assert not res.slice_feasible[t] and r1.slice_log_likelihood[0] <= res.log_likelihood
+
+
+def test_numba_search_equals_torch_search() -> None:
+    # Two implementations of the same search (mean-shift steps, no slice skipped): the same poses.
+    for seed, axis, init in ((40, "-x", "pose9"), (41, "+y", "position"), (42, "-z", "pose9")):
+        grasp, reach, thr, pr = _problem(seed, K=5, L=7, T=20)
+        # torch forms all 35 pairs; numba short-lists 6 by their weight bounds and must still find
+        # the exact keep_top heaviest (the rest of the pairs are scanned against the bounds)
+        kw = {"dtype": "float64", "palm_axis": axis, "init_distance": init, "ascent": "mean_shift"}
+        a = _plan(_planner(grasp, reach, thr, backend="numba", prune_slices=False, candidates=6, **kw), pr)
+        b = _plan(_planner(grasp, reach, thr, backend="torch", candidates=35, **kw), pr)
+        assert a.index == b.index and a.feasible == b.feasible
+        torch.testing.assert_close(a.slice_start, b.slice_start, atol=1e-12, rtol=0)
+        torch.testing.assert_close(a.slice_eta, b.slice_eta, atol=1e-7, rtol=0)
+        torch.testing.assert_close(a.slice_log_likelihood, b.slice_log_likelihood, atol=1e-6, rtol=0)
+        assert (a.slice_kept == b.slice_kept).all() and (a.slice_feasible == b.slice_feasible).all()
+
+
+def test_skipped_slices_change_no_choice() -> None:
+    # The slice bound is an upper bound: skipping slices never changes the chosen slice or pose,
+    # feasible problems or not, and skipped slices are infeasible and below the chosen likelihood.
+    rng = np.random.default_rng(3)
+    grasp, reach = handle_mixture(6, rng), reach_mixture(8, rng)
+    thr = (log_threshold(grasp, rng, 1000), log_threshold(reach, rng, 1000))
+    n_skipped, n_infeasible = 0, 0
+    for selection in ("max_likelihood", "earliest_feasible"):
+        on = _planner(grasp, reach, thr, dtype="float64", selection=selection)
+        off = _planner(grasp, reach, thr, dtype="float64", selection=selection, prune_slices=False)
+        for _ in range(15):
+            pr = throw(40, rng)
+            a, b = _plan(on, pr), _plan(off, pr)
+            assert a.index == b.index and a.feasible == b.feasible
+            torch.testing.assert_close(a.eta, b.eta, atol=1e-12, rtol=0)
+            skipped = a.slice_kept == 0
+            n_skipped += int(skipped.sum())
+            n_infeasible += not a.feasible
+            assert not a.slice_feasible[skipped].any()
+            assert (b.slice_log_likelihood[skipped] <= a.log_likelihood).all() or not a.feasible
+    assert n_skipped > 100 and n_infeasible > 0
+
+
+def test_newton_steps_converge_faster_to_the_same_maximum() -> None:
+    grasp, reach, thr, pr = _problem(43, K=6, L=8, T=30)
+    kw = {"dtype": "float64", "prune_slices": False, "tol": 0.0}
+    ref = _plan(_planner(grasp, reach, thr, steps=300, ascent="mean_shift", **kw), pr)
+    newton = _plan(_planner(grasp, reach, thr, steps=10, **kw), pr)
+    shift = _plan(_planner(grasp, reach, thr, steps=10, ascent="mean_shift", **kw), pr)
+    good = ref.slice_log_likelihood > ref.slice_log_likelihood.max() - 30.0
+    assert good.sum() >= 5
+    err_n = (newton.slice_eta - ref.slice_eta).abs().amax(-1)[good]
+    err_s = (shift.slice_eta - ref.slice_eta).abs().amax(-1)[good]
+    assert float(err_n.median()) < 1e-3 * float(err_s.median())
+    assert float(err_n.max()) < 1e-3  # the same maximum (mm, mrad), not another one
 
 
 def test_float32_agrees_with_float64() -> None:
@@ -304,6 +369,12 @@ def test_input_validation_messages() -> None:
         PlannerConfig(palm_axis="x")
     with pytest.raises(ConfigError, match="key 'steps'"):
         PlannerConfig(steps=0)
+    with pytest.raises(ConfigError, match="unknown backend 'jax'; known"):
+        PlannerConfig(backend="jax")
+    with pytest.raises(ConfigError, match="unknown ascent 'adam'; known"):
+        PlannerConfig(ascent="adam")
+    with pytest.raises(ShapeError, match=r"hand_eta must be \(9,\)"):
+        planner.plan(pr["t"], pr["p"], pr["R"], pr["v"], pr["hand"][:6])
     with pytest.raises(ShapeError, match=r"grasp mixture must have weights \(K,\), means \(K, 9\)"):
         CatchPlanner((grasp.weights, grasp.means[:, :3], grasp.covariances), reach, planner.cfg)
 

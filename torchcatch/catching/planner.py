@@ -41,6 +41,25 @@ How the work is kept small (the planner runs at every new measurement):
   ``Sigma'_k + Sigma_l``; grasp covariances are much smaller than reach ones), and the exact
   weights are computed for the short list only.
 
+The compiled search (``backend="numba"``, the default when numba imports; :func:`_nb_search`) does
+the same work slice by slice in scalar code, since at this size torch's per-op cost dominates
+(about 2000 dispatched ops per plan). It also skips work that provably cannot matter:
+
+- Slices: an upper bound of each slice's joint log-density (position marginals, a 1-D table over
+  the distance to the object) skips slices that can neither be feasible nor beat the best slice
+  found so far; skipped slices report the hand pose and ``slice_kept`` = 0 (``prune_slices``).
+- The start: upper bounds of the eq. 10 weights (``Sigma'_k + Sigma_l`` replaced by ``Sigma_l`` plus
+  the extreme eigenvalues of ``Sigma_k``, rotation-invariant, so precomputed) order the pairs, and
+  exact weights are computed down that order until no bound can beat the ``keep_top``-th: the kept
+  components are the exact ``keep_top`` heaviest of all K x L (``candidates`` only sizes the first
+  short list).
+- Components: a Gaussian whose position-only part already puts it 40 nats below the best is not
+  evaluated further (share < 4e-18).
+- Steps (``ascent="newton"``): off the palm cone, Newton steps with the exact Hessian of the
+  log-density (minus the curvature term of the rotation), converging quadratically to the same
+  stationary point; on the cone (where a projected iteration's fixed point depends on the step's
+  matrix) and for long Newton steps, the mean-shift step above.
+
 The palm constraint (eq. 12, read with the paper's text): the palm normal ``n`` must make an angle
 of at most ``arccos(d)`` with the object's incoming direction ``-v / |v|``, i.e.
 ``dot(n, -v / |v|) >= d`` (d = 0.5 allows 60 degrees). After every Gram-Schmidt step a violating
@@ -81,6 +100,7 @@ __all__ = [
 _LOG_2PI = math.log(2.0 * math.pi)
 _PALM_AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
+_BACKENDS = ("auto", "numba", "torch")
 # Poses are projected slightly inside the palm cone, so rounding never puts a returned pose outside.
 _PALM_MARGIN = 1e-4
 _TINY_SPEED = 1e-9  # m/s; below it the object has no direction and the palm constraint is void
@@ -93,19 +113,30 @@ class PlannerConfig:
     seed: int = 0  # seeds the samples that set the position-reachability threshold
     steps: int = 12  # ascent steps per slice (12: agreement with the 20-step NumPy search)
     step_size: float = 1.0  # relaxation of each step: eta += step_size * (eta_fixed_point - eta)
-    candidates: int = 24  # product components formed explicitly per slice (short-listed by the cheap score)
+    # torch: product components formed explicitly per slice (short-listed by a cheap score); numba: the
+    # size of the first short list only (the kept components are exact either way)
+    candidates: int = 24
     keep_top: int = 6  # of those, the heaviest kept per slice (exact eq. 10 weights) ...
     prune_ratio: float = 1e-3  # ... unless lighter than this times the heaviest
     palm_d: float = 0.5  # eq. 12: cos of the largest angle between palm normal and -v (0.5: 60 deg)
     palm_axis: Literal["+x", "-x", "+y", "-y", "+z", "-z"] = "-x"  # palm normal = sign * R[:, axis]
     selection: Literal["max_likelihood", "earliest_feasible"] = "max_likelihood"
     init_distance: Literal["pose9", "position"] = "pose9"  # metric to pick the start component
+    # torch: the compute dtype; numba: float64 inside, results in this dtype
     dtype: Literal["float32", "float64"] = "float32"
     grasp_log_threshold: float | None = None  # None: the grasp model's own threshold
     reach_log_threshold: float | None = None  # None: the reach model's own threshold
     position_log_threshold: float | None = None  # None: 1% quantile of reach-mixture samples
     threshold_samples: int = 4096  # samples for the default position threshold
     tol: float = 1e-8  # stop the ascent when no slice moves more (m, rad); floored at 50 eps of dtype
+    # "numba": the compiled slice-by-slice search (float64 inside, results in ``dtype``); "torch": the
+    # batched torch search; "auto": numba when it imports.
+    backend: Literal["auto", "numba", "torch"] = "auto"
+    # numba backend: skip slices whose upper bound shows they cannot be chosen (they report the hand pose).
+    prune_slices: bool = True
+    # numba backend: "newton" steps with the exact Hessian of the log-density where it is negative
+    # definite (else the mean-shift step), "mean_shift" always the Gauss-Newton mean-shift step (the torch one).
+    ascent: Literal["newton", "mean_shift"] = "newton"
 
     def __post_init__(self) -> None:
         for key in ("steps", "candidates", "keep_top", "threshold_samples"):
@@ -128,6 +159,14 @@ class PlannerConfig:
             raise ConfigError(str(unknown("palm axis", self.palm_axis, _PALM_AXES)))
         if self.dtype not in _DTYPES:
             raise ConfigError(str(unknown("dtype", self.dtype, _DTYPES)))
+        if self.ascent not in ("newton", "mean_shift"):
+            raise ConfigError(str(unknown("ascent", self.ascent, ("newton", "mean_shift"))))
+        if self.backend not in _BACKENDS:
+            raise ConfigError(str(unknown("backend", self.backend, _BACKENDS)))
+        if self.backend == "numba" and _jit is None:
+            raise ConfigError(
+                "key 'backend': 'numba' needs the numba package (pip install numba); use 'torch'"
+            )
 
 
 @dataclass
@@ -661,6 +700,672 @@ def _search(
     )
 
 
+# ---------------------------------------------------------------------- the compiled search (numba)
+# The same search as :func:`_search`, one slice at a time in compiled scalar code: at this size
+# (T x (K + L) 9-D Gaussians) torch spends its time dispatching ops, not computing. Work a slice
+# provably cannot use is skipped (exactly, through upper bounds; see _nb_search).
+try:  # numba comes with robosuite; without it the torch search is used
+    import numba as _numba
+
+    _jit = _numba.njit(cache=True, nogil=True, error_model="numpy")
+except ImportError:  # pragma: no cover - numba is a dependency of robosuite
+    _numba = None
+    _jit = None
+
+# A component whose log-density bound is this far below the best one is skipped: its share of the
+# mixture is below exp(-_SKIP_GAP) = 4e-18, under float64 rounding.
+_SKIP_GAP = 40.0
+# Newton steps longer than this (m, rad, per coordinate) are replaced by the mean-shift step.
+_NEWTON_RADIUS = 0.02
+
+
+def _nb_retract(e, u, moving, col, sign, cos_t, sin_t):
+    """In place on e (9,): Gram-Schmidt on e[3:6], e[6:9], then the palm cone (as :func:`_retract`).
+
+    Returns whether the palm was projected onto the cone.
+    """
+    projected = False
+    a0, a1, a2 = e[3], e[4], e[5]
+    s = 1.0 / math.sqrt(max(a0 * a0 + a1 * a1 + a2 * a2, 1e-24))
+    a0, a1, a2 = a0 * s, a1 * s, a2 * s
+    b0, b1, b2 = e[6], e[7], e[8]
+    dot = a0 * b0 + a1 * b1 + a2 * b2
+    b0, b1, b2 = b0 - dot * a0, b1 - dot * a1, b2 - dot * a2
+    s = 1.0 / math.sqrt(max(b0 * b0 + b1 * b1 + b2 * b2, 1e-24))
+    b0, b1, b2 = b0 * s, b1 * s, b2 * s
+    if moving:
+        if col == 0:
+            n0, n1, n2 = sign * a0, sign * a1, sign * a2
+        elif col == 1:
+            n0, n1, n2 = sign * b0, sign * b1, sign * b2
+        else:
+            n0, n1, n2 = (
+                sign * (a1 * b2 - a2 * b1),
+                sign * (a2 * b0 - a0 * b2),
+                sign * (a0 * b1 - a1 * b0),
+            )
+        c = n0 * u[0] + n1 * u[1] + n2 * u[2]
+        if c < cos_t:
+            projected = True
+            q0, q1, q2 = n0 - c * u[0], n1 - c * u[1], n2 - c * u[2]
+            s2 = q0 * q0 + q1 * q1 + q2 * q2
+            if s2 > 1e-12:
+                s = 1.0 / math.sqrt(s2)
+                q0, q1, q2 = q0 * s, q1 * s, q2 * s
+            elif col == 0:
+                q0, q1, q2 = b0, b1, b2
+            else:
+                q0, q1, q2 = a0, a1, a2
+            m0 = cos_t * u[0] + sin_t * q0
+            m1 = cos_t * u[1] + sin_t * q1
+            m2 = cos_t * u[2] + sin_t * q2
+            den = 1.0 + n0 * m0 + n1 * m1 + n2 * m2
+            k0, k1, k2 = n0 + m0, n1 + m1, n2 + m2  # m = n + n'; the new palm normal is (m0, m1, m2)
+            if col != 0:
+                f = (k0 * a0 + k1 * a1 + k2 * a2) / den
+                a0, a1, a2 = a0 - f * k0, a1 - f * k1, a2 - f * k2
+            else:
+                a0, a1, a2 = sign * m0, sign * m1, sign * m2
+            if col != 1:
+                f = (k0 * b0 + k1 * b1 + k2 * b2) / den
+                b0, b1, b2 = b0 - f * k0, b1 - f * k1, b2 - f * k2
+            else:
+                b0, b1, b2 = sign * m0, sign * m1, sign * m2
+    e[3], e[4], e[5] = a0, a1, a2
+    e[6], e[7], e[8] = b0, b1, b2
+    return projected
+
+
+def _nb_log_dens(x, mu, P, cst, out):
+    """out[c] = log pi_c N(x | mu_c, Sigma_c) (-inf when negligible); returns the largest value.
+
+    z = (x - mu_c)^T P_c with P_c upper triangular (P_c P_c^T = Sigma_c^-1): its first three entries
+    depend on the position only and their squares alone bound the density from above, so a component
+    whose bound is _SKIP_GAP below the best value found is not evaluated further.
+    """
+    best = -np.inf
+    d = np.empty(9)
+    for c in range(mu.shape[0]):
+        d0, d1, d2 = x[0] - mu[c, 0], x[1] - mu[c, 1], x[2] - mu[c, 2]
+        z0 = d0 * P[c, 0, 0]
+        z1 = d0 * P[c, 0, 1] + d1 * P[c, 1, 1]
+        z2 = d0 * P[c, 0, 2] + d1 * P[c, 1, 2] + d2 * P[c, 2, 2]
+        q = z0 * z0 + z1 * z1 + z2 * z2
+        if cst[c] - 0.5 * q < best - _SKIP_GAP:
+            out[c] = -np.inf
+            continue
+        for i in range(9):
+            d[i] = x[i] - mu[c, i]
+        for j in range(3, 9):
+            z = 0.0
+            for i in range(j + 1):
+                z += d[i] * P[c, i, j]
+            q += z * z
+        val = cst[c] - 0.5 * q
+        out[c] = val
+        if val > best:
+            best = val
+    return best
+
+
+def _nb_logsumexp(x, top):
+    s = 0.0
+    for i in range(x.shape[0]):
+        if x[i] > top - _SKIP_GAP:
+            s += math.exp(x[i] - top)
+    return top + math.log(s)
+
+
+def _nb_accumulate(logp, top, lam, h, x, newton, A, b, N):
+    """Mean-shift sums at x: A = sum_c r_c Lambda_c, b = sum_c r_c Lambda_c mu_c (r = softmax(logp)).
+
+    With ``newton``, N = A - Cov_r(g_c) is minus the Hessian of the log-density at x, where
+    g_c = Lambda_c (mu_c - x) are the components' gradients (their r-weighted mean is b - A x, the
+    gradient of the log-density). Negligible r are skipped; the sums over components are BLAS calls.
+    """
+    C = logp.shape[0]
+    r = np.zeros(C)
+    total = 0.0
+    for c in range(C):
+        if logp[c] > top - _SKIP_GAP:
+            r[c] = math.exp(logp[c] - top)
+            total += r[c]
+    r /= total
+    A[:, :] = np.dot(r, lam.reshape(C, 81)).reshape(9, 9)
+    b[:] = np.dot(r, h)
+    if newton:
+        G = h - np.dot(lam.reshape(C * 9, 9), x).reshape(C, 9)  # g_c, rows
+        g = b - np.dot(A, x)
+        Gr = G * r.reshape(C, 1)
+        N[:, :] = A - (np.dot(G.T, Gr) - np.outer(g, g))
+
+
+def _nb_sandwich(A, Jm, AJ, H, add):
+    """H (lower triangle) = [H +] Jm^T A Jm for A (9, 9) symmetric, Jm (9, 6)."""
+    for i in range(9):
+        for c in range(6):
+            s = 0.0
+            for j in range(9):
+                s += A[i, j] * Jm[j, c]
+            AJ[i, c] = s
+    for a in range(6):
+        for c in range(a + 1):
+            s = 0.0
+            for i in range(9):
+                s += Jm[i, a] * AJ[i, c]
+            H[a, c] = H[a, c] + s if add else s
+
+
+def _nb_cholesky(S, n):
+    """In place: the lower Cholesky factor of S[:n, :n]; returns log det, or nan if not positive definite."""
+    log_det = 0.0
+    for j in range(n):
+        s = S[j, j]
+        for k in range(j):
+            s -= S[j, k] * S[j, k]
+        if not s > 0.0:
+            return np.nan
+        s = math.sqrt(s)
+        S[j, j] = s
+        log_det += 2.0 * math.log(s)
+        for i in range(j + 1, n):
+            t = S[i, j]
+            for k in range(j):
+                t -= S[i, k] * S[j, k]
+            S[i, j] = t / s
+    return log_det
+
+
+def _nb_cho_solve(Lf, b, x, n):
+    """x = (L L^T)^-1 b for the factor of :func:`_nb_cholesky`."""
+    for i in range(n):
+        s = b[i]
+        for k in range(i):
+            s -= Lf[i, k] * x[k]
+        x[i] = s / Lf[i, i]
+    for i in range(n - 1, -1, -1):
+        s = x[i]
+        for k in range(i + 1, n):
+            s -= Lf[k, i] * x[k]
+        x[i] = s / Lf[i, i]
+
+
+def _nb_insert(vals, idx, count, val, item):
+    """Keep vals[:count] sorted descending (at most len(vals) entries); returns the new count."""
+    n = vals.shape[0]
+    if count == n and not val > vals[n - 1]:
+        return count
+    pos = count if count < n else n - 1
+    while pos > 0 and vals[pos - 1] < val:
+        if pos < n:
+            vals[pos] = vals[pos - 1]
+            idx[pos] = idx[pos - 1]
+        pos -= 1
+    vals[pos] = val
+    idx[pos] = item
+    return count + 1 if count < n else n
+
+
+def _nb_insert_row(vals, idx, X, count, val, item, x):
+    """:func:`_nb_insert` that also keeps the row x (9,) of each entry in X."""
+    n = vals.shape[0]
+    if count == n and not val > vals[n - 1]:
+        return count
+    pos = count if count < n else n - 1
+    while pos > 0 and vals[pos - 1] < val:
+        if pos < n:
+            vals[pos] = vals[pos - 1]
+            idx[pos] = idx[pos - 1]
+            for i in range(9):
+                X[pos, i] = X[pos - 1, i]
+        pos -= 1
+    vals[pos] = val
+    idx[pos] = item
+    for i in range(9):
+        X[pos, i] = x[i]
+    return count + 1 if count < n else n
+
+
+def _nb_product_weight(
+    k, l_, Rt, have_cov, cov_m, cov_g, mu_m, mu_r, cov_r, log_wk, log_wl, S, tmp3, delta, xs
+):
+    """Exact log eq. 10 weight of the pair (k, l) at a slice (NaN if S is singular); xs = S^-1 (mu'_k - mu_l).
+
+    The moved grasp covariance (eq. 6, blocks R Sigma_ij R^T) is formed on first use (``have_cov``).
+    """
+    if not have_cov[k]:
+        have_cov[k] = True
+        for bi in range(3):
+            for bj in range(3):
+                for a in range(3):
+                    for y_ in range(3):
+                        s = 0.0
+                        for x_ in range(3):
+                            s += Rt[a, x_] * cov_g[k, 3 * bi + x_, 3 * bj + y_]
+                        tmp3[a, y_] = s
+                for a in range(3):
+                    for c in range(3):
+                        cov_m[k, 3 * bi + a, 3 * bj + c] = (
+                            tmp3[a, 0] * Rt[c, 0] + tmp3[a, 1] * Rt[c, 1] + tmp3[a, 2] * Rt[c, 2]
+                        )
+    for i in range(9):
+        delta[i] = mu_m[k, i] - mu_r[l_, i]
+        for j in range(i + 1):
+            S[i, j] = cov_m[k, i, j] + cov_r[l_, i, j]
+    log_det = _nb_cholesky(S, 9)
+    _nb_cho_solve(S, delta, xs, 9)
+    quad = 0.0
+    for i in range(9):
+        quad += delta[i] * xs[i]
+    return log_wk[k] + log_wl[l_] - 0.5 * (9.0 * math.log(2.0 * math.pi) + log_det + quad)
+
+
+def _nb_to_object(e, Rt, pt, x):
+    """x = Omega^T (e - P): the pose e (9,) in the object frame of rotation Rt, position pt."""
+    for a in range(3):
+        x[a] = Rt[0, a] * (e[0] - pt[0]) + Rt[1, a] * (e[1] - pt[1]) + Rt[2, a] * (e[2] - pt[2])
+        x[3 + a] = Rt[0, a] * e[3] + Rt[1, a] * e[4] + Rt[2, a] * e[5]
+        x[6 + a] = Rt[0, a] * e[6] + Rt[1, a] * e[7] + Rt[2, a] * e[8]
+
+
+def _nb_valid(ts, p, R, v, hand):
+    """Whether the inputs are finite and obj_R holds rotations (the checks of ``CatchPlanner._inputs``)."""
+    for x in (ts.ravel(), p.ravel(), R.ravel(), v.ravel(), hand):
+        for i in range(x.shape[0]):
+            if not math.isfinite(x[i]):
+                return False
+    for t in range(R.shape[0]):
+        for a in range(3):
+            for b in range(3):
+                s = R[t, 0, a] * R[t, 0, b] + R[t, 1, a] * R[t, 1, b] + R[t, 2, a] * R[t, 2, b]
+                if abs(s - (1.0 if a == b else 0.0)) > 1e-3:
+                    return False
+        for a in range(3):
+            b, c = (a + 1) % 3, (a + 2) % 3
+            cross = R[t, b, 0] * R[t, c, 1] - R[t, c, 0] * R[t, b, 1]
+            if abs(R[t, a, 2] - cross) > 1.0:
+                return False
+    return True
+
+
+def _nb_search(
+    ts, p, R, v, hand,
+    mu_g, P_g, c_g, lam_g, h_g, cov_g,
+    mu_r, P_r, c_r, lam_r, h_r, cov_r,
+    log_wk, log_wl, bound_grid, bound_g, rad_g, a_r, P_kl, c_kl,
+    n_cand, n_keep, steps, step_size, log_ratio, position_only, col, sign, palm_d, tol,
+    thr_g, thr_r, prune_slices, best_only, newton, out,
+):  # fmt: skip
+    """The search of :meth:`CatchPlanner.plan` (same steps as :func:`_search`), slice by slice.
+
+    Slices are visited from the highest upper bound on their joint log-density down. With
+    ``prune_slices`` a slice is skipped when its bound shows it cannot be chosen: below the best
+    feasible joint found (``best_only``: the highest-likelihood selection), or below both the sum
+    of the thresholds (never feasible) and the best joint found (never the infeasible fallback).
+    A skipped slice reports the hand pose (retracted) with its densities and ``kept`` = 0.
+
+    Writes ``out`` (T, 23): eta, start, log_g, log_r, palm_cos, kept, feasible per slice. Returns
+    ``(valid, index, any_feasible)``: ``valid`` is False (nothing computed) when the inputs fail
+    the checks of :func:`_nb_valid`; ``index`` is the chosen slice.
+
+    The bound: every Gaussian satisfies log pi N(x) <= c - 1/2 (x_p - mu_p)^T Sigma_pp^-1 (x_p - mu_p)
+    <= c - a/2 |x_p - mu_p|^2 (c its log-density constant, a the smallest eigenvalue of the
+    position marginal's precision); with rho = |x_p - p_t| the grasp one is at most
+    c_k - a_k/2 max(0, rho - |mu_kp|)^2, whose logsumexp G(rho) (decreasing) is tabulated once, and
+    the reach one at most c_l - a_l/2 max(0, |p_t - mu_lp| - rho)^2 (increasing in rho). On each
+    interval of the rho grid G takes its left value and the reach term its right one.
+    """
+    if not _nb_valid(ts, p, R, v, hand):
+        return False, -1, False
+    T, K, L = p.shape[0], mu_g.shape[0], mu_r.shape[0]
+    cos_t = min(palm_d + _PALM_MARGIN, 1.0)
+    sin_t = math.sqrt(1.0 - cos_t * cos_t)
+    u = np.zeros((T, 3))
+    moving = np.zeros(T, dtype=np.bool_)
+    for t in range(T):
+        s2 = v[t, 0] ** 2 + v[t, 1] ** 2 + v[t, 2] ** 2
+        if s2 > _TINY_SPEED**2:
+            moving[t] = True
+            s = -1.0 / math.sqrt(s2)
+            for a in range(3):
+                u[t, a] = v[t, a] * s
+    # upper bounds of the joint log-density per slice
+    n_grid = bound_grid.shape[0]
+    bound = np.empty(T)
+    dist_l = np.empty(L)
+    top_r = -np.inf
+    for l_ in range(L):
+        top_r = max(top_r, c_r[l_])
+    log_l = math.log(L)
+    for t in range(T):
+        for l_ in range(L):
+            dist_l[l_] = math.sqrt(
+                (p[t, 0] - mu_r[l_, 0]) ** 2 + (p[t, 1] - mu_r[l_, 1]) ** 2 + (p[t, 2] - mu_r[l_, 2]) ** 2
+            )
+        best = bound_g[n_grid - 1] + top_r  # the last interval reaches to infinity
+        for i in range(n_grid - 1):
+            rho = bound_grid[i + 1]
+            rb = -np.inf
+            for l_ in range(L):
+                gap = max(dist_l[l_] - rho, 0.0)
+                rb = max(rb, c_r[l_] - 0.5 * a_r[l_] * gap * gap)
+            best = max(best, bound_g[i] + rb)
+        bound[t] = best + log_l
+    order = np.argsort(-bound)
+
+    # scratch
+    mu_m = np.empty((K, 9))
+    cov_m = np.empty((K, 9, 9))
+    have_cov = np.zeros(K, dtype=np.bool_)
+    cand_v = np.empty(n_cand)
+    cand_i = np.empty(n_cand, dtype=np.int64)
+    keep_v = np.empty(n_keep)
+    keep_i = np.empty(n_keep, dtype=np.int64)
+    keep_x = np.empty((n_keep, 9))
+    listed = np.zeros(K * L, dtype=np.bool_)
+    S = np.empty((9, 9))
+    tmp3 = np.empty((3, 3))
+    delta = np.empty(9)
+    xs = np.empty(9)
+    e = np.empty(9)
+    prev = np.empty(9)
+    x_obj = np.empty(9)
+    lg = np.empty(K)
+    lr = np.empty(L)
+    Ag = np.empty((9, 9))
+    bg = np.empty(9)
+    Ar = np.empty((9, 9))
+    br = np.empty(9)
+    J = np.zeros((9, 6))
+    Jo = np.zeros((9, 6))
+    AJ = np.empty((9, 6))
+    H = np.empty((6, 6))
+    Hn = np.empty((6, 6))
+    Ng = np.empty((9, 9))
+    Nr = np.empty((9, 9))
+    gt = np.empty(3)
+    rhs = np.empty(6)
+    dstep = np.empty(6)
+    thr_sum = thr_g + thr_r
+    best_feasible = -np.inf
+    best_joint = -np.inf
+    for oi in range(T):
+        t = order[oi]
+        Rt, pt = R[t], p[t]
+        skip = prune_slices and (
+            (best_only and bound[t] < best_feasible - 1e-6)
+            or (bound[t] < thr_sum - 1e-6 and bound[t] < best_joint - 1e-6)
+        )
+        if skip:
+            for i in range(9):
+                e[i] = hand[i]
+            _nb_retract(e, u[t], moving[t], col, sign, cos_t, sin_t)
+            out[t, 21] = 0.0
+        else:
+            # moved grasp means (eq. 5)
+            for k in range(K):
+                have_cov[k] = False
+                for a in range(3):
+                    for blk in range(3):
+                        mu_m[k, 3 * blk + a] = (
+                            Rt[a, 0] * mu_g[k, 3 * blk]
+                            + Rt[a, 1] * mu_g[k, 3 * blk + 1]
+                            + Rt[a, 2] * mu_g[k, 3 * blk + 2]
+                        )
+                    mu_m[k, a] += pt[a]
+            # short list: the n_cand highest upper bounds of the eq. 10 weights (position part first),
+            # log pi_k pi_l N-bound(mu'_k - mu_l) with Sigma'_k + Sigma_l replaced by Sigma_l + lambda I:
+            # lambda_max of Sigma_k in the quadratic form, lambda_min in the determinant.
+            count = 0
+            for k in range(K):
+                for l_ in range(L):
+                    d0, d1, d2 = (
+                        mu_m[k, 0] - mu_r[l_, 0],
+                        mu_m[k, 1] - mu_r[l_, 1],
+                        mu_m[k, 2] - mu_r[l_, 2],
+                    )
+                    z0 = d0 * P_kl[k, l_, 0, 0]
+                    z1 = d0 * P_kl[k, l_, 0, 1] + d1 * P_kl[k, l_, 1, 1]
+                    z2 = d0 * P_kl[k, l_, 0, 2] + d1 * P_kl[k, l_, 1, 2] + d2 * P_kl[k, l_, 2, 2]
+                    q = z0 * z0 + z1 * z1 + z2 * z2
+                    base = c_kl[k, l_]
+                    if count == n_cand and not base - 0.5 * q > cand_v[n_cand - 1]:
+                        continue
+                    for i in range(9):
+                        delta[i] = mu_m[k, i] - mu_r[l_, i]
+                    for j in range(3, 9):
+                        z = 0.0
+                        for i in range(j + 1):
+                            z += delta[i] * P_kl[k, l_, i, j]
+                        q += z * z
+                    count = _nb_insert(cand_v, cand_i, count, base - 0.5 * q, k * L + l_)
+            # exact eq. 10 weights down the short list, the n_keep heaviest; done when no remaining
+            # bound can beat the lightest of them (then they are the n_keep heaviest of all K x L)
+            n_kept = 0
+            for ci in range(count):
+                if n_kept == n_keep and keep_v[n_keep - 1] >= cand_v[ci]:
+                    break
+                k = cand_i[ci] // L
+                l_ = cand_i[ci] - k * L
+                lw = _nb_product_weight(
+                    k, l_, Rt, have_cov, cov_m, cov_g, mu_m, mu_r, cov_r, log_wk, log_wl, S, tmp3, delta, xs
+                )
+                if lw == lw:  # not NaN (a singular S)
+                    n_kept = _nb_insert_row(keep_v, keep_i, keep_x, n_kept, lw, cand_i[ci], xs)
+            if count == n_cand and (n_kept < n_keep or keep_v[n_keep - 1] < cand_v[n_cand - 1]):
+                # not proven within the short list: the other pairs, each skipped by its bound
+                for ci in range(count):
+                    listed[cand_i[ci]] = True
+                for k in range(K):
+                    for l_ in range(L):
+                        if listed[k * L + l_]:
+                            continue
+                        for i in range(9):
+                            delta[i] = mu_m[k, i] - mu_r[l_, i]
+                        q = 0.0
+                        for j in range(9):
+                            z = 0.0
+                            for i in range(j + 1):
+                                z += delta[i] * P_kl[k, l_, i, j]
+                            q += z * z
+                        if n_kept == n_keep and not c_kl[k, l_] - 0.5 * q > keep_v[n_keep - 1]:
+                            continue
+                        lw = _nb_product_weight(
+                            k,
+                            l_,
+                            Rt,
+                            have_cov,
+                            cov_m,
+                            cov_g,
+                            mu_m,
+                            mu_r,
+                            cov_r,
+                            log_wk,
+                            log_wl,
+                            S,
+                            tmp3,
+                            delta,
+                            xs,
+                        )
+                        if lw == lw:
+                            n_kept = _nb_insert_row(keep_v, keep_i, keep_x, n_kept, lw, k * L + l_, xs)
+                for ci in range(count):
+                    listed[cand_i[ci]] = False
+            # the kept component closest to the hand (eq. 9 means)
+            best_d = np.inf
+            kept = 0
+            for ki in range(n_kept):
+                if keep_v[ki] < keep_v[0] + log_ratio:
+                    continue
+                kept += 1
+                l_ = keep_i[ki] - (keep_i[ki] // L) * L
+                dd = 0.0
+                for i in range(9):
+                    m = mu_r[l_, i]
+                    for j in range(9):
+                        m += cov_r[l_, i, j] * keep_x[ki, j]
+                    xs[i] = m
+                    if i < 3 or not position_only:
+                        dd += (m - hand[i]) ** 2
+                if dd < best_d:
+                    best_d = dd
+                    for i in range(9):
+                        e[i] = xs[i]
+            out[t, 21] = kept
+            if kept == 0:
+                for i in range(9):
+                    e[i] = hand[i]
+            on_cone = _nb_retract(e, u[t], moving[t], col, sign, cos_t, sin_t)
+            for i in range(9):
+                out[t, 9 + i] = e[i]
+        if not skip:
+            # ascent (eq. 11): Gauss-Newton on the mean-shift quadratic in the tangent space
+            for _ in range(steps):
+                _nb_to_object(e, Rt, pt, x_obj)
+                top_g = _nb_log_dens(x_obj, mu_g, P_g, c_g, lg)
+                top_r_ = _nb_log_dens(e, mu_r, P_r, c_r, lr)
+                _nb_accumulate(lg, top_g, lam_g, h_g, x_obj, newton and not on_cone, Ag, bg, Ng)
+                _nb_accumulate(lr, top_r_, lam_r, h_r, e, newton and not on_cone, Ar, br, Nr)
+                # J: d eta = [dp; omega x e1; omega x e2]; Jo = Omega^T J (object frame)
+                for a in range(3):
+                    J[a, a] = 1.0
+                for blk in (1, 2):
+                    r0, r1, r2 = e[3 * blk], e[3 * blk + 1], e[3 * blk + 2]
+                    # omega x r = -[r]x omega: columns are e_c x r
+                    J[3 * blk, 3], J[3 * blk, 4], J[3 * blk, 5] = 0.0, r2, -r1
+                    J[3 * blk + 1, 3], J[3 * blk + 1, 4], J[3 * blk + 1, 5] = -r2, 0.0, r0
+                    J[3 * blk + 2, 3], J[3 * blk + 2, 4], J[3 * blk + 2, 5] = r1, -r0, 0.0
+                for blk in range(3):
+                    for a in range(3):
+                        for c in range(6):
+                            Jo[3 * blk + a, c] = (
+                                Rt[0, a] * J[3 * blk, c]
+                                + Rt[1, a] * J[3 * blk + 1, c]
+                                + Rt[2, a] * J[3 * blk + 2, c]
+                            )
+                # H = Jo^T Ag Jo + J^T Ar J; rhs = Jo^T (bg - Ag x_obj) + J^T (br - Ar e)
+                for i in range(9):
+                    gi = bg[i]
+                    ri = br[i]
+                    for j in range(9):
+                        gi -= Ag[i, j] * x_obj[j]
+                        ri -= Ar[i, j] * e[j]
+                    bg[i] = gi
+                    br[i] = ri
+                for a in range(6):
+                    rhs[a] = 0.0
+                    for i in range(9):
+                        rhs[a] += Jo[i, a] * bg[i] + J[i, a] * br[i]
+                _nb_sandwich(Ag, Jo, AJ, H, False)
+                _nb_sandwich(Ar, J, AJ, H, True)
+                # On the palm cone the projected iteration's fixed point depends on the step's matrix:
+                # there the mean-shift step is kept (the fixed point of the paper's ascent).
+                use_newton = newton and not on_cone
+                if use_newton:
+                    # Newton: minus the Riemannian Hessian, J^T N J minus the curvature of the
+                    # rotation, sum_i sym(g_i r_i^T) - (g_i . r_i) I over both columns r_i.
+                    _nb_sandwich(Ng, Jo, AJ, Hn, False)
+                    _nb_sandwich(Nr, J, AJ, Hn, True)
+                    for blk in (1, 2):
+                        for a in range(3):
+                            gt[a] = (
+                                Rt[a, 0] * bg[3 * blk]
+                                + Rt[a, 1] * bg[3 * blk + 1]
+                                + Rt[a, 2] * bg[3 * blk + 2]
+                            ) + br[3 * blk + a]
+                        gr = gt[0] * e[3 * blk] + gt[1] * e[3 * blk + 1] + gt[2] * e[3 * blk + 2]
+                        for a in range(3):
+                            for c in range(a + 1):
+                                cc = 0.5 * (gt[a] * e[3 * blk + c] + gt[c] * e[3 * blk + a])
+                                if a == c:
+                                    cc -= gr
+                                Hn[3 + a, 3 + c] -= cc
+                    ld = _nb_cholesky(Hn, 6)
+                    use_newton = ld == ld
+                if use_newton:
+                    _nb_cho_solve(Hn, rhs, dstep, 6)
+                    for c in range(6):  # far from a maximum Newton may jump basins: mean-shift there
+                        if abs(dstep[c]) > _NEWTON_RADIUS:
+                            use_newton = False
+                if not use_newton:
+                    log_det = _nb_cholesky(H, 6)
+                    if log_det != log_det:  # not positive definite (degenerate): stay at the current pose
+                        break
+                    _nb_cho_solve(H, rhs, dstep, 6)
+                for i in range(9):
+                    prev[i] = e[i]
+                    s = 0.0
+                    for c in range(6):
+                        s += J[i, c] * dstep[c]
+                    e[i] += step_size * s
+                on_cone = _nb_retract(e, u[t], moving[t], col, sign, cos_t, sin_t)
+                # The palm projection can undo most of a step: watch eta itself.
+                moved = 0.0
+                for i in range(9):
+                    moved = max(moved, abs(e[i] - prev[i]))
+                if tol > 0.0 and moved < tol:
+                    break
+        for i in range(9):
+            out[t, i] = e[i]
+            if skip:
+                out[t, 9 + i] = e[i]
+        _nb_to_object(e, Rt, pt, x_obj)
+        lgt = _nb_logsumexp(lg, _nb_log_dens(x_obj, mu_g, P_g, c_g, lg))
+        lrt = _nb_logsumexp(lr, _nb_log_dens(e, mu_r, P_r, c_r, lr))
+        out[t, 18], out[t, 19] = lgt, lrt
+        if moving[t]:
+            if col == 0:
+                n0, n1, n2 = e[3], e[4], e[5]
+            elif col == 1:
+                n0, n1, n2 = e[6], e[7], e[8]
+            else:
+                n0, n1, n2 = (
+                    e[4] * e[8] - e[5] * e[7],
+                    e[5] * e[6] - e[3] * e[8],
+                    e[3] * e[7] - e[4] * e[6],
+                )
+            palm = sign * (n0 * u[t, 0] + n1 * u[t, 1] + n2 * u[t, 2])
+        else:
+            palm = 1.0
+        out[t, 20] = palm
+        feasible = lgt >= thr_g and lrt >= thr_r and palm >= palm_d
+        out[t, 22] = 1.0 if feasible else 0.0
+        if not skip:
+            joint = lgt + lrt
+            best_joint = max(best_joint, joint)
+            if feasible:
+                best_feasible = max(best_feasible, joint)
+    # the choice: highest likelihood among feasible slices (or the earliest feasible), else overall
+    index, any_feasible, top = 0, False, -np.inf
+    for t in range(T):
+        if out[t, 22] > 0.0:
+            if not any_feasible:
+                any_feasible, top, index = True, -np.inf, t
+                if not best_only:
+                    break
+            if out[t, 18] + out[t, 19] > top:
+                top, index = out[t, 18] + out[t, 19], t
+        elif not any_feasible and out[t, 18] + out[t, 19] > top:
+            top, index = out[t, 18] + out[t, 19], t
+    return True, index, any_feasible
+
+
+if _jit is not None:
+    _nb_retract = _jit(_nb_retract)
+    _nb_log_dens = _jit(_nb_log_dens)
+    _nb_logsumexp = _jit(_nb_logsumexp)
+    _nb_accumulate = _jit(_nb_accumulate)
+    _nb_sandwich = _jit(_nb_sandwich)
+    _nb_cholesky = _jit(_nb_cholesky)
+    _nb_cho_solve = _jit(_nb_cho_solve)
+    _nb_insert = _jit(_nb_insert)
+    _nb_insert_row = _jit(_nb_insert_row)
+    _nb_product_weight = _jit(_nb_product_weight)
+    _nb_to_object = _jit(_nb_to_object)
+    _nb_valid = _jit(_nb_valid)
+    _nb_search = _jit(_nb_search)
+
+
 # ---------------------------------------------------------------------- the planner
 class _Gaussians(NamedTuple):
     """Precomputed evaluation terms of one mixture in its own frame (sklearn's precision Cholesky)."""
@@ -745,6 +1450,11 @@ class CatchPlanner:
         self.position_log_threshold = cfg.position_log_threshold
         if self.position_log_threshold is None:
             self.position_log_threshold = self._sample_position_threshold()
+        self.backend = (
+            "torch" if cfg.backend == "torch" or (cfg.backend == "auto" and _jit is None) else "numba"
+        )
+        self._nb = _numba_terms(self.grasp, self.reach) if self.backend == "numba" else None
+        self._log_ratio = math.log(cfg.prune_ratio)
 
     @property
     def n_grasp(self) -> int:
@@ -804,10 +1514,56 @@ class CatchPlanner:
             :class:`PlanResult`; never NaN: with no feasible slice, ``feasible`` is False and the
             best infeasible slice is returned.
         """
+        if self.backend == "numba":
+            return self._plan_numba(forecast_t, obj_p, obj_R, obj_v, hand_eta)
         ts, p, R, v, hand = self._inputs(forecast_t, obj_p, obj_R, obj_v, hand_eta)
         with torch.no_grad():
             out = _search(p, R, v, hand, *self._fast, **self._search_options())
         return self._select(ts, out)
+
+    def _plan_numba(self, *inputs: Any) -> PlanResult:
+        """:meth:`plan` with the compiled search: inputs go to it as float64 arrays, checks included."""
+        try:
+            arrays = [_as_float64(x) for x in inputs]
+        except (TypeError, ValueError, RuntimeError):
+            arrays = None
+        T = arrays[0].shape[0] if arrays is not None and arrays[0].ndim == 1 else -1
+        shapes = ((T,), (T, 3), (T, 3, 3), (T, 3), (9,))
+        if T < 1 or any(a.shape != sh for a, sh in zip(arrays, shapes, strict=True)):
+            self._inputs(*inputs)  # raises the error that names the bad input
+            raise ShapeError(f"forecast inputs have inconsistent shapes for T = {T} slices")
+        cfg = self.cfg
+        out = np.empty((T, 23))
+        valid, index, any_feasible = _nb_search(
+            *arrays, *self._nb,
+            self._n_cand, self._n_keep, cfg.steps, float(cfg.step_size), self._log_ratio,
+            cfg.init_distance == "position", self._palm_col, float(self._palm_sign), float(cfg.palm_d),
+            float(self._tol), float(self.grasp_log_threshold), float(self.reach_log_threshold),
+            bool(cfg.prune_slices), cfg.selection == "max_likelihood", cfg.ascent == "newton", out,
+        )  # fmt: skip
+        if not valid:
+            self._inputs(*inputs)  # raises the error that names the bad input
+            raise DataError("obj_R must be rotation matrices and all inputs finite")
+        o = torch.from_numpy(out)
+        kept, feasible = o[:, 21].to(torch.int64), o[:, 22] > 0.5
+        o = o.to(self.dtype)
+        eta, log_g, log_r = o[:, :9], o[:, 18], o[:, 19]
+        joint = log_g + log_r
+        return PlanResult(
+            eta=eta[index],
+            t=float(arrays[0][index]),
+            log_likelihood=float(joint[index]),
+            index=int(index),
+            feasible=bool(any_feasible),
+            slice_eta=eta,
+            slice_start=o[:, 9:18],
+            slice_log_likelihood=joint,
+            slice_grasp_log_prob=log_g,
+            slice_reach_log_prob=log_r,
+            slice_palm_cos=o[:, 20],
+            slice_feasible=feasible,
+            slice_kept=kept,
+        )
 
     def _search_options(self) -> dict[str, Any]:
         cfg = self.cfg
@@ -1011,6 +1767,49 @@ class CatchPlanner:
             A = A + W @ Ag @ W.mT
             b = b + (W @ (ig[:, 81:] + (Ag @ P_obj.unsqueeze(-1)).squeeze(-1)).unsqueeze(-1)).squeeze(-1)
         return tangent_step(eta, A, b, orientation_only=True)
+
+
+def _as_float64(x: Any) -> np.ndarray:
+    if isinstance(x, Tensor):
+        x = x.detach().cpu().numpy()
+    return np.ascontiguousarray(x, dtype=np.float64)
+
+
+def _numba_terms(grasp: RawMixture, reach: RawMixture, n_grid: int = 32) -> tuple[np.ndarray, ...]:
+    """The slice-independent arrays of :func:`_nb_search` (float64, contiguous), bound tables included."""
+
+    def parts(mix: RawMixture) -> list[Tensor]:
+        chol = torch.linalg.cholesky(mix.covariances)
+        eye = torch.eye(9, dtype=chol.dtype).expand_as(chol)
+        P = torch.linalg.solve_triangular(chol, eye, upper=False).mT  # upper, P P^T = Sigma^-1
+        lam = P @ P.mT
+        lam = 0.5 * (lam + lam.mT)
+        h = (lam @ mix.means.unsqueeze(-1)).squeeze(-1)
+        c = torch.log(mix.weights) - 4.5 * _LOG_2PI + torch.log(torch.diagonal(P, dim1=-2, dim2=-1)).sum(-1)
+        return [mix.means, P, c, lam, h, mix.covariances]
+
+    g, r = parts(grasp), parts(reach)
+    # smallest eigenvalue of each position-marginal precision (1 / largest eigenvalue of Sigma_pp)
+    a_g = 1.0 / torch.linalg.eigvalsh(grasp.covariances[:, :3, :3])[:, -1]
+    a_r = 1.0 / torch.linalg.eigvalsh(reach.covariances[:, :3, :3])[:, -1]
+    radius = torch.linalg.vector_norm(grasp.means[:, :3], dim=-1)
+    grid = torch.linspace(0.0, float((radius + 10.0 / a_g.sqrt()).max()), n_grid, dtype=torch.float64)
+    gap = (grid.unsqueeze(-1) - radius).clamp_min(0.0)
+    bound_g = torch.logsumexp(g[2] - 0.5 * a_g * gap * gap, dim=-1)
+    # bounds of the eq. 10 weights: lambda_min(Sigma'_k) I <= Sigma'_k <= lambda_max(Sigma'_k) I
+    # (rotation-invariant), so S = Sigma'_k + Sigma_l lies between Sigma_l + lambda_min I and Sigma_l + lambda_max I
+    lam_k = torch.linalg.eigvalsh(grasp.covariances)  # (K, 9)
+    sig_l = torch.linalg.eigvalsh(reach.covariances)  # (L, 9)
+    eye = torch.eye(9, dtype=torch.float64)
+    upper = reach.covariances.unsqueeze(0) + lam_k[:, -1, None, None, None] * eye  # (K, L, 9, 9)
+    chol = torch.linalg.cholesky(upper)
+    P_kl = torch.linalg.solve_triangular(chol, eye.expand_as(chol), upper=False).mT
+    log_det_low = torch.log(sig_l.unsqueeze(0) + lam_k[:, :1, None]).sum(-1)  # (K, L)
+    c_kl = (
+        torch.log(grasp.weights).unsqueeze(-1) + torch.log(reach.weights) - 0.5 * (9 * _LOG_2PI + log_det_low)
+    )
+    extra = [torch.log(grasp.weights), torch.log(reach.weights), grid, bound_g, radius, a_r, P_kl, c_kl]
+    return tuple(np.ascontiguousarray(x.numpy(), dtype=np.float64) for x in g + r + extra)
 
 
 def _threshold(from_cfg: float | None, from_model: float | None, name: str) -> float:
