@@ -479,3 +479,45 @@ def test_early_stop_changes_nothing_beyond_tolerance() -> None:
     assert a.index == b.index
     with pytest.raises(ConfigError, match="key 'tol'"):
         PlannerConfig(tol=-1.0)
+
+
+def _throws_at_the_iiwa(n: int, seed: int):
+    """Ballistic forecasts from the thrower's side (x < 0) into the IIWA's workspace, 30 slices each."""
+    from eval.bench_planner import _rotvec_to_matrix
+
+    rng = np.random.default_rng(seed)
+    g = np.array([0.0, 0.0, -9.81])
+    for _ in range(n):
+        target = np.array([rng.uniform(-0.8, -0.3), rng.uniform(-0.5, 0.5), rng.uniform(0.3, 1.0)])
+        t_f = rng.uniform(0.5, 0.8)
+        start = np.array([rng.uniform(-3.3, -2.7), rng.uniform(-0.5, 0.5), rng.uniform(0.8, 1.4)])
+        v0 = (target - start - 0.5 * g * t_f**2) / t_f
+        t = np.linspace(t_f - 0.3, t_f + 0.1, 30)
+        R = np.stack([_rotvec_to_matrix(rng.standard_normal(3) * 0.3) for _ in t])
+        yield (torch.as_tensor(t), torch.as_tensor(start + v0 * t[:, None] + 0.5 * g * t[:, None] ** 2),
+               torch.as_tensor(R), torch.as_tensor(v0 + g * t[:, None]))  # fmt: skip
+
+
+@pytest.mark.parametrize("backend", ["numba", "torch"])
+def test_feasible_plans_keep_the_wrist_in_the_shipped_reach_models_shell(backend):
+    from torchcatch.catching.graspable import GraspableSpace
+    from torchcatch.catching.reachable import ReachableSpace
+
+    reach = ReachableSpace.load("models/reach/iiwa.safetensors")
+    grasp = GraspableSpace.load("models/grasp/bottle.safetensors").gmm
+    assert reach.shell is not None
+    cfg = dict(palm_axis="+x", steps=6, candidates=8, backend=backend)
+    with_shell = CatchPlanner(grasp, reach, PlannerConfig(**cfg))
+    without = CatchPlanner(grasp, reach, PlannerConfig(use_shell=False, **cfg))
+    hand = torch.tensor([-0.55, 0.0, 0.79, -1.0, 0.0, 0.0, 0.0, 1.0, 0.0], dtype=torch.float64)
+    n_feasible = n_outside_without = 0
+    for t, p, R, v in _throws_at_the_iiwa(12, 0):
+        a, b = with_shell.plan(t, p, R, v, hand), without.plan(t, p, R, v, hand)
+        sf = a.slice_feasible.numpy()
+        assert not (sf & ~reach.shell.contains(a.slice_eta.double()).numpy()).any()
+        n_feasible += a.feasible
+        if a.feasible:
+            assert bool(reach.feasible(a.eta.double()))
+        n_outside_without += bool(b.feasible and not reach.shell.contains(b.eta.double()))
+    assert n_feasible >= 3  # the shell leaves plans to make
+    assert n_outside_without >= 1  # and without it some chosen plans are unreachable

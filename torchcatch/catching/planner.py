@@ -137,6 +137,9 @@ class PlannerConfig:
     # numba backend: "newton" steps with the exact Hessian of the log-density where it is negative
     # definite (else the mean-shift step), "mean_shift" always the Gauss-Newton mean-shift step (the torch one).
     ascent: Literal["newton", "mean_shift"] = "newton"
+    # a reach model that carries a wrist shell (ReachableSpace with shell): a slice is feasible only if
+    # its pose's wrist centre lies in the shell (~half the density-feasible plans are unreachable without it)
+    use_shell: bool = True
 
     def __post_init__(self) -> None:
         for key in ("steps", "candidates", "keep_top", "threshold_samples"):
@@ -178,7 +181,8 @@ class PlanResult:
         t: catching time, the forecast time of the chosen slice (s).
         log_likelihood: log p_grasp(eta) + log p_reach(eta) at the chosen slice.
         index: the chosen slice.
-        feasible: both thresholds met and the palm constraint held at the chosen slice; when no
+        feasible: both thresholds met, the palm constraint held and (with a shell) the wrist in the
+            reach model's shell at the chosen slice; when no
             slice is feasible this is False and the other fields describe the best infeasible one.
         slice_eta: (T, 9) the ascent's result at every slice.
         slice_start: (T, 9) its starting point (the kept product component closest to the hand).
@@ -994,7 +998,7 @@ def _nb_search(
     mu_r, P_r, c_r, lam_r, h_r, cov_r,
     log_wk, log_wl, bound_grid, bound_g, rad_g, a_r, P_kl, c_kl,
     n_cand, n_keep, steps, step_size, log_ratio, position_only, col, sign, palm_d, tol,
-    thr_g, thr_r, prune_slices, best_only, newton, out,
+    thr_g, thr_r, prune_slices, best_only, newton, shell, out,
 ):  # fmt: skip
     """The search of :meth:`CatchPlanner.plan` (same steps as :func:`_search`), slice by slice.
 
@@ -1328,7 +1332,17 @@ def _nb_search(
         else:
             palm = 1.0
         out[t, 20] = palm
-        feasible = lgt >= thr_g and lrt >= thr_r and palm >= palm_d
+        in_shell = True
+        if shell[0] > 0.0:  # wrist centre p + R offset within [r_min, r_max] of the shoulder
+            c2x = e[4] * e[8] - e[5] * e[7]
+            c2y = e[5] * e[6] - e[3] * e[8]
+            c2z = e[3] * e[7] - e[4] * e[6]
+            wx = e[0] + e[3] * shell[1] + e[6] * shell[2] + c2x * shell[3] - shell[4]
+            wy = e[1] + e[4] * shell[1] + e[7] * shell[2] + c2y * shell[3] - shell[5]
+            wz = e[2] + e[5] * shell[1] + e[8] * shell[2] + c2z * shell[3] - shell[6]
+            dist = math.sqrt(wx * wx + wy * wy + wz * wz)
+            in_shell = shell[7] <= dist <= shell[8]
+        feasible = lgt >= thr_g and lrt >= thr_r and palm >= palm_d and in_shell
         out[t, 22] = 1.0 if feasible else 0.0
         if not skip:
             joint = lgt + lrt
@@ -1417,7 +1431,9 @@ class CatchPlanner:
     Args:
         grasp: graspable-space mixture in the object frame (9-D): a ``GaussianMixture``,
             ``MixtureParams``, :class:`RawMixture` or ``(weights, means, covariances)``.
-        reach: reachable-space mixture in the robot base frame (9-D), same forms.
+        reach: reachable-space mixture in the robot base frame (9-D), same forms, or a
+            :class:`~torchcatch.catching.reachable.ReachableSpace`: then its mixture and threshold,
+            and its wrist shell (if any, and ``cfg.use_shell``) joins the feasibility test.
         cfg: options; thresholds not given there come from the models' ``log_threshold``.
 
     Raises:
@@ -1428,7 +1444,21 @@ class CatchPlanner:
     def __init__(self, grasp: Any, reach: Any, cfg: PlannerConfig | None = None) -> None:
         self.cfg = cfg = cfg or PlannerConfig()
         self.grasp, grasp_thr = as_raw_mixture(grasp, "grasp")
+        # A reachable space (torchcatch.catching.reachable.ReachableSpace): its mixture, threshold and shell.
+        self.shell = getattr(reach, "shell", None) if cfg.use_shell else None
+        if hasattr(reach, "gmm") and not hasattr(reach, "means"):
+            reach_thr_space = float(reach.log_threshold)
+            reach = reach.gmm
+        else:
+            reach_thr_space = None
         self.reach, reach_thr = as_raw_mixture(reach, "reach")
+        reach_thr = (
+            reach_thr if reach_thr_space is None or not math.isfinite(reach_thr_space) else reach_thr_space
+        )
+        sh = self.shell
+        self._shell_arr = (
+            np.zeros(9) if sh is None else np.array([1.0, *sh.offset, *sh.center, sh.r_min, sh.r_max])
+        )
         self.grasp_log_threshold = _threshold(cfg.grasp_log_threshold, grasp_thr, "grasp")
         self.reach_log_threshold = _threshold(cfg.reach_log_threshold, reach_thr, "reach")
         self.dtype = dt = _DTYPES[cfg.dtype]
@@ -1539,7 +1569,7 @@ class CatchPlanner:
             self._n_cand, self._n_keep, cfg.steps, float(cfg.step_size), self._log_ratio,
             cfg.init_distance == "position", self._palm_col, float(self._palm_sign), float(cfg.palm_d),
             float(self._tol), float(self.grasp_log_threshold), float(self.reach_log_threshold),
-            bool(cfg.prune_slices), cfg.selection == "max_likelihood", cfg.ascent == "newton", out,
+            bool(cfg.prune_slices), cfg.selection == "max_likelihood", cfg.ascent == "newton", self._shell_arr, out,
         )  # fmt: skip
         if not valid:
             self._inputs(*inputs)  # raises the error that names the bad input
@@ -1588,6 +1618,8 @@ class CatchPlanner:
             & (log_r >= self.reach_log_threshold)
             & (palm_cos >= self.cfg.palm_d)
         )
+        if self.shell is not None:
+            feasible = feasible & self.shell.contains(eta.to(torch.float64))
         # The choice itself is a handful of scalar decisions: NumPy on views of the tensors is cheapest.
         f, j = feasible.numpy(), joint.numpy()
         any_feasible = bool(f.any())
