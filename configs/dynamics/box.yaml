@@ -8,9 +8,12 @@ max_train_throws: 0      # 0: all training throws
 max_samples: 1200        # the stride is raised until the SVR problem has at most this many samples
 stride: 1
 model_dir: models/dynamics
+inputs: body             # SVRs of 9 body-frame features -> 6 body-frame accelerations (state: the paper's 14 -> 7)
+preprocess:
+  cutoff_hz: 10.0        # Butterworth cutoff of the recordings: at 25 Hz the second derivatives were mostly noise
 grid:                    # standardized inputs and outputs; epsilon in output standard deviations
   C: [3.0, 10.0, 30.0]
-  gamma: [0.01, 0.03, 0.1]
+  gamma: [0.03, 0.1]
   epsilon: [0.1]
   folds: 3               # grouped by throw
   tol: 1.0e-3
