@@ -8,7 +8,9 @@ and catches them with :class:`~torchcatch.catching.online.Catcher`. It writes to
   ``success_rate_overall`` (unreachable throws excluded, as in the paper), ``failures`` (counts per class,
   per object and overall), ``excluded_unreachable``, ``plan_ms_median`` / ``plan_ms_p99`` (one
   measurement: EKF + forecast + planner) and ``tick_ms_median`` / ``tick_ms_p99`` (one 500 Hz control
-  tick), the number of throws, the wall-clock time and which model files were used;
+  tick: the wall-clock time of :meth:`~torchcatch.catching.online.Catcher.control`, i.e. DS, timing
+  boost, CDS, IK, filter and clip; neither the measurement path nor robosuite's physics step),
+  ``forecast_source``, the number of throws, the wall-clock time and which model files were used;
 * ``throws.jsonl``: one line per throw (seed, outcome, catch time, contacts, palm error at t*, ...);
 * TensorBoard scalars under ``out_dir/tb`` and ``catching.mp4``, ``video_throws`` throws rendered offscreen.
 
@@ -16,6 +18,12 @@ Throw ``i`` of the object with index ``j`` in :func:`torchcatch.sim.objects.obje
 state and its measurement noise from ``numpy.random.SeedSequence([seed, j, i])``: the same seed gives the
 same throws, whatever the number of workers. ``--workers N`` runs the throws through Lightning's predict
 loop with a DDP strategy on N CPU processes (a Dataset of throw seeds; ``predict_step`` runs one throw).
+
+``--catcher.forecast_source truth`` is a diagnostic ablation, not the result: the online loop is told the
+true free flight of each throw (:meth:`~torchcatch.sim.catching_env.CatchingEnv.free_flight`, the
+simulator's physics from the same initial state) instead of forecasting it with the EKF and the learned
+dynamics, so that control failures (limits, bounced, late) can be told from forecast failures.
+``metrics.json`` says which source was used (``forecast_source``; with truth also ``diagnostic``).
 
 Model files (``models``): the object's learned dynamics, its graspable space, the robot's reachable space
 and the motion models. ``allow_stand_ins: true`` replaces a missing file by a stated stand-in (ballistic
@@ -50,6 +58,10 @@ from torchcatch.sim.throws import ThrowConfig
 
 _REPO = Path(__file__).resolve().parents[1]
 _ALL_OBJECTS = ["bottle", "box", "hammer", "racket", "water_bottle"]
+# Every 7th tick goes into the overall tick latency: 7 is coprime with the boost update's period (every
+# 5th tick, ``catcher.motion.timing_period``), so the sample holds the update ticks in their true share
+# (a stride of 10 sampled only update ticks).
+_TICK_SAMPLE = 7
 
 
 @dataclasses.dataclass
@@ -113,6 +125,9 @@ class CatchingEvalConfig:
         models: model files.
         allow_stand_ins: replace missing model files by stand-ins (see the module docstring).
         stand_ins: how the stand-ins are made.
+        servo_kp: stiffness of robosuite's joint-position servo, 1/s^2
+            (:func:`torchcatch.sim.robot.controller_config`; natural frequency ``sqrt(kp)``).
+        servo_damping_ratio: its damping ratio.
         video_throws: throws of the first object rendered into ``catching.mp4`` (0: no video).
         video_fps: frames per second of the video (simulated time).
         video_size: width and height of the video, pixels.
@@ -135,6 +150,8 @@ class CatchingEvalConfig:
     models: ModelPaths = dataclasses.field(default_factory=ModelPaths)
     allow_stand_ins: bool = False
     stand_ins: StandInConfig = dataclasses.field(default_factory=StandInConfig)
+    servo_kp: float = 1000.0
+    servo_damping_ratio: float = 1.0
     video_throws: int = 2
     video_fps: float = 25.0
     video_size: list[int] = dataclasses.field(default_factory=lambda: [320, 240])
@@ -292,9 +309,12 @@ class ThrowRunner:
             dynamics = _load_dynamics(self.cfg, name, self.used)
             catcher = Catcher(chain, planner, dynamics, pos, ori, cds, self.cfg.catcher)
             w, h = self.cfg.video_size
+            from torchcatch.sim.robot import controller_config
+
             env = suite.make(
                 "CatchingEnv", object_name=name, throw=throw_for(self.cfg, name), has_offscreen_renderer=render,
                 camera_widths=w, camera_heights=h, seed=self.cfg.seed,
+                controller_configs=controller_config(self.cfg.servo_kp, self.cfg.servo_damping_ratio),
             )  # fmt: skip
             self._built[key] = (env, catcher)
         return self._built[key]
@@ -316,7 +336,7 @@ class ThrowRunner:
         )  # fmt: skip
         record = {"object": name, "index": index, **res.summary(), "wall_s": time.perf_counter() - t0,
                   "init": init.to_dict(), "plan_ms": res.plan_ms, "tick_ms_median": _safe_median(res.tick_ms),
-                  "tick_ms_p99": _quantile(res.tick_ms, 0.99), "tick_ms_sample": res.tick_ms[::10]}  # fmt: skip
+                  "tick_ms_p99": _quantile(res.tick_ms, 0.99), "tick_ms_sample": res.tick_ms[::_TICK_SAMPLE]}  # fmt: skip
         return record, res
 
 
@@ -418,6 +438,13 @@ def _metrics(cfg: CatchingEvalConfig, records: list[dict[str, Any]], wall: float
     out["plan_ms_p99"] = _quantile(plan, 0.99)
     out["tick_ms_median"] = _safe_median(ticks)
     out["tick_ms_p99"] = _quantile(ticks, 0.99)
+    out["forecast_source"] = cfg.catcher.forecast_source
+    if cfg.catcher.forecast_source == "truth":
+        out["diagnostic"] = (
+            "forecast_source truth: the online loop was told the true free flight instead of forecasting it "
+            "(EKF + learned dynamics); a diagnostic that separates control from forecast failures, not the result"
+        )
+    out["servo_kp"] = cfg.servo_kp
     out["velocity_preset"] = cfg.catcher.limits.velocity_preset
     out["throw_preset"] = {name: throw_for(cfg, name).preset for name in cfg.object_list}
     out["workers"] = cfg.workers

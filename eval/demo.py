@@ -22,9 +22,16 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     defaults = ["--config", "configs/eval/catching.yaml", "--throws", "2", "--video_throws", "1"]
     defaults += ["--out_dir", "runs/demo"]
     metrics = catching_main(defaults + args)  # later flags win
-    rates = ", ".join(f"{name} {rate:.2f}" for name, rate in metrics["success_rate"].items())
+
+    def rate(x: float | None) -> str:  # None: every throw of the object was unreachable
+        return "n/a" if x is None else f"{x:.2f}"
+
+    rates = ", ".join(f"{name} {rate(r)}" for name, r in metrics["success_rate"].items())
+    source = metrics.get("forecast_source", "model")
+    note = " (DIAGNOSTIC: true flights, not the result)" if source == "truth" else ""
     print(
-        f"demo: success rate per object: {rates}; overall {metrics['success_rate_overall']:.2f} "
+        f"demo: forecast source {source}{note}; success rate per object: {rates}; "
+        f"overall {rate(metrics['success_rate_overall'])} "
         f"({metrics['excluded_unreachable']} unreachable throws excluded); failures: {metrics['failures']}; "
         f"video: {metrics.get('video')}",
         file=sys.stderr,

@@ -19,6 +19,8 @@ throw:                       # used for every object with throw_source: config
   density: 1.2
   viscosity: 1.8e-5
 catcher:
+  forecast_source: model     # model: EKF + learned dynamics (the system). truth: DIAGNOSTIC only, the loop is
+                             # told the true free flight (separates control from forecast failures)
   measurement:               # mocap-like, as the recorded training throws (torchcatch.data.recording)
     rate_hz: 240.0           # OptiTrack rate of the paper
     position_noise_m: 0.0002   # OptiTrack-like, as the training recordings
@@ -40,6 +42,7 @@ catcher:
   forecast_horizon: 1.0      # s past the measurement, cut where the object reaches floor_z
   floor_z: 0.05
   max_slice_distance: 1.5    # m from the base; farther slices cannot be reached
+  min_catch_height: 0.25     # m; lower slices and palm targets are not planned on (the hand would hit the floor)
   reach_center: [0.0, 0.0, 0.36]  # the IIWA's shoulder (joint 2 axis)
   max_palm_reach: 0.97       # m from the shoulder; the stretched arm's palm is 0.985-1.0 m away
   palm_speed: 1.5            # m/s; slices the palm cannot reach in time at this speed are not planned on
@@ -52,8 +55,11 @@ catcher:
     timing_gain: 1.0
     boost_max: 50.0
     timing_period: 5         # boost update every 5 ticks (100 Hz)
-    arrival_lead: 0.05       # s; aim the DS this much before t* (filter + servo lag)
-    close_lead: null         # null: fingers by CDS alone
+    arrival_lead: 0.15       # s; aim the DS this much before t*: the filter (2/omega = 33 ms) and the servo
+                             # (2/sqrt(kp) = 63 ms) lag a joint ramp by ~0.1 s (0.05 left the palm 0.1-0.3 m short)
+    close_lead: 0.03         # s; fingers commanded closed from t* - 0.03 on (the hand closes in ~76 ms) ...
+    preshape: 0.0            # ... and held open before: CDS alone closed them as the desired palm (which
+                             # arrives arrival_lead early) neared the target, so objects bounced off closed fingers
     ik_iters: 1
     ik:
       max_iters: 100
@@ -97,7 +103,8 @@ classify:
   held_window: 0.02
   late_position: 0.03        # m from the planned position at t*
   late_angle_deg: 20.0
-  torque_steps: 5
+  torque_steps: 5            # ticks of saturation on the approach (before t* and the first hand contact)
+  velocity_steps: 25         # ticks at the joint velocity limit on the approach
   max_time: 2.0
 models:
   dynamics_dir: models/dynamics
@@ -113,6 +120,8 @@ stand_ins:
   closing_distance: 0.1
   seds_max_outer: 15
   seds_max_inner: 40
+servo_kp: 1000.0             # robosuite joint-position servo stiffness (1/s^2; sqrt(kp) = 31.6 rad/s)
+servo_damping_ratio: 1.0
 video_throws: 2
 video_fps: 25.0
 video_size: [320, 240]

@@ -118,15 +118,20 @@ def test_frozen_gmr_equals_the_module(seds):
     [
         ((False, True, True, False, 0.0, 0.0), "unreachable"),
         ((True, True, True, True, 0.5, 90.0), "success"),
-        ((True, False, True, True, 0.5, 90.0), "bounced"),
-        ((True, False, False, True, 0.0, 0.0), "limits"),
+        # (ever_feasible, held, hand_contact, limit_hit, palm_error, palm_angle): the cause decides.
+        ((True, False, True, False, 0.01, 5.0), "bounced"),  # the palm was there, the object left
+        ((True, False, True, True, 0.01, 5.0), "bounced"),  # a limit on the way did not stop the arm
+        ((True, False, True, True, 0.5, 90.0), "limits"),  # a late arm met the object on its way
+        ((True, False, True, False, 0.5, 90.0), "late"),
+        ((True, False, False, True, 0.10, 0.0), "limits"),
+        ((True, False, False, True, 0.0, 0.0), "other"),  # saturated, but the palm was there on time
         ((True, False, False, False, 0.10, 0.0), "late"),
         ((True, False, False, False, 0.01, 45.0), "late"),
         ((True, False, False, False, None, None), "late"),
         ((True, False, False, False, 0.01, 5.0), "other"),
     ],
 )
-def test_classify_order(args, expected):
+def test_classify_by_cause(args, expected):
     assert classify(*args, cfg=ClassifyConfig()) == expected
 
 
@@ -301,3 +306,143 @@ def test_planner_is_offered_only_slices_the_palm_can_reach_in_time(parts, seds):
     assert first_slice_lead, "the planner never replanned"
     # The forecast starts at the measurement: the cut removed its first slices (at least 0.09 s of them).
     assert min(first_slice_lead) >= cfg.replan.stop_before_contact
+
+
+# ---------------------------------------------------------------------- the numpy tick
+@pytest.fixture(scope="module")
+def chain_ik(parts):
+    from torchcatch.robot import DLSIK, IKConfig, JointLimits
+
+    chain = parts[0]
+    rest = [0.0, -0.2, 0.0, 1.7, 0.0, 1.5, 0.0]
+    return chain, DLSIK(chain, JointLimits(), IKConfig(null_gain=0.1, rest=rest))
+
+
+def test_numpy_kinematics_and_dls_step_are_the_chains_and_the_solvers(chain_ik):
+    from torchcatch.catching.online import ArmKinematics, _exp_rotation
+
+    chain, ik = chain_ik
+    kin = ArmKinematics(ik)
+    rng = np.random.default_rng(0)
+    for k in range(4):
+        # Random postures, the last one with joints pushed onto their limits (the projection path).
+        q = rng.uniform(-2.5, 2.5, 7) if k < 3 else np.asarray(ik.limits.upper) * np.sign(rng.normal(size=7))
+        p, R, J = kin.fk_jacobian(q)
+        p_t, R_t, J_t = chain.fk_jacobian(torch.tensor(q)[None])
+        np.testing.assert_allclose(p, p_t[0].numpy(), atol=1e-12)
+        np.testing.assert_allclose(R, R_t[0].numpy(), atol=1e-12)
+        np.testing.assert_allclose(J, J_t[0].numpy(), atol=1e-12)
+        target_p = p + rng.normal(scale=0.2, size=3)
+        target_R = _exp_rotation(rng.normal(scale=0.6, size=3)) @ R
+        ours = kin.dls_step(q, target_p, target_R, iters=3)
+        ref = ik.dls_step(
+            torch.tensor(q)[None], torch.tensor(target_p)[None], torch.tensor(target_R)[None], iters=3
+        )
+        np.testing.assert_allclose(ours, ref[0].numpy(), atol=1e-10)
+        assert np.all(ours >= kin.lower) and np.all(ours <= kin.upper)
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-9, 1e-4, 0.7, 2.0, math.pi - 1e-7, math.pi])
+def test_numpy_rotation_log_and_exp_are_the_geometry_modules(angle):
+    from torchcatch.catching.online import _exp_rotation, _log_rotation
+    from torchcatch.geometry import axis_angle_to_matrix, matrix_to_axis_angle
+
+    axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    r = axis * angle
+    R = _exp_rotation(r)
+    np.testing.assert_allclose(R, axis_angle_to_matrix(torch.tensor(r)).numpy(), atol=1e-12)
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+    log = _log_rotation(R)
+    np.testing.assert_allclose(log, matrix_to_axis_angle(torch.tensor(R)).numpy(), atol=1e-9)
+    if angle < math.pi - 1e-6:  # at pi, r and -r are the same rotation
+        np.testing.assert_allclose(log, r, atol=1e-9)
+
+
+def test_spd_solve_solves():
+    from torchcatch.catching.online import _spd_solve
+
+    rng = np.random.default_rng(1)
+    M = rng.normal(size=(6, 6))
+    A = M @ M.T + 1e-2 * np.eye(6)
+    B = rng.normal(size=(6, 8))
+    np.testing.assert_allclose(A @ _spd_solve(A, B), B, atol=1e-9)
+
+
+# ---------------------------------------------------------------------- truth forecasts (a diagnostic)
+def test_forecast_source_is_checked():
+    from torchcatch.catching.online import CatcherConfig
+
+    with pytest.raises(
+        ConfigError, match="key 'forecast_source': unknown choice 'oracle'; valid choices: 'model', 'truth'"
+    ):
+        CatcherConfig(forecast_source="oracle")
+    with pytest.raises(ConfigError, match="key 'velocity_steps': expected an int >= 1"):
+        ClassifyConfig(velocity_steps=0)
+
+
+def test_truth_forecast_is_the_true_flight_from_the_measurement_on(parts, seds):
+    from torchcatch.catching.online import Catcher, CatcherConfig
+    from torchcatch.flight import BallisticModel
+    from torchcatch.sim.throws import simulate_throw
+
+    chain, planner, cds = parts
+    cfg = CatcherConfig(forecast_source="truth", forecast_dt=0.01, forecast_horizon=0.3)
+    catcher = Catcher(chain, planner, BallisticModel(), seds, seds, cds, cfg, seed=0)
+    flight = simulate_throw("bottle", np.array([-2.0, 0.1, 0.9]), np.array([4.5, 0.0, 2.5]), np.array([0.0, 3.0, 1.0]),
+                            max_time=0.8)  # fmt: skip
+    z = np.concatenate([flight.pos[0], flight.quat[0]])
+    with pytest.raises(ConfigError, match="needs the true flight: call Catcher.set_true_flight"):
+        catcher.on_measurement(0.0, z)
+    catcher.set_true_flight(flight)
+    t = 0.25  # a multiple of the flight's 2 ms step, as the control clock
+    fc = catcher._true_forecast(t)
+    k0 = int(round(t / flight.timestep))
+    idx = k0 + 5 * np.arange(31)  # every 0.01 s for 0.3 s
+    np.testing.assert_allclose(fc.t.numpy(), flight.t[idx], atol=1e-12)
+    np.testing.assert_allclose(fc.position[0].numpy(), flight.pos[idx], atol=1e-12)
+    np.testing.assert_allclose(fc.velocity[0].numpy(), flight.vel[idx], atol=1e-12)
+    np.testing.assert_allclose(fc.quaternion[0].numpy(), flight.quat[idx], atol=1e-12)
+    np.testing.assert_allclose(fc.angular_velocity[0].numpy(), flight.omega[idx], atol=1e-9)
+    # Near the end of the flight the forecast stops with it.
+    end = catcher._true_forecast(float(flight.t[-3]))
+    assert end.t.shape[0] == 1 and float(end.t[0]) == pytest.approx(flight.t[-3])
+    catcher.reset(catcher.home)
+    with pytest.raises(ConfigError, match="needs the true flight"):  # reset forgets the flight
+        catcher.on_measurement(0.0, z)
+
+
+def test_fingers_wait_at_the_preshape_until_close_lead_before_t_star(parts, seds):
+    from torchcatch.catching.online import Catcher, CatcherConfig, MotionConfig, Target
+    from torchcatch.flight import BallisticModel
+
+    chain, planner, cds = parts
+    motion = MotionConfig(close_lead=0.02, preshape=0.1)
+    catcher = Catcher(chain, planner, BallisticModel(), seds, seds, cds, CatcherConfig(motion=motion), seed=0)
+    free = Catcher(chain, planner, BallisticModel(), seds, seds, cds, CatcherConfig(), seed=0)
+    p, R = chain.fk(torch.tensor(catcher.home)[None])
+    t_star = 0.3
+    synergies, free_synergies = [], []
+    for c, out in ((catcher, synergies), (free, free_synergies)):
+        c.reset(c.home)
+        c.target = Target(p[0] + torch.tensor([0.0, 0.0, 0.02], dtype=torch.float64), R[0], t_star, None)
+        for k in range(200):
+            out.append(c.control(k * 0.002)[1])
+    t = 0.002 * np.arange(200)
+    before = t < t_star - motion.close_lead
+    assert max(free_synergies) > 0.5  # CDS alone closes the hand as soon as the desired palm nears the target
+    assert np.all(np.asarray(synergies)[before] <= motion.preshape + 1e-12)
+    assert np.all(np.asarray(synergies)[~before] == 1.0)
+    with pytest.raises(ConfigError, match="key 'preshape': expected null or a finger state in"):
+        MotionConfig(preshape=1.5)
+
+
+def test_plans_near_the_floor_are_not_followed(parts, seds):
+    from torchcatch.catching.online import Catcher, CatcherConfig
+    from torchcatch.flight import BallisticModel
+
+    chain, planner, cds = parts
+    catcher = Catcher(chain, planner, BallisticModel(), seds, seds, cds, CatcherConfig(min_catch_height=0.25))
+    assert catcher._within_reach(_Plan([0.5, 0.0, 0.30]))
+    assert not catcher._within_reach(_Plan([0.5, 0.0, 0.20]))  # the fingers would be on the floor
+    off = Catcher(chain, planner, BallisticModel(), seds, seds, cds, CatcherConfig(min_catch_height=None))
+    assert off._within_reach(_Plan([0.5, 0.0, 0.20]))

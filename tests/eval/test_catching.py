@@ -102,3 +102,26 @@ def test_missing_model_file_is_an_error_without_stand_ins(tmp_path):
     with pytest.raises(ModelFileError, match="missing motion model file"):
         run(cfg)
     assert not (tmp_path / "o" / "metrics.json").exists()
+
+
+@pytest.mark.parametrize("source", ["model", "truth"])
+def test_metrics_say_which_forecast_source_and_count_by_class(source):
+    from eval.catching import CatchingEvalConfig, _metrics
+
+    cfg = config.from_dict(
+        CatchingEvalConfig,
+        {"objects": ["bottle", "box"], "throws": 3, "catcher": {"forecast_source": source}},
+    )
+    outcomes = {"bottle": ["success", "unreachable", "limits"], "box": ["success", "success", "bounced"]}
+    records = [
+        {"object": name, "index": i, "outcome": o, "plan_ms": [1.0, 3.0], "tick_ms_sample": [0.2, 0.4]}
+        for name, outs in outcomes.items()
+        for i, o in enumerate(outs)
+    ]
+    m = _metrics(cfg, records, wall=1.0)
+    assert m["forecast_source"] == source
+    assert ("diagnostic" in m) == (source == "truth")  # a truth run says it is not the result
+    assert m["success_rate"] == {"bottle": 0.5, "box": 2 / 3}  # unreachable throws are excluded
+    assert m["success_rate_overall"] == 3 / 5 and m["excluded_unreachable"] == 1
+    assert m["failures"] == {"unreachable": 1, "late": 0, "bounced": 1, "limits": 1, "other": 0}
+    assert m["plan_ms_median"] == 2.0 and m["tick_ms_median"] == pytest.approx(0.3)

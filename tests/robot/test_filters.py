@@ -121,3 +121,32 @@ def test_wrong_target_shape():
     with pytest.raises(ShapeError, match=r"like the filter state"):
         f.step(torch.zeros(3, 7))
     assert math.isfinite(f.dt)
+
+
+@pytest.mark.parametrize("acc", [None, 30.0])
+def test_numpy_step_is_the_torch_step(acc):
+    import numpy as np
+
+    v = JointLimits().velocity_tensor()
+    acc_limits = None if acc is None else [acc] * 7
+    f_t, f_n = (
+        CriticallyDampedFilter([40.0, 60.0, 60.0, 60.0, 80.0, 80.0, 80.0], v, DT, acc_limits)
+        for _ in range(2)
+    )
+    q0 = torch.zeros(1, 7, dtype=torch.float64)
+    f_t.reset(q0)
+    f_n.reset(q0)
+    gen = torch.Generator().manual_seed(0)
+    target = torch.zeros(1, 7, dtype=torch.float64)
+    at_limit = 0
+    for k in range(600):
+        if k % 100 == 0:  # target jumps: the velocity limit is active for a while after each
+            target = 2.0 * torch.rand(1, 7, generator=gen, dtype=torch.float64) - 1.0
+        q_t = f_t.step(target)
+        q_n = f_n.step_numpy(target[0].numpy())
+        np.testing.assert_allclose(q_n, q_t[0].numpy(), atol=1e-12)
+        at_limit += bool((f_t.qd.abs() >= v * (1 - 1e-9)).any())
+    assert at_limit > 50  # the clip was exercised
+    np.testing.assert_allclose(f_n.qd.numpy(), f_t.qd.numpy(), atol=1e-9)
+    with pytest.raises(ShapeError, match=r"q_target must have shape \(7,\)"):
+        f_n.step_numpy(np.zeros(6))

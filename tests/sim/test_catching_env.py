@@ -141,3 +141,38 @@ def test_bad_arguments_name_what_is_allowed():
         CatchingEnv(robots="Panda")
     with pytest.raises(ShapeError, match="home_qpos must be 7 finite joint angles"):
         CatchingEnv(home_qpos=[0.0] * 6)
+
+
+def test_free_flight_is_the_envs_flight_until_the_robot(env):
+    from torchcatch.sim.throws import ThrowConfig, sample_throw
+
+    init = sample_throw("bottle", ThrowConfig(), np.random.default_rng(5))
+    env.set_next_throw(init)
+    env.reset()
+    flight = env.free_flight(max_time=1.0)
+    assert flight.timestep == pytest.approx(env.dt)
+    assert flight.pos[-1, 2] >= 0.0 and len(flight) <= 501  # it stops before the floor
+    n = 100
+    for k in range(1, n + 1):
+        env.step(_hold_action(env))
+        p, q = env.object_pose()
+        np.testing.assert_allclose(p, flight.pos[k], atol=1e-9)
+        np.testing.assert_allclose(q, flight.quat[k], atol=1e-9)
+
+
+def test_robot_floor_contact_and_saturated_motors(env):
+    env.reset()
+    env.forward()
+    assert env.robot_floor_contact() is False
+    flags = env.limit_flags()
+    assert flags.torque is False and flags.torque_motors == ()
+    d = env.sim.data._data
+    d.ctrl[env._arm_actuators[3]] = env._torque_range[3, 1]  # motor 4 at its torque limit
+    flags = env.limit_flags()
+    assert flags.torque is True and flags.torque_motors == (3,)
+    m = env.sim.model._model
+    j = m.joint("robot0_joint_2")  # the shoulder bent forward, far past its range: the arm lies on the floor
+    d.qpos[j.qposadr[0]] = 2.5
+    d.qpos[m.joint("robot0_joint_4").qposadr[0]] = 0.0
+    env.forward()
+    assert env.robot_floor_contact() is True

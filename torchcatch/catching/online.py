@@ -13,15 +13,22 @@ One :class:`Catcher` composes the real stages of DESIGN.md's data flow (paper Fi
 3. every 2 ms control tick moves a desired palm pose with the timed SEDS position and orientation DS
    (``x_dot = nu f(x - x*)``, the boost nu from :class:`~torchcatch.ds.TimingController` so the hand
    arrives at t*), sets the fingers with CDS (Algorithm 1: the finger state inferred from the hand's
-   distance to the target), solves one damped-least-squares IK step (:meth:`~torchcatch.robot.DLSIK.dls_step`),
-   filters the joints with the :class:`~torchcatch.robot.CriticallyDampedFilter` and clips the joint
-   targets to the joint velocity limits (:func:`~torchcatch.sim.robot.clip_joint_targets`).
+   distance to the target), solves one damped-least-squares IK step (:meth:`ArmKinematics.dls_step`,
+   :meth:`~torchcatch.robot.DLSIK.dls_step` in numpy), filters the joints with the
+   :class:`~torchcatch.robot.CriticallyDampedFilter` and clips the joint targets to the joint velocity
+   limits (:func:`~torchcatch.sim.robot.clip_joint_targets`). The tick runs in numpy (frozen GMRs,
+   MuJoCo kinematics): torch's per-call overhead on 3- and 7-vectors cost ~2.5 ms per tick.
+
+``forecast_source: truth`` (:class:`CatcherConfig`) is a DIAGNOSTIC: stage 2's EKF and forecast are
+replaced by the true free flight (:meth:`Catcher.set_true_flight`), so that failures of the control
+stages can be told from forecast errors. It is never the system's result.
 
 The loop is plain tensors and numpy arrays in, joint targets and a finger state out, so it can drive
 any simulator or robot at 500 Hz; :func:`run_throw` drives :class:`~torchcatch.sim.catching_env.CatchingEnv`
 and classifies the outcome (:class:`ThrowResult`). Per-stage wall-clock times are kept
 (:attr:`Catcher.timings`): ``plan_ms`` (one measurement: EKF update, forecast and planner) and
-``tick_ms`` (one control tick: DS, CDS, IK, filter, clip).
+``tick_ms`` (one control tick, :meth:`Catcher.control`: DS and boost update, CDS, IK, filter, clip;
+not the measurement path, which ``plan_ms`` times, nor the simulator's step).
 
 Frames and conventions. Everything is in the robot base frame (the env's world frame). The position DS
 sees the desired palm position relative to the planned one, ``x = p - p*`` in base axes
@@ -39,6 +46,7 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any, Literal
 
+import mujoco
 import numpy as np
 import torch
 
@@ -48,11 +56,13 @@ from torchcatch.data.recording import RecordingConfig
 from torchcatch.ds import CDS, TimingController
 from torchcatch.exceptions import ConfigError, DataError, ShapeError
 from torchcatch.flight import EKFConfig, PoseEKF
+from torchcatch.flight.forecast import Forecast
 from torchcatch.geometry import axis_angle_to_matrix, gram_schmidt, matrix_to_axis_angle, pose9_from_pR
 from torchcatch.robot import DLSIK, IIWA_HOME, CriticallyDampedFilter, IKConfig, JointLimits, RobotChain
 
 __all__ = [
     "FAILURE_CLASSES",
+    "FORECAST_SOURCES",
     "MotionConfig",
     "CatcherConfig",
     "ClassifyConfig",
@@ -68,7 +78,22 @@ __all__ = [
 # Outcome classes of one throw (issue 9, item 3); "unreachable" throws are excluded from success rates.
 FAILURE_CLASSES = ("unreachable", "late", "bounced", "limits", "other")
 
+# Where the online loop's flight forecast comes from (CatcherConfig.forecast_source); "truth" is a diagnostic.
+FORECAST_SOURCES = ("model", "truth")
+
 DS = Callable[[torch.Tensor], torch.Tensor]
+
+
+def _check_keys(cfg: Any, positive: Sequence[str], counts: Sequence[str]) -> None:
+    """Raise :class:`ConfigError` naming the key unless each ``positive`` field is a finite number > 0
+    and each ``counts`` field an int >= 1."""
+    for name in positive:
+        value = getattr(cfg, name)
+        if not (math.isfinite(value) and value > 0):
+            raise ConfigError(f"key '{name}': expected a positive number, got {value!r}")
+    for name in counts:
+        if getattr(cfg, name) < 1:
+            raise ConfigError(f"key '{name}': expected an int >= 1, got {getattr(cfg, name)!r}")
 
 
 @dataclasses.dataclass
@@ -88,6 +113,10 @@ class MotionConfig:
             robot's position servo lag behind the commanded pose.
         close_lead: if set, the fingers are commanded closed from ``t* - close_lead`` on (s), whatever
             CDS infers; None leaves the fingers to CDS alone (the paper).
+        preshape: with ``close_lead`` set, the finger command is at most this (0 open .. 1 closed)
+            before ``t* - close_lead``: the hand waits half open for the object instead of closing as
+            soon as the desired palm pose nears the target (the DS arrives ``arrival_lead`` early, and
+            fingers closed before the contact knock the object away). None: no cap.
         ik_iters: DLS updates per tick.
         ik: IK options (damping, orientation weight, ...).
         filter_omega: natural frequency of the critically damped joint filter, rad/s.
@@ -101,6 +130,7 @@ class MotionConfig:
     timing_period: int = 5
     arrival_lead: float = 0.05
     close_lead: float | None = None
+    preshape: float | None = None
     ik_iters: int = 1
     ik: IKConfig = dataclasses.field(default_factory=IKConfig)
     filter_omega: float = 60.0
@@ -110,17 +140,18 @@ class MotionConfig:
             raise ConfigError(
                 f"key 'position_frame': unknown choice {self.position_frame!r}; valid choices: 'base', 'target'"
             )
-        for name in ("reach_radius", "orientation_radius", "timing_gain", "boost_max", "filter_omega"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ConfigError(f"key '{name}': expected a positive number, got {value!r}")
-        for name in ("timing_period", "ik_iters"):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"key '{name}': expected an int >= 1, got {getattr(self, name)!r}")
+        _check_keys(
+            self, ("reach_radius", "orientation_radius", "timing_gain", "boost_max", "filter_omega"),
+            ("timing_period", "ik_iters"),
+        )  # fmt: skip
         if not (math.isfinite(self.arrival_lead) and self.arrival_lead >= 0):
             raise ConfigError(f"key 'arrival_lead': expected a time >= 0 (s), got {self.arrival_lead!r}")
         if self.close_lead is not None and not (math.isfinite(self.close_lead) and self.close_lead >= 0):
             raise ConfigError(f"key 'close_lead': expected null or a time >= 0 (s), got {self.close_lead!r}")
+        if self.preshape is not None and not (0.0 <= self.preshape <= 1.0):
+            raise ConfigError(
+                f"key 'preshape': expected null or a finger state in [0, 1], got {self.preshape!r}"
+            )
 
 
 @dataclasses.dataclass
@@ -137,6 +168,9 @@ class CatcherConfig:
         floor_z: height where a forecast flight ends, m.
         max_slice_distance: slices farther than this from the robot base are not planned on (no hand
             pose of the arm gets there), m.
+        min_catch_height: slices lower than this (measurement frame z, m) are not planned on, and a
+            plan whose palm lies lower is not followed: a palm there puts the fingers or the wrist on
+            the floor (the robot stands on it). None: no cut.
         reach_center: (3,) centre of the arm's kinematic reach in the base frame, m: the IIWA's shoulder
             (joint 2 axis, 0.36 m above the base).
         max_palm_reach: a plan whose palm position lies farther than this from ``reach_center`` is not
@@ -151,6 +185,12 @@ class CatcherConfig:
         motion: DS, IK and filter options.
         control_dt: control period, s (500 Hz).
         limits: joint position and velocity limits of the IK, the filter and the clipping.
+        forecast_source: where the flight forecast comes from. ``"model"`` (default, the system):
+            EKF on the mocap measurements and the learned dynamics. ``"truth"``: a DIAGNOSTIC ablation,
+            the true future of the free flight (:meth:`Catcher.set_true_flight`, from the simulator's
+            physics) sampled at ``forecast_dt`` from each measurement on, so control failures can be told
+            from forecast failures; the measurements still decide when the planner runs (rate, dropouts,
+            visibility), the EKF is not run. Never the result.
     """
 
     measurement: RecordingConfig = dataclasses.field(default_factory=RecordingConfig)
@@ -160,6 +200,7 @@ class CatcherConfig:
     forecast_horizon: float = 1.0
     floor_z: float = 0.05
     max_slice_distance: float = 1.5
+    min_catch_height: float | None = 0.25
     reach_center: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.36])
     max_palm_reach: float | None = 0.97
     palm_speed: float | None = 1.5
@@ -167,8 +208,14 @@ class CatcherConfig:
     motion: MotionConfig = dataclasses.field(default_factory=MotionConfig)
     control_dt: float = 0.002
     limits: JointLimits = dataclasses.field(default_factory=JointLimits)
+    forecast_source: Literal["model", "truth"] = "model"
 
     def __post_init__(self) -> None:
+        if self.forecast_source not in FORECAST_SOURCES:
+            raise ConfigError(
+                f"key 'forecast_source': unknown choice {self.forecast_source!r}; valid choices: "
+                + ", ".join(repr(c) for c in FORECAST_SOURCES)
+            )
         if self.ekf_init_frames < 1:
             raise ConfigError(f"key 'ekf_init_frames': expected an int >= 1, got {self.ekf_init_frames!r}")
         for name in ("forecast_dt", "forecast_horizon", "max_slice_distance", "control_dt"):
@@ -177,6 +224,10 @@ class CatcherConfig:
                 raise ConfigError(f"key '{name}': expected a positive number, got {value!r}")
         if len(self.reach_center) != 3 or not all(math.isfinite(float(v)) for v in self.reach_center):
             raise ConfigError(f"key 'reach_center': expected 3 finite numbers (m), got {self.reach_center!r}")
+        if self.min_catch_height is not None and not math.isfinite(self.min_catch_height):
+            raise ConfigError(
+                f"key 'min_catch_height': expected null or a height (m), got {self.min_catch_height!r}"
+            )
         if self.palm_speed is not None and not (math.isfinite(self.palm_speed) and self.palm_speed > 0):
             raise ConfigError(
                 f"key 'palm_speed': expected null or a positive speed (m/s), got {self.palm_speed!r}"
@@ -354,15 +405,147 @@ class FrozenGMR:
         return torch.from_numpy(self.numpy(x.detach().cpu().numpy())).to(x.dtype)
 
 
-def _no_overshoot(x: torch.Tensor, x_dot: torch.Tensor, dt: float) -> torch.Tensor:
+def _no_overshoot(x: np.ndarray, x_dot: np.ndarray, dt: float) -> np.ndarray:
     """Shorten an Euler step ``x_dot dt`` that would carry ``x`` past the attractor 0.
 
     A strongly boosted DS (``nu |A| dt > 2``) makes the explicit 2 ms step unstable; a step never
     needs to be longer than the distance left, so it is cut to ``|x|``.
     """
-    step = float(torch.linalg.vector_norm(x_dot)) * dt
-    dist = float(torch.linalg.vector_norm(x))
+    step = math.sqrt(float(x_dot @ x_dot)) * dt
+    dist = math.sqrt(float(x @ x))
     return x_dot * (dist / step) if step > dist > 0.0 else x_dot
+
+
+def _log_rotation(R: np.ndarray) -> np.ndarray:
+    """Scaled axis-angle ``(3,)`` of a rotation matrix ``(3, 3)``, angle in [0, pi], in numpy.
+
+    Through MuJoCo's matrix-to-quaternion and an ``atan2`` of the half angle, accurate near 0 and pi,
+    as :func:`torchcatch.geometry.matrix_to_axis_angle` (a test checks they agree).
+    """
+    quat = np.empty(4)
+    mujoco.mju_mat2Quat(quat, np.ascontiguousarray(R, dtype=np.float64).reshape(9))
+    if quat[0] < 0.0:
+        quat = -quat
+    v = quat[1:]
+    sin_half = math.sqrt(float(v @ v))
+    if sin_half < 1e-12:
+        return 2.0 * v
+    return v * (2.0 * math.atan2(sin_half, quat[0]) / sin_half)
+
+
+def _exp_rotation(r: np.ndarray) -> np.ndarray:
+    """Rotation matrix ``(3, 3)`` of a rotation vector ``r (3,)`` (Rodrigues), in numpy."""
+    angle = math.sqrt(float(r @ r))
+    K = np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
+    if angle < 1e-8:  # second order: I + K + K^2 / 2
+        return np.eye(3) + K + 0.5 * (K @ K)
+    a = math.sin(angle) / angle
+    b = (1.0 - math.cos(angle)) / (angle * angle)
+    return np.eye(3) + a * K + b * (K @ K)
+
+
+def _spd_solve(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """``A^-1 B`` for a small symmetric positive definite ``A (n, n)`` and ``B (n, k)``.
+
+    MuJoCo's Cholesky routines: single-threaded C, where LAPACK's solve through a multi-threaded
+    OpenBLAS costs up to a millisecond per call on a loaded machine.
+    """
+    L = np.array(A, dtype=np.float64)
+    mujoco.mju_cholFactor(L, 0.0)
+    out = np.empty((B.shape[0], B.shape[1]))
+    col = np.empty(B.shape[0])
+    for j in range(B.shape[1]):
+        mujoco.mju_cholSolve(col, L, np.ascontiguousarray(B[:, j]))
+        out[:, j] = col
+    return out
+
+
+class ArmKinematics:
+    """Palm forward kinematics, Jacobian and the online DLS step in numpy, for the 500 Hz tick.
+
+    The same palm frame as :class:`~torchcatch.robot.RobotChain` (the chain's own MuJoCo model:
+    ``mj_kinematics`` + ``mj_jacBody``), and :meth:`dls_step` is :meth:`torchcatch.robot.DLSIK.dls_step`
+    (fixed damping, limit projection, null-space pull toward the rest posture, step cap), so the loop
+    does not pay torch's per-call overhead on 7-vectors (about 1 ms per tick, against ~50 us here; a
+    test checks both agree).
+
+    Args:
+        ik: the DLS solver whose chain, limits and options are used.
+    """
+
+    def __init__(self, ik: DLSIK) -> None:
+        chain = ik.chain
+        self.model = m = chain.model
+        self.data = mujoco.MjData(m)
+        frame = chain.end_frame
+        try:
+            self.body = m.body(frame).id  # the body, if a body and a site share the name (RobotChain)
+            self.site = None
+        except KeyError:
+            self.body, self.site = None, m.site(frame).id
+        self.qpos_adr = np.asarray(chain.qpos_adr)
+        self.dof_adr = np.asarray([m.jnt_dofadr[m.joint(n).id] for n in chain.joint_names])
+        cfg = ik.config
+        self.cfg = cfg
+        lower, upper = ik.limits.tensors(torch.float64)
+        self.lower, self.upper = lower.numpy().copy(), upper.numpy().copy()
+        self.rest = (
+            0.5 * (self.lower + self.upper) if cfg.rest is None else np.asarray(cfg.rest, dtype=np.float64)
+        )
+        self.w = np.array([1.0, 1.0, 1.0, cfg.rot_weight, cfg.rot_weight, cfg.rot_weight])
+        self._jacp = np.zeros((3, m.nv))
+        self._jacr = np.zeros((3, m.nv))
+
+    def fk_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``p (3,), R (3, 3), J (6, 7)`` of the palm at joint angles ``q (7,)`` (base frame)."""
+        m, d = self.model, self.data
+        d.qpos[self.qpos_adr] = q
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        if self.body is not None:
+            p, R = d.xpos[self.body].copy(), d.xmat[self.body].reshape(3, 3).copy()
+            mujoco.mj_jacBody(m, d, self._jacp, self._jacr, self.body)
+        else:
+            p, R = d.site_xpos[self.site].copy(), d.site_xmat[self.site].reshape(3, 3).copy()
+            mujoco.mj_jacSite(m, d, self._jacp, self._jacr, self.site)
+        J = np.concatenate([self._jacp[:, self.dof_adr], self._jacr[:, self.dof_adr]])
+        return p, R, J
+
+    def dls_step(
+        self, q: np.ndarray, target_p: np.ndarray, target_R: np.ndarray, iters: int = 1
+    ) -> np.ndarray:
+        """``iters`` DLS updates of ``q (7,)`` toward the palm pose ``(target_p (3,), target_R (3, 3))``."""
+        cfg = self.cfg
+        lower, upper = self.lower, self.upper
+        q = np.minimum(np.maximum(q, lower), upper)
+        lam2 = cfg.damping**2
+        for _ in range(iters):
+            p, R, J = self.fk_jacobian(q)
+            e = np.concatenate([target_p - p, cfg.rot_weight * _log_rotation(target_R @ R.T)])
+            Jw = J * self.w[:, None]
+            free = np.ones(7)
+            for _ in range(2):  # second pass without the joints the first pass pushed past a limit
+                Jf = Jw * free[None, :]
+                A = Jf @ Jf.T + lam2 * np.eye(6)
+                sol = _spd_solve(A, np.concatenate([e[:, None], Jf], axis=1))
+                dq = Jf.T @ sol[:, 0]
+                if cfg.null_gain > 0:
+                    P = np.eye(7) - Jf.T @ sol[:, 1:]
+                    dq = dq + P @ (cfg.null_gain * (self.rest - q) * free)
+                blocked = ((q <= lower) & (dq < 0)) | ((q >= upper) & (dq > 0))
+                if not blocked.any():
+                    break
+                free = free * (~blocked)
+            scale = min(cfg.max_step / max(float(np.abs(dq).max()), 1e-12), 1.0)
+            q = np.minimum(np.maximum(q + scale * dq, lower), upper)
+        return q
+
+
+def _numpy_ds(ds: Any) -> Callable[[np.ndarray], np.ndarray]:
+    """``(..., d) -> (..., d)`` in numpy: a :class:`FrozenGMR`'s own, else through torch."""
+    if isinstance(ds, FrozenGMR):
+        return ds.numpy
+    return lambda x: ds(torch.from_numpy(np.asarray(x, dtype=np.float64))).detach().numpy()
 
 
 def _frozen(ds: Any) -> Any:
@@ -438,6 +621,11 @@ class Catcher:
 
         self._clip = clip_joint_targets
         self.ik = DLSIK(chain, cfg.limits, cfg.motion.ik)
+        self.kin = ArmKinematics(self.ik)
+        self._position_np = _numpy_ds(self.position_ds)
+        self._orientation_np = _numpy_ds(self.orientation_ds)
+        self._inference_np = _numpy_ds(self._inference)
+        self._slave_np = _numpy_ds(self._slave)
         self.seed = int(seed)
         self.mocap = Mocap(cfg.measurement, np.random.default_rng(seed))
         m = cfg.motion
@@ -473,18 +661,21 @@ class Catcher:
         self.ever_feasible = False
         self.n_plans = self.n_feasible = 0
         self.n_empty_forecasts = 0  # forecasts with no slice in range before the floor
+        self._true: tuple[float, float, torch.Tensor] | None = None  # forecast_source "truth"
         self.first_plan_time: float | None = None
-        self.q_ik = torch.as_tensor(q0, dtype=torch.float64)[None].clone()
-        p, R = self.chain.fk(self.q_ik)
-        self.p_des, self.R_des = p[0].clone(), R[0].clone()
-        self.xi_f = torch.ones(1, 1, dtype=torch.float64)  # open hand: 1 away from closed
+        self._q = q0.copy()
+        self._p, self._R, _ = self.kin.fk_jacobian(self._q)
+        self._xi_f = np.ones((1, 1))  # open hand: 1 away from closed
+        self._tgt_np: tuple[Any, np.ndarray, np.ndarray] = (None, np.zeros(3), np.eye(3))
         self.synergy = 0.0
         self.filter = CriticallyDampedFilter(
             self.cfg.motion.filter_omega, self.vel_limits, dt=self.cfg.control_dt,
             acc_limits=self.cfg.limits.acceleration,
         )  # fmt: skip
-        self.filter.reset(self.q_ik.clone())
+        self.filter.reset(torch.from_numpy(self._q.copy())[None])
         self.q_cmd = q0.copy()
+        self.at_velocity_limit = False  # the last command moved a joint at its velocity limit
+        self.at_joint_limit = False  # the IK's joints sit on a configured position limit
         self.position_timing.reset()
         self.orientation_timing.reset()
         self._tick = 0
@@ -520,7 +711,13 @@ class Catcher:
             Whether the planner ran.
         """
         t_start = time.perf_counter()
-        if self.ekf.t is None or self._init_t:
+        truth = self.cfg.forecast_source == "truth"
+        if truth:
+            if self._true is None:
+                raise ConfigError(
+                    "forecast_source 'truth' needs the true flight: call Catcher.set_true_flight after reset"
+                )
+        elif self.ekf.t is None or self._init_t:
             self._init_t.append(float(t))
             self._init_z.append(np.asarray(z, dtype=np.float64))
             if len(self._init_t) < self.cfg.ekf_init_frames:
@@ -538,12 +735,17 @@ class Catcher:
             self.frozen = True
         if self.frozen:
             return False
-        fc = self.ekf.forecast(self.cfg.forecast_horizon, dt=self.cfg.forecast_dt)
+        if truth:
+            fc = self._true_forecast(float(t))
+        else:
+            fc = self.ekf.forecast(self.cfg.forecast_horizon, dt=self.cfg.forecast_dt)
         pos, vel = fc.position[0], fc.velocity[0]
         # The flight ends where the object reaches the floor; slices out of the arm's range are skipped.
         below = (pos[:, 2] < self.cfg.floor_z).nonzero()
         end = int(below[0, 0]) if below.numel() else pos.shape[0]
         near = pos[:end].norm(dim=-1) <= self.cfg.max_slice_distance
+        if self.cfg.min_catch_height is not None:
+            near = near & (pos[:end, 2] >= self.cfg.min_catch_height)
         # A slice closer in time than the replanning cut-off cannot be reached any more: planning on it
         # would switch the arm to a target it has no time to get to, and then freeze there.
         lead = torch.full_like(fc.t[:end], self.cfg.replan.stop_before_contact)
@@ -577,16 +779,73 @@ class Catcher:
             self.target = Target(p=eta[:3].clone(), R=R, t=float(plan.t), plan=plan)
         return True
 
+    def set_true_flight(self, flight: Any) -> None:
+        """Give the true free flight of this throw, for ``forecast_source: truth`` (a diagnostic).
+
+        Call after :meth:`reset` (which forgets it). The flight is the object's state without the robot
+        (e.g. :meth:`torchcatch.sim.catching_env.CatchingEnv.free_flight`): what a perfect forecast would
+        predict.
+
+        Args:
+            flight: a :class:`~torchcatch.sim.throws.Flight` (``t``, ``pos``, ``quat``, ``vel``,
+                ``quat_dot`` on a uniform time grid from 0).
+
+        Raises:
+            ShapeError: arrays of mismatched lengths, or fewer than 2 states.
+        """
+        t = np.asarray(flight.t, dtype=np.float64)
+        zeta = np.concatenate(
+            [flight.pos, flight.quat, flight.vel, flight.quat_dot], axis=-1, dtype=np.float64
+        )
+        if t.ndim != 1 or t.shape[0] < 2 or zeta.shape != (t.shape[0], 14):
+            raise ShapeError(
+                f"the true flight needs T >= 2 times and (T, 14) states, got t {t.shape}, states {zeta.shape}"
+            )
+        self._true = (float(t[0]), float(t[1] - t[0]), torch.from_numpy(zeta))
+
+    def _true_forecast(self, t: float) -> Forecast:
+        """The true flight from ``t`` on, every ``forecast_dt`` for ``forecast_horizon`` (to its end)."""
+        t0, step, zeta = self._true
+        cfg = self.cfg
+        n = int(math.floor(cfg.forecast_horizon / cfg.forecast_dt + 1e-9)) + 1
+        times = t + cfg.forecast_dt * np.arange(n)
+        idx = np.rint((times - t0) / step).astype(np.int64)
+        keep = idx < zeta.shape[0]
+        if not keep.any():  # past the end of the flight: one last slice, below the floor anyway
+            keep[0], idx[0] = True, zeta.shape[0] - 1
+        idx = torch.from_numpy(idx[keep])
+        return Forecast(torch.as_tensor(t0 + step * idx.to(torch.float64)), zeta[idx][None])
+
     def _within_reach(self, plan: PlanResult) -> bool:
-        """Whether the planned palm position lies within ``max_palm_reach`` of the shoulder.
+        """Whether the planned palm position lies within ``max_palm_reach`` of the shoulder and above
+        ``min_catch_height``.
 
         The reachable-space GMM is a smooth density and leaks past the edge of the workspace; a palm
-        target beyond the stretched arm would leave the IK stuck short of it (the elbow straight).
+        target beyond the stretched arm would leave the IK stuck short of it (the elbow straight), and
+        one near the floor puts the hand on it.
         """
+        p = plan.eta[:3].to(torch.float64)
+        if self.cfg.min_catch_height is not None and float(p[2]) < self.cfg.min_catch_height:
+            return False
         if self.cfg.max_palm_reach is None:
             return True
-        p = plan.eta[:3].to(torch.float64)
         return float(torch.linalg.vector_norm(p - self._reach_center)) <= self.cfg.max_palm_reach
+
+    # ------------------------------------------------------------------ desired palm pose and IK state
+    @property
+    def p_des(self) -> torch.Tensor:
+        """(3,) desired palm position of the timed DS, m (a copy)."""
+        return torch.from_numpy(self._p.copy())
+
+    @property
+    def R_des(self) -> torch.Tensor:
+        """(3, 3) desired palm rotation (a copy)."""
+        return torch.from_numpy(self._R.copy())
+
+    @property
+    def q_ik(self) -> torch.Tensor:
+        """(1, 7) the IK's joint angles, before the filter, rad (a copy)."""
+        return torch.from_numpy(self._q.copy())[None]
 
     @torch.no_grad()
     def control(self, t: float) -> tuple[np.ndarray, float]:
@@ -599,41 +858,56 @@ class Catcher:
         dt = cfg.control_dt
         tgt = self.target
         if tgt is not None:
+            if tgt is not self._tgt_np[0]:
+                self._tgt_np = (tgt, tgt.p.numpy().astype(np.float64), tgt.R.numpy().astype(np.float64))
+            _, tp, tR = self._tgt_np
             time_left = tgt.t - m.arrival_lead - t
-            update = self._tick % m.timing_period == 0
+            update = self._tick % m.timing_period == 0 and time_left > dt
             # Position: x = p - p* (base or target axes).
-            e = self.p_des - tgt.p
-            x = tgt.R.T @ e if m.position_frame == "target" else e
-            zero = torch.zeros(3, dtype=torch.float64)
-            if update and time_left > dt:
-                x_dot = self.position_timing.step(x, zero, time_left).x_dot
+            e = self._p - tp
+            x = tR.T @ e if m.position_frame == "target" else e
+            if update:
+                zero = torch.zeros(3, dtype=torch.float64)
+                x_dot = self.position_timing.step(torch.from_numpy(x), zero, time_left).x_dot.numpy()
             else:
-                x_dot = self.position_timing.boost * self.position_ds(x[None])[0]
+                x_dot = self.position_timing.boost * self._position_np(x[None])[0]
             x_dot = _no_overshoot(x, x_dot, dt)
-            v = tgt.R @ x_dot if m.position_frame == "target" else x_dot
-            self.p_des = self.p_des + v * dt
+            v = tR @ x_dot if m.position_frame == "target" else x_dot
+            self._p = self._p + v * dt
             # Orientation: xi_o = log(R*^T R), in the target frame.
-            xi_o = matrix_to_axis_angle(tgt.R.T @ self.R_des)
-            if update and time_left > dt:
-                w = self.orientation_timing.step(xi_o, zero, time_left).x_dot
+            xi_o = _log_rotation(tR.T @ self._R)
+            if update:
+                zero = torch.zeros(3, dtype=torch.float64)
+                w = self.orientation_timing.step(torch.from_numpy(xi_o), zero, time_left).x_dot.numpy()
             else:
-                w = self.orientation_timing.boost * self.orientation_ds(xi_o[None])[0]
+                w = self.orientation_timing.boost * self._orientation_np(xi_o[None])[0]
             w = _no_overshoot(xi_o, w, dt)
-            self.R_des = tgt.R @ axis_angle_to_matrix(xi_o + w * dt)
+            self._R = tR @ _exp_rotation(xi_o + w * dt)
             # Fingers: one tick of Algorithm 1 (CDS.step with the timed hand velocity), on the frozen
             # inference and slave models: xi_f~ = E[xi_f | |x + x_dot dt|], xi_f += alpha f_f(beta (xi_f - xi_f~)) dt.
             c = self.cds.config
-            psi = torch.linalg.vector_norm(x + x_dot * dt).reshape(1, 1)
-            f_dot = self._slave(c.beta * (self.xi_f - self._inference(psi)))
-            self.xi_f = (self.xi_f + c.alpha * f_dot * dt).clamp(0.0, 1.0)
-            s = float(1.0 - self.xi_f[0, 0])
-            if m.close_lead is not None and t >= tgt.t - m.close_lead:
-                s = 1.0
+            step = x + x_dot * dt
+            psi = np.array([[math.sqrt(float(step @ step))]])
+            f_dot = self._slave_np(c.beta * (self._xi_f - self._inference_np(psi)))
+            self._xi_f = np.clip(self._xi_f + c.alpha * f_dot * dt, 0.0, 1.0)
+            s = float(1.0 - self._xi_f[0, 0])
+            if m.close_lead is not None:
+                if t >= tgt.t - m.close_lead:
+                    s = 1.0
+                elif m.preshape is not None:
+                    s = min(s, m.preshape)
             self.synergy = min(max(s, 0.0), 1.0)
         self._tick += 1
-        self.q_ik = self.ik.dls_step(self.q_ik, self.p_des[None], self.R_des[None], iters=m.ik_iters)
-        q_f = self.filter.step(self.q_ik)[0].numpy()
-        self.q_cmd = self._clip(q_f, self.q_cmd, dt, self.vel_limits)
+        self._q = self.kin.dls_step(self._q, self._p, self._R, iters=m.ik_iters)
+        q_f = self.filter.step_numpy(self._q)
+        q_prev = self.q_cmd
+        self.q_cmd = self._clip(q_f, q_prev, dt, self.vel_limits)
+        self.at_velocity_limit = bool(
+            np.any(np.abs(self.q_cmd - q_prev) >= self.vel_limits * dt * (1 - 1e-6))
+        )
+        self.at_joint_limit = bool(
+            np.any(self._q <= self.kin.lower + 1e-6) or np.any(self._q >= self.kin.upper - 1e-6)
+        )
         return self.q_cmd.copy(), self.synergy
 
 
@@ -649,7 +923,11 @@ class ClassifyConfig:
         late_position: the arm was late if the palm was farther than this from the planned position
             at t* (m).
         late_angle_deg: ... or its orientation more than this from the planned one (deg).
-        torque_steps: a motor saturated for this many consecutive control ticks counts as a torque limit.
+        torque_steps: a motor saturated for this many consecutive control ticks of the approach (before
+            t* and before the first hand contact: the impact's own spike is not a limit) counts as a
+            torque limit.
+        velocity_steps: a joint commanded at its velocity limit for this many consecutive ticks of the
+            approach counts as a velocity limit (the arm could not move faster).
         max_time: the episode ends here if nothing was planned (s).
     """
 
@@ -658,7 +936,14 @@ class ClassifyConfig:
     late_position: float = 0.03
     late_angle_deg: float = 20.0
     torque_steps: int = 5
+    velocity_steps: int = 25
     max_time: float = 2.0
+
+    def __post_init__(self) -> None:
+        _check_keys(
+            self, ("hold_time", "held_window", "late_position", "late_angle_deg", "max_time"),
+            ("torque_steps", "velocity_steps"),
+        )  # fmt: skip
 
 
 @dataclasses.dataclass
@@ -674,7 +959,20 @@ class ThrowResult:
         floor_contact_time: first time the object touched the floor (s), or None.
         palm_error_at_catch: palm distance to the planned position at t* (m), or None.
         palm_angle_at_catch_deg: palm angle to the planned orientation at t* (deg), or None.
-        joint_limit: an arm joint reached its hard range while catching; torque_limit: a motor saturated.
+        palm_error_at_contact: the same at the first hand contact (m), or None without one.
+        palm_angle_at_contact_deg: the same (deg).
+        joint_limit: an arm joint reached its hard range on the approach; torque_limit: a motor
+            saturated for ``torque_steps`` ticks on the approach; velocity_limit: a joint ran at its
+            velocity limit for ``velocity_steps`` ticks on the approach (the approach: before t* and
+            before the first hand contact).
+        torque_saturated_ticks: ticks of the approach with a saturated motor;
+        torque_saturated_ticks_impact: ticks with one from the first hand contact on;
+        torque_saturated_joints: the motors (0-6) saturated on the approach;
+        first_torque_saturation_time: when a motor first saturated (s), or None;
+        velocity_limited_ticks: ticks of the approach with a joint at its velocity limit.
+        robot_floor_time: first time an arm link or the hand touched the floor (s), or None.
+        first_target_distance: palm distance to the first followed target when it was set (m);
+        first_target_lead: its t* minus the time it was set (s).
         plan_ms: per-measurement times of EKF + forecast + planner; tick_ms: per-tick control times.
         steps: control ticks simulated.
         warnings: MuJoCo warnings, by name.
@@ -696,6 +994,17 @@ class ThrowResult:
     tick_ms: list[float]
     steps: int
     warnings: dict[str, int]
+    palm_error_at_contact: float | None = None
+    palm_angle_at_contact_deg: float | None = None
+    velocity_limit: bool = False
+    torque_saturated_ticks: int = 0
+    torque_saturated_ticks_impact: int = 0
+    torque_saturated_joints: list[int] = dataclasses.field(default_factory=list)
+    first_torque_saturation_time: float | None = None
+    velocity_limited_ticks: int = 0
+    robot_floor_time: float | None = None
+    first_target_distance: float | None = None
+    first_target_lead: float | None = None
     frames: list[np.ndarray] = dataclasses.field(default_factory=list)
 
     def summary(self) -> dict[str, Any]:
@@ -714,17 +1023,22 @@ def classify(
     palm_angle_deg: float | None,
     cfg: ClassifyConfig | None = None,
 ) -> str:
-    """The outcome class of a throw, decided in this order.
+    """The outcome class of a throw, by the cause of the failure, decided in this order.
+
+    ``palm_error`` and ``palm_angle_deg`` are the palm's distance and angle to the planned pose when
+    the catch was decided: at t*, or at the first hand contact if that came earlier and the palm was
+    closer to the plan then (:func:`run_throw`); a late arm that meets the object on its way has
+    touched it, but it failed because it was not there.
 
     1. ``unreachable``: no plan was ever feasible (the flight never entered the reachable space, or
        never with a feasible grasp): the arm never moved. Reported and excluded, as in the paper.
     2. ``success``: held ``hold_time`` after t* (object touching palm or fingers, not the floor).
-    3. ``bounced``: the object touched the hand but was not held (a finger or the palm hit it away).
-    4. ``limits``: no hand contact, and an arm joint reached its hard range or a motor torque
-       saturated for ``torque_steps`` ticks before t* (the real robot stops there).
-    5. ``late``: no hand contact, and at t* the palm was farther than ``late_position`` or
-       ``late_angle_deg`` from the planned pose (the arm did not get there on time).
-    6. ``other``: the palm was at the planned pose on time and the object missed it (prediction or
+    3. the palm was not at the planned pose (farther than ``late_position`` or ``late_angle_deg``, or
+       never measured): ``limits`` if on the way there an arm joint reached its hard range, a motor
+       torque saturated or a joint ran at its velocity limit for the configured number of ticks (the
+       arm could not go faster), else ``late`` (the motion itself did not get there on time).
+    4. ``bounced``: the palm was there and the object touched the hand but was not held.
+    5. ``other``: the palm was at the planned pose on time and the object missed it (prediction or
        planning error), or anything else.
     """
     cfg = cfg if cfg is not None else ClassifyConfig()
@@ -732,13 +1046,17 @@ def classify(
         return "unreachable"
     if held:
         return "success"
+    off = palm_error is None or palm_error > cfg.late_position or (palm_angle_deg or 0.0) > cfg.late_angle_deg
+    if off:
+        return "limits" if limit_hit else "late"
     if hand_contact:
         return "bounced"
-    if limit_hit:
-        return "limits"
-    if palm_error is None or palm_error > cfg.late_position or (palm_angle_deg or 0.0) > cfg.late_angle_deg:
-        return "late"
     return "other"
+
+
+def _pose_error_rank(err: float, angle_deg: float | None, cfg: ClassifyConfig) -> float:
+    """How far a palm error is past the ``late`` thresholds, as a fraction of them (<= 1: there)."""
+    return max(err / cfg.late_position, (angle_deg or 0.0) / cfg.late_angle_deg)
 
 
 def run_throw(
@@ -775,43 +1093,72 @@ def run_throw(
     env.set_next_throw(init)
     env.reset()
     catcher.reset(env.arm_qpos(), seed=seed)
+    if catcher.cfg.forecast_source == "truth":  # diagnostic: the loop is told the true free flight
+        catcher.set_true_flight(env.free_flight(max_time=cfg.max_time + cfg.hold_time))
     dt = env.dt
     window = max(1, int(round(cfg.held_window / dt)))
     recent_hand: list[bool] = []
     recent_floor: list[bool] = []
-    hand_time = floor_time = None
-    joint_limit = torque_limit = False
-    torque_run = 0
-    palm_err = palm_ang = None
+    hand_time = floor_time = robot_floor_time = None
+    joint_limit = torque_limit = velocity_limit = False
+    torque_run = velocity_run = joint_run = 0
+    sat_ticks = sat_ticks_impact = vel_ticks = 0
+    sat_joints: set[int] = set()
+    first_sat = None
+    palm_err = palm_ang = contact_err = contact_ang = None
+    first_target: Target | None = None
+    first_dist = first_lead = None
     checked_catch = False
     frames: list[np.ndarray] = []
     steps = 0
+
+    def palm_error(tgt: Target) -> tuple[float, float]:
+        env.forward()
+        p, R = env.palm_pose()
+        cos = (np.trace(tgt.R.numpy().T @ R) - 1.0) / 2.0
+        return float(np.linalg.norm(p - tgt.p.numpy())), math.degrees(math.acos(min(max(cos, -1.0), 1.0)))
+
     while True:
         t = env.time
         obj_p, obj_q = env.object_pose()
         out = catcher.tick(t, obj_p, obj_q)
+        tgt = catcher.target
+        if tgt is not None and first_target is None:
+            first_target = tgt
+            first_dist = float(torch.linalg.vector_norm(catcher.chain.fk(catcher.q_ik)[0][0] - tgt.p))
+            first_lead = tgt.t - t
         env.step(np.concatenate([out.q, [float(synergy_to_action(out.synergy))]]))
         steps += 1
         t = env.time
         contacts = env.contacts()
-        tgt = catcher.target
         if contacts.hand and hand_time is None:
             hand_time = t
+            if tgt is not None and t < tgt.t:  # the catch is decided here, before t*
+                contact_err, contact_ang = palm_error(tgt)
         if contacts.floor and floor_time is None:
             floor_time = t
+        if robot_floor_time is None and env.robot_floor_contact():
+            robot_floor_time = t
         recent_hand = (recent_hand + [contacts.hand])[-window:]
         recent_floor = (recent_floor + [contacts.floor])[-window:]
-        if tgt is not None and t <= tgt.t:
-            flags = env.limit_flags()
+        flags = env.limit_flags()
+        if flags.torque and first_sat is None:
+            first_sat = t
+        if tgt is not None and t <= tgt.t and hand_time is None:  # the approach
             joint_limit |= flags.joint
             torque_run = torque_run + 1 if flags.torque else 0
             torque_limit |= torque_run >= cfg.torque_steps
+            velocity_run = velocity_run + 1 if catcher.at_velocity_limit else 0
+            velocity_limit |= velocity_run >= cfg.velocity_steps
+            joint_run = joint_run + 1 if catcher.at_joint_limit else 0
+            joint_limit |= joint_run >= cfg.velocity_steps  # the IK held on a configured limit
+            sat_ticks += flags.torque
+            vel_ticks += catcher.at_velocity_limit
+            sat_joints.update(flags.torque_motors)
+        elif hand_time is not None:
+            sat_ticks_impact += flags.torque
         if tgt is not None and not checked_catch and t >= tgt.t:
-            env.forward()
-            p, R = env.palm_pose()
-            palm_err = float(np.linalg.norm(p - tgt.p.numpy()))
-            cos = (np.trace(tgt.R.numpy().T @ R) - 1.0) / 2.0
-            palm_ang = math.degrees(math.acos(min(max(cos, -1.0), 1.0)))
+            palm_err, palm_ang = palm_error(tgt)
             checked_catch = True
         if render_every and steps % render_every == 1:
             frames.append(env.render_frame(camera, *render_size))
@@ -822,13 +1169,18 @@ def run_throw(
         if floor_time is not None and (tgt is None or t > tgt.t) and hand_time is None:
             break  # on the floor without ever touching the hand: nothing can change any more
     held = any(recent_hand) and not any(recent_floor) and tgt is not None and t >= tgt.t + cfg.hold_time
+    # The palm was there if it was at the planned pose at t* or at an earlier first hand contact.
+    decided_err, decided_ang = palm_err, palm_ang
+    if contact_err is not None and (palm_err is None or _pose_error_rank(contact_err, contact_ang, cfg) <
+                                    _pose_error_rank(palm_err, palm_ang, cfg)):  # fmt: skip
+        decided_err, decided_ang = contact_err, contact_ang
     outcome = classify(
         catcher.ever_feasible,
         held,
         hand_time is not None,
-        joint_limit or torque_limit,
-        palm_err,
-        palm_ang,
+        joint_limit or torque_limit or velocity_limit,
+        decided_err,
+        decided_ang,
         cfg,
     )
     return ThrowResult(
@@ -847,6 +1199,17 @@ def run_throw(
         tick_ms=list(catcher.timings["tick_ms"]),
         steps=steps,
         warnings=env.warnings(),
+        palm_error_at_contact=contact_err,
+        palm_angle_at_contact_deg=contact_ang,
+        velocity_limit=velocity_limit,
+        torque_saturated_ticks=sat_ticks,
+        torque_saturated_ticks_impact=sat_ticks_impact,
+        torque_saturated_joints=sorted(sat_joints),
+        first_torque_saturation_time=first_sat,
+        velocity_limited_ticks=vel_ticks,
+        robot_floor_time=robot_floor_time,
+        first_target_distance=first_dist,
+        first_target_lead=first_lead,
         frames=frames,
     )
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
 import torch
 
 from torchcatch.exceptions import ConfigError, ShapeError
@@ -148,3 +149,27 @@ class CriticallyDampedFilter:
         self.q = q_new
         self.qd = (q_new - q) / dt
         return self.q.clone()
+
+    def step_numpy(self, q_target: np.ndarray) -> np.ndarray:
+        """:meth:`step` for one arm in numpy: ``q_target (n,) -> q_cmd (n,)``, the same state and result.
+
+        The 500 Hz loop calls the filter once per tick on a 7-vector, where torch's per-call overhead
+        is most of the cost; without acceleration limits this path does the same arithmetic in numpy
+        (a test checks both agree), with them it goes through :meth:`step`.
+        """
+        q_target = np.asarray(q_target, dtype=np.float64)
+        if q_target.shape != (self.n,):
+            raise ShapeError(f"q_target must have shape ({self.n},), got {q_target.shape}")
+        if self.acc_limits is not None or self.q is None or self.q.shape[0] != 1:
+            return self.step(torch.from_numpy(q_target.copy())[None])[0].numpy()
+        dt = self.dt
+        q = self.q[0].numpy()
+        u = self.qd[0].numpy() * dt
+        d = np.exp(-self.omega.numpy() * dt)
+        u_new = d * d * u - (1.0 - d) ** 2 * (q - q_target)
+        u_max = self.vel_limits.numpy() * dt
+        u_new = np.minimum(np.maximum(u_new, -u_max), u_max)
+        q_new = q + u_new
+        self.q = torch.from_numpy(q_new[None].copy())
+        self.qd = torch.from_numpy(((q_new - q) / dt)[None])
+        return q_new

@@ -23,7 +23,9 @@ What it sets up (issue 9, item 1):
 Readouts (numpy, read from ``qpos`` and a fresh ``mj_forward`` state, never from stale ``xpos``):
 :meth:`~CatchingEnv.arm_qpos`, :meth:`~CatchingEnv.palm_pose`, :meth:`~CatchingEnv.object_pose` (the true
 measurement-frame pose, for evaluation), :meth:`~CatchingEnv.contacts` (hand/object, object/floor),
-:meth:`~CatchingEnv.limit_flags` (joint range or motor torque saturated). The same figures are
+:meth:`~CatchingEnv.limit_flags` (joint range or motor torque saturated, which motors),
+:meth:`~CatchingEnv.robot_floor_contact` (an arm link or the hand on the floor), and
+:meth:`~CatchingEnv.free_flight` (the throw's true flight without the robot, for the truth-forecast diagnostic). The same figures are
 robosuite observables (``object_pos``, ``object_quat``, ``palm_pos``, ``palm_quat``, ``hand_contact``,
 ``floor_contact``) for code that uses ``obs`` dicts.
 """
@@ -58,7 +60,7 @@ from torchcatch.sim.robot import (
     PALM_SITE,
     controller_config,
 )
-from torchcatch.sim.throws import ThrowConfig, ThrowInit, sample_throw
+from torchcatch.sim.throws import Flight, ThrowConfig, ThrowInit, sample_throw, simulate_throw
 
 __all__ = ["CatchingEnv", "Contacts", "LimitFlags", "INTEGRATORS"]
 
@@ -95,10 +97,12 @@ class LimitFlags:
     Attributes:
         joint: an arm joint is within 1e-3 rad of the model's hard joint range.
         torque: an arm motor's torque is saturated at its control range (robosuite clips it there).
+        torque_motors: indices (0-6) of the saturated arm motors.
     """
 
     joint: bool
     torque: bool
+    torque_motors: tuple[int, ...] = ()
 
 
 class CatchingEnv(ManipulationEnv):
@@ -361,6 +365,36 @@ class CatchingEnv(ManipulationEnv):
             d.qvel[self._mj_model.joint(self.spec.prefix + j).dofadr[0]] = 0.0
         mujoco.mj_forward(self._mj_model, d)
 
+    def free_flight(self, max_time: float = 2.0) -> Flight:
+        """The true flight of this episode's throw without the robot, from release to the floor.
+
+        :func:`~torchcatch.sim.throws.simulate_throw` from :attr:`throw_init` with this env's physics
+        timestep and air: the same physics (RK4) as the env, so up to the first contact with the robot
+        it is the object's flight here (a test checks it). Used by ``forecast_source: truth``, the
+        diagnostic in which the online loop is told the future instead of forecasting it.
+
+        Args:
+            max_time: the flight ends at this time at the latest (s); it stops before the floor (z < 0).
+
+        Returns:
+            The :class:`~torchcatch.sim.throws.Flight`, every physics step from t = 0.
+
+        Raises:
+            ConfigError: no throw yet (call :meth:`reset` first), or the env does not integrate with RK4.
+        """
+        init = self.throw_init
+        if init is None:
+            raise ConfigError("free_flight needs a throw: call reset() first")
+        if self.integrator != "RK4":
+            raise ConfigError(
+                f"free_flight simulates with RK4, the throw simulator's integrator; this env uses {self.integrator!r}"
+            )
+        return simulate_throw(
+            self.spec, init.x0, init.v0, init.w0, q0=init.q0, internal_qpos=init.internal_qpos,
+            timestep=float(self._mj_model.opt.timestep), max_time=max_time, density=self.throw_config.density,
+            viscosity=self.throw_config.viscosity, stop_below_z=0.0,
+        )  # fmt: skip
+
     # ------------------------------------------------------------------ readouts
     @property
     def time(self) -> float:
@@ -425,8 +459,18 @@ class CatchingEnv(ManipulationEnv):
         joint = bool(np.any(q <= lo + _JOINT_LIMIT_MARGIN) or np.any(q >= hi - _JOINT_LIMIT_MARGIN))
         tau = d.ctrl[self._arm_actuators]
         tlo, thi = self._torque_range[:, 0], self._torque_range[:, 1]
-        torque = bool(np.any(tau <= tlo * (1 - 1e-9)) or np.any(tau >= thi * (1 - 1e-9)))
-        return LimitFlags(joint=joint, torque=torque)
+        saturated = np.flatnonzero((tau <= tlo * (1 - 1e-9)) | (tau >= thi * (1 - 1e-9)))
+        return LimitFlags(joint=joint, torque=saturated.size > 0, torque_motors=tuple(saturated.tolist()))
+
+    def robot_floor_contact(self) -> bool:
+        """Whether an arm link or the hand touches the floor (from the last forward pass)."""
+        d = self._mj_data
+        n = d.ncon
+        if n == 0:
+            return False
+        c1, c2 = self._geom_class[d.contact.geom1[:n]], self._geom_class[d.contact.geom2[:n]]
+        robot1, robot2 = (c1 == _HAND) | (c1 == _ARM), (c2 == _HAND) | (c2 == _ARM)
+        return bool(((robot1 & (c2 == _FLOOR)) | (robot2 & (c1 == _FLOOR))).any())
 
     def warnings(self) -> dict[str, int]:
         """MuJoCo warning counters that are non-zero, by warning name."""
