@@ -305,7 +305,7 @@ class ThrowRunner:
             from torchcatch.catching.online import Catcher
 
             chain, reach, pos, ori, cds = self._shared_parts()
-            planner = CatchPlanner(_load_grasp(self.cfg, name, self.used), reach.gmm, self.cfg.planner)
+            planner = CatchPlanner(_load_grasp(self.cfg, name, self.used), reach, self.cfg.planner)
             dynamics = _load_dynamics(self.cfg, name, self.used)
             catcher = Catcher(chain, planner, dynamics, pos, ori, cds, self.cfg.catcher)
             w, h = self.cfg.video_size

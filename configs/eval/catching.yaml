@@ -43,7 +43,7 @@ catcher:
   floor_z: 0.05
   max_slice_distance: 1.5    # m from the base; farther slices cannot be reached
   min_catch_height: 0.25     # m; lower slices and palm targets are not planned on (the hand would hit the floor)
-  reach_center: [0.0, 0.0, 0.36]  # the IIWA's shoulder (joint 2 axis)
+  reach_center: [0.0, 0.0, 0.34]  # the IIWA's shoulder centre (joints 1-3 meet there; the reach model's shell finds it by FK)
   max_palm_reach: 0.97       # m from the shoulder; the stretched arm's palm is 0.985-1.0 m away
   palm_speed: 1.5            # m/s; slices the palm cannot reach in time at this speed are not planned on
   replan:

@@ -172,7 +172,7 @@ class CatcherConfig:
             plan whose palm lies lower is not followed: a palm there puts the fingers or the wrist on
             the floor (the robot stands on it). None: no cut.
         reach_center: (3,) centre of the arm's kinematic reach in the base frame, m: the IIWA's shoulder
-            (joint 2 axis, 0.36 m above the base).
+            (joints 1-3 meet 0.34 m above the base).
         max_palm_reach: a plan whose palm position lies farther than this from ``reach_center`` is not
             followed (m); the straight arm puts the palm 0.985-1.0 m from the shoulder, so a plan beyond
             it only drives the arm into its stretched singularity. None switches the check off.
@@ -201,7 +201,7 @@ class CatcherConfig:
     floor_z: float = 0.05
     max_slice_distance: float = 1.5
     min_catch_height: float | None = 0.25
-    reach_center: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.36])
+    reach_center: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.34])
     max_palm_reach: float | None = 0.97
     palm_speed: float | None = 1.5
     replan: ReplanConfig = dataclasses.field(default_factory=ReplanConfig)
