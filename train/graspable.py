@@ -97,11 +97,13 @@ class GraspStageConfig:
         collect: collection options.
         holdout_fraction: fraction of the successful grasps kept out of training, for ``grasp_holdout_accept``.
         gmm: candidate K and EM options.
-        position_scale: EM runs on the poses with positions multiplied by this (m -> dm for 10), so that
-            the scalar ``gmm.reg_covar`` regularizes positions by ``reg_covar / position_scale**2`` m^2 and
-            the rotation columns by ``reg_covar``; the fitted mixture is mapped back to metres exactly.
-            Without it, a regularization large enough to keep the rotation part of 40-sample
-            components from overfitting would blur positions by centimetres.
+        position_scale: EM runs on the poses with positions multiplied by this (30: units of 3.3 cm),
+            so that the scalar ``gmm.reg_covar`` regularizes positions by ``reg_covar / position_scale**2``
+            m^2 and the rotation columns by ``reg_covar``; the fitted mixture is mapped back to metres
+            exactly. Without it, a regularization large enough to keep the rotation part of 40-sample
+            components from overfitting would blur positions by centimetres; at 10 (1e-3 -> a 3 mm
+            standard deviation) the bottles' 4 mm range of palm gaps is blurred enough that one model
+            sample in six starts with the palm inside the neck or the cap, at 30 (1 mm) one in 25.
         threshold_quantile: fraction of the training grasps below the likelihood threshold (paper: 0.01).
         model_path: the model file; default ``models/grasp/<object>.safetensors``.
         n_false_accept: model samples tried in simulation for ``grasp_false_accept_rate`` (0: skip).
@@ -117,7 +119,7 @@ class GraspStageConfig:
     collect: CollectConfig = dataclasses.field(default_factory=CollectConfig)
     holdout_fraction: float = 0.2
     gmm: GMMStageConfig = dataclasses.field(default_factory=_default_gmm)
-    position_scale: float = 10.0
+    position_scale: float = 30.0
     threshold_quantile: float = 0.01
     model_path: Path | None = None
     n_false_accept: int = 100

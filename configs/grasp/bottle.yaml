@@ -4,12 +4,17 @@ object: bottle
 name: null               # run name; null: the object
 sampling:                # candidate palm poses around the graspable part (torchcatch/sim/objects.py);
                          # each range below is [low, high] of the truncated normal draw
-  along: [0.75, 1.0]     # upper neck: lower, the 9 cm wide palm plate would start inside the shoulder
+  along: [0.8, 0.96]     # upper neck (lower, or with the hand turned more, the 9 cm wide palm plate
+                         # starts inside the shoulder or the cap)
   around_deg: [-45.0, 45.0]  # palm direction about the neck axis, from the bottle's x axis
-  roll_deg: [-20.0, 20.0]  # hand turned about its palm normal
-  tilt_deg: [-5.0, 5.0]  # hand turned about the finger direction
-  gap: [0.003, 0.015]    # m from the palm surface to the neck (>= 1.5 mm clears the wider cap)
-  palm_offset: [-0.01, 0.03]  # m of the neck axis along the fingers from the palm centre
+  roll_deg: [-8.0, 8.0]  # hand turned about its palm normal
+  tilt_deg: [-3.0, 3.0]  # hand turned about the finger direction
+  gap: [0.004, 0.0075]   # m from the palm surface to the neck: the hand wrapped close around it (below
+                         # ~2.5 mm the turned palm starts in the 1.5 mm wider cap; from ~8 mm on, the
+                         # water bottle pivots out of the hand in one trial in six). The mixture accepts
+                         # poses up to ~2 half-widths from the centre of a range: keep that clear too
+  palm_offset: [0.016, 0.032]  # m of the neck axis along the fingers from the palm centre (nearer the
+                         # palm centre than 2 cm, the water bottle pivots out in one trial in ten)
   flip_probability: 0.5  # thumb towards the cap or towards the shoulder
   distribution: normal   # centred in each range, its ends at +-2 sd (truncated): a person varying a
                          # comfortable grasp; uniform draws leave held-out grasps in the corners
@@ -17,10 +22,13 @@ trial:                   # a candidate is a demonstration when this hold trial k
   duration: 0.5          # s of arm motion after closing (hold_success uses 2 s; 0.5 s keeps collection short)
   arm_speed: 1.0         # rad/s peak joint speed of the shaking motion
   close_time: 0.2        # s for the fingers to close, gravity on the object compensated
-  max_slip: 0.05         # m of slip in the palm frame that still counts as held
+  max_slip: 0.03         # m of slip of the grasp point in the palm frame that still counts as held
   max_start_penetration: 0.001  # m; an open hand overlapping the object more is rejected unsimulated
+  slip_at: grasp_point   # the point of the graspable part nearest the palm: the frame origin of a long
+                         # object moves a lot when the object only pivots a little about the grasp
+  max_rotation_deg: 45.0 # and the object turns less than this in the hand (the same for every object)
 collect:
-  n_accept: 300          # successful grasps (the paper: 300 samples)
+  n_accept: 400          # successful grasps (the paper: 300; 80 held out resolve 0.97 better than 60)
   cache_dir: data/grasps # <object>.npz + <object>.json; reruns with the same settings read it
   workers: 2             # processes running trials
   batch_size: 32         # candidates per batch and per cache write
@@ -30,13 +38,16 @@ collect:
 holdout_fraction: 0.2    # successful grasps kept out of training for grasp_holdout_accept
 gmm:
   components: [1, 2, 3, 4, 5, 6, 8, 10, 12, 15]   # K by the lowest BIC (paper: 10-15)
-  reg_covar: 1.0e-3      # added to covariance diagonals of the scaled poses: 1e-5 m^2 on positions, 1e-3 on rotations
+  reg_covar: 1.0e-3      # added to covariance diagonals of the scaled poses: 1.1e-6 m^2 on positions, 1e-3 on rotations
   tol: 1.0e-4
   max_iter: 300
   kmeans_iter: 10
   seed: 0
-position_scale: 10.0     # EM sees positions in dm (see reg_covar); the model file is in metres
-threshold_quantile: 0.01 # the paper's 99% of demonstrations above the threshold
+position_scale: 30.0     # EM sees positions in units of 3.3 cm (see reg_covar; at 10 the bottles' 4 mm
+                         # range of palm gaps blurs into the neck); the model file is in metres
+threshold_quantile: 0.005 # 99.5% of the training grasps above the threshold: the mixture of 320 grasps
+                         # accepts 1-2% fewer held-out grasps than training ones, so the paper's 99%
+                         # (0.01) keeps only 96-97% of the held-out ones
 model_path: models/grasp/bottle.safetensors
 n_false_accept: 100      # model-accepted samples tried in simulation for grasp_false_accept_rate
 plot_slices: true

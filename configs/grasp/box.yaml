@@ -4,13 +4,15 @@ object: box
 name: null               # run name; null: the object
 sampling:                # candidate palm poses around the graspable part (torchcatch/sim/objects.py);
                          # each range below is [low, high] of the truncated normal draw
-  along: [0.0, 1.0]      # along the 0.15 m end face's midline (y from 3 to 12 cm)
-  around_deg: [-5.0, 5.0]  # palm normal within 5 deg of the end face's normal
-  roll_deg: [-20.0, 20.0]  # hand turned about its palm normal
-  tilt_deg: [-5.0, 5.0]  # hand turned about the finger direction (palm edges nearer the end face)
-  gap: [0.018, 0.03]     # m from the palm to the end face (closer, the finger bases start in the box;
-                         # farther than ~3 cm, the fingertips no longer reach over the top face)
-  palm_offset: [-0.005, 0.015]  # m of the box mid-plane along the fingers from the palm centre
+  along: [0.3, 0.7]      # along the 0.15 m end face's midline (y from 3 to 12 cm); within 2.5 cm of
+                         # its ends a third of the grasps let go
+  around_deg: [-4.0, 4.0]  # palm normal within 4 deg of the end face's normal
+  roll_deg: [-10.0, 10.0]  # hand turned about its palm normal (beyond ~9 deg some grasps let go)
+  tilt_deg: [-4.0, 4.0]  # hand turned about the finger direction (palm edges nearer the end face)
+  gap: [0.022, 0.03]     # m from the palm to the end face (closer than 2 cm, the finger bases start in
+                         # the box; farther than ~3 cm, the fingertips no longer reach over the top face)
+  palm_offset: [-0.004, 0.002]  # m of the box mid-plane along the fingers from the palm centre (from
+                         # 4 mm on, one grasp in five lets go; below -1 cm the thumb starts in the box)
   flip_probability: 0.5  # fingers over the top face or over the bottom face
   distribution: normal   # centred in each range, its ends at +-2 sd (truncated): a person varying a
                          # comfortable grasp; uniform draws leave held-out grasps in the corners
@@ -18,10 +20,13 @@ trial:                   # a candidate is a demonstration when this hold trial k
   duration: 0.5          # s of arm motion after closing (hold_success uses 2 s; 0.5 s keeps collection short)
   arm_speed: 1.0         # rad/s peak joint speed of the shaking motion
   close_time: 0.2        # s for the fingers to close, gravity on the object compensated
-  max_slip: 0.05         # m of slip in the palm frame that still counts as held
+  max_slip: 0.03         # m of slip of the grasp point in the palm frame that still counts as held
   max_start_penetration: 0.001  # m; an open hand overlapping the object more is rejected unsimulated
+  slip_at: grasp_point   # the point of the graspable part nearest the palm: the frame origin of a long
+                         # object moves a lot when the object only pivots a little about the grasp
+  max_rotation_deg: 45.0 # and the object turns less than this in the hand (the same for every object)
 collect:
-  n_accept: 300          # successful grasps (the paper: 300 samples)
+  n_accept: 400          # successful grasps (the paper: 300; 80 held out resolve 0.97 better than 60)
   cache_dir: data/grasps # <object>.npz + <object>.json; reruns with the same settings read it
   workers: 2             # processes running trials
   batch_size: 32         # candidates per batch and per cache write
@@ -31,13 +36,16 @@ collect:
 holdout_fraction: 0.2    # successful grasps kept out of training for grasp_holdout_accept
 gmm:
   components: [1, 2, 3, 4, 5, 6, 8, 10, 12, 15]   # K by the lowest BIC (paper: 10-15)
-  reg_covar: 1.0e-3      # added to covariance diagonals of the scaled poses: 1e-5 m^2 on positions, 1e-3 on rotations
+  reg_covar: 1.0e-3      # added to covariance diagonals of the scaled poses: 1.1e-6 m^2 on positions, 1e-3 on rotations
   tol: 1.0e-4
   max_iter: 300
   kmeans_iter: 10
   seed: 0
-position_scale: 10.0     # EM sees positions in dm (see reg_covar); the model file is in metres
-threshold_quantile: 0.01 # the paper's 99% of demonstrations above the threshold
+position_scale: 30.0     # EM sees positions in units of 3.3 cm (see reg_covar; at 10 the bottles' 4 mm
+                         # range of palm gaps blurs into the neck); the model file is in metres
+threshold_quantile: 0.005 # 99.5% of the training grasps above the threshold: the mixture of 320 grasps
+                         # accepts 1-2% fewer held-out grasps than training ones, so the paper's 99%
+                         # (0.01) keeps only 96-97% of the held-out ones
 model_path: models/grasp/box.safetensors
 n_false_accept: 100      # model-accepted samples tried in simulation for grasp_false_accept_rate
 plot_slices: true

@@ -12,14 +12,15 @@ from torchcatch.catching.graspable import (
     TrialConfig,
     collect_grasps,
     grasp_metrics,
+    grasp_point,
     grasp_poses,
     sample_grasp_candidates,
     sample_grasp_parameters,
 )
-from torchcatch.exceptions import ConfigError, ModelFileError, ShapeError, UnknownNameError
+from torchcatch.exceptions import ConfigError, DataError, ModelFileError, ShapeError, UnknownNameError
 from torchcatch.geometry import pose9_to_pR
 from torchcatch.mixtures import GaussianMixture
-from torchcatch.sim.hold import power_grasp_pose
+from torchcatch.sim.hold import HoldRig, power_grasp_pose
 from torchcatch.sim.objects import GraspablePart, get_object, object_names
 
 SAMPLING = GraspSampling(
@@ -118,6 +119,12 @@ def test_sampling_and_trial_config_errors():
         GraspSampling(flip_probability=2.0)
     with pytest.raises(ConfigError, match="'duration' must be positive"):
         TrialConfig(duration=0.0)
+    with pytest.raises(
+        ConfigError, match="unknown 'slip_at' 'centre'; valid choices: 'grasp_point', 'origin'"
+    ):
+        TrialConfig(slip_at="centre")
+    with pytest.raises(ConfigError, match=r"'max_rotation_deg' must be in \(0, 180\] deg or null, got 0.0"):
+        TrialConfig(max_rotation_deg=0.0)
     with pytest.raises(ConfigError, match="n must be a positive integer"):
         sample_grasp_candidates("hammer", 0)
     with pytest.raises(UnknownNameError, match="unknown object 'botle'; known: bottle, box"):
@@ -210,3 +217,56 @@ def test_false_accepts_are_measured_in_simulation():
     assert m["n_false_accept"] == 4
     assert 0.0 <= m["grasp_false_accept_rate"] <= 1.0
     assert m["grasp_false_accept_rate"] * 4 == pytest.approx(round(m["grasp_false_accept_rate"] * 4))
+
+
+@pytest.mark.parametrize("name", ["hammer", "box"])
+def test_grasp_point_is_the_grasp_centre_on_the_part(name):
+    part = get_object(name).graspable_part
+    start, end = np.asarray(part.start), np.asarray(part.end)
+    params = sample_grasp_parameters(200, SAMPLING, torch.Generator().manual_seed(1))
+    centre = start + params["along"].numpy()[:, None] * (end - start)
+    # Square grasps (no roll, no tilt): exactly the centre the hand was placed around.
+    square = {
+        **params,
+        "roll": torch.zeros(200, dtype=torch.float64),
+        "tilt": torch.zeros(200, dtype=torch.float64),
+    }
+    np.testing.assert_allclose(grasp_point(part, grasp_poses(part, square)), centre, atol=1e-12)
+    # Turned hands: on the segment, within (surface + gap) sin(tilt) + palm_offset sin(roll) of the centre.
+    points = grasp_point(part, grasp_poses(part, params))
+    seg = (end - start) / np.linalg.norm(end - start)
+    rel = points - start
+    np.testing.assert_allclose(np.cross(rel, seg), 0.0, atol=1e-12)
+    assert (rel @ seg >= -1e-12).all() and (rel @ seg <= np.linalg.norm(end - start) + 1e-12).all()
+    bound = (_surface(part) + 0.02) * np.sin(np.radians(10)) + 0.04 * np.sin(np.radians(30))
+    assert np.linalg.norm(points - centre, axis=1).max() <= bound
+    # One pose gives one point; beyond the part's end the nearest point is the end.
+    one = grasp_poses(part, {k: v[:1] for k, v in params.items()})[0]
+    np.testing.assert_allclose(grasp_point(part, one), points[0], atol=1e-12)
+    beyond = one.clone()
+    beyond[:3] += torch.as_tensor(3.0 * (end - start))
+    np.testing.assert_allclose(grasp_point(part, beyond), end, atol=1e-12)
+    with pytest.raises(DataError, match="NaN or infinite"):
+        grasp_point(part, np.full(9, np.nan))
+
+
+@pytest.mark.slow
+def test_slip_at_the_grasp_point_differs_from_the_origin_slip_by_the_rotation_only():
+    # The same trial (same pose and seed: same motion) measured at two points of the object: the
+    # displacements differ by (R_end - R_start) q, of length <= 2 sin(rotation / 2) |q|.
+    rig = HoldRig.for_object("hammer")
+    eta = sample_grasp_candidates("hammer", 1, torch.Generator().manual_seed(0))[0].numpy()
+    q = grasp_point(get_object("hammer").graspable_part, eta)
+    at_origin = rig.trial(eta, seed=2, duration=0.1)
+    at_grasp = rig.trial(eta, seed=2, duration=0.1, slip_point=q)
+    assert at_origin.held and at_grasp.held and at_grasp.rotation == at_origin.rotation > 0.0
+    assert (
+        abs(at_grasp.slip - at_origin.slip) <= 2 * math.sin(at_origin.rotation / 2) * np.linalg.norm(q) + 1e-9
+    )
+    # A rotation bound below the rotation that happened: not held, everything else equal.
+    turned = rig.trial(eta, seed=2, duration=0.1, slip_point=q, max_rotation=0.5 * at_grasp.rotation)
+    assert not turned.held and turned.slip == at_grasp.slip and turned.in_contact
+    with pytest.raises(ShapeError, match=r"'slip_point' must be a \(3,\) point in the object frame"):
+        rig.trial(eta, seed=2, duration=0.1, slip_point=[0.0, 0.0])
+    with pytest.raises(ConfigError, match="'max_rotation' must be positive"):
+        rig.trial(eta, seed=2, duration=0.1, max_rotation=-1.0)

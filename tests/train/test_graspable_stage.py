@@ -100,3 +100,27 @@ def test_unscaled_mixture_is_the_same_density_in_metres():
     torch.testing.assert_close(
         metres.log_prob(eta), scaled.log_prob(eta * S) + 3 * math.log(10.0), rtol=0, atol=1e-9
     )
+
+
+@pytest.mark.parametrize("name", ["bottle", "water_bottle", "box", "hammer", "racket"])
+def test_shipped_model_was_trained_with_the_shipped_config(name):
+    from torchcatch.io import load_model
+
+    cfg = config.load(GraspStageConfig, f"configs/grasp/{name}.yaml")
+    _, header = load_model(cfg.model_path, kind="grasp_gmm", expect={"object": name})
+    shipped, trained = config.to_dict(cfg), header["config"]
+    # Everything that decides the demonstrations, the fit and the threshold (not workers or logging).
+    for key in (
+        "sampling",
+        "trial",
+        "gmm",
+        "position_scale",
+        "threshold_quantile",
+        "holdout_fraction",
+        "seed",
+    ):
+        assert trained[key] == shipped[key], key
+    assert trained["collect"]["n_accept"] == shipped["collect"]["n_accept"]
+    space = GraspableSpace.load(cfg.model_path, name)
+    assert space.n_components <= 15  # the planner multiplies it with the reach mixture
+    assert space.threshold_quantile == cfg.threshold_quantile

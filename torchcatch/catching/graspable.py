@@ -13,9 +13,11 @@ and closes it; here the demonstrations are made in MuJoCo the same way:
    98% of held-out ones at the 99% threshold, against 95-96% for grasps drawn uniformly over the ranges.
 2. :func:`collect_grasps` closes the hand on the object at each candidate pose and shakes the arm
    (:class:`torchcatch.sim.hold.HoldRig`); candidates where the open hand would start inside the object
-   are rejected without simulation. The successful poses are the demonstrations. Every trial is saved
-   to ``<cache_dir>/<object>.npz`` with a JSON manifest after each batch, so an interrupted collection
-   resumes where it stopped and a rerun with the same settings reads the cache.
+   are rejected without simulation. A grasp holds when the object stays in the hand, its grasp point
+   (:func:`grasp_point`) slips less than ``max_slip`` in the palm frame and the object turns less than
+   ``max_rotation_deg`` (:class:`TrialConfig`). The successful poses are the demonstrations. Every
+   trial is saved to ``<cache_dir>/<object>.npz`` with a JSON manifest after each batch, so an
+   interrupted collection resumes where it stopped and a rerun with the same settings reads the cache.
 3. :class:`GraspableSpace` is the fitted mixture of eq. 4 with its likelihood threshold; a pose is
    graspable when ``log P(eta | M_grasp) >= log rho_grasp``.
 
@@ -55,6 +57,7 @@ __all__ = [
     "GraspDemonstrations",
     "TrialOutcomes",
     "grasp_poses",
+    "grasp_point",
     "sample_grasp_parameters",
     "sample_grasp_candidates",
     "run_hold_trials",
@@ -64,7 +67,8 @@ __all__ = [
 ]
 
 MODEL_KIND = "grasp_gmm"
-CACHE_VERSION = 1
+# 2: the slip is measured at the grasp point (TrialConfig.slip_at) and the rotation is bounded.
+CACHE_VERSION = 2
 
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
 # Trial seeds: candidate i of a collection seeded s shakes the arm with seed s * _SEED_STRIDE + i.
@@ -198,6 +202,26 @@ def grasp_poses(part: GraspablePart, params: Mapping[str, Tensor]) -> Tensor:
     return pose9_from_pR(p, R)
 
 
+def grasp_point(part: GraspablePart, eta: Tensor | np.ndarray) -> np.ndarray:
+    """The point of a graspable part's segment nearest to the palm centre, in the object frame.
+
+    For a power grasp this is (within millimetres) the grasp centre of :func:`grasp_poses`: the point of
+    the handle the hand closes around, where a hold trial measures the slip (``TrialConfig.slip_at``).
+
+    Args:
+        part: the object's graspable part.
+        eta: ``(9,)`` or ``(N, 9)`` palm poses in the object frame.
+
+    Returns:
+        ``(3,)`` or ``(N, 3)``, float64.
+    """
+    x = _as_etas(np.atleast_2d(eta.detach().cpu().numpy() if isinstance(eta, Tensor) else eta))
+    start, seg, _, _ = _part_frame(part)
+    t = np.clip((x[:, :3] - start) @ seg / float(seg @ seg), 0.0, 1.0)
+    points = start + t[:, None] * seg
+    return points[0] if np.ndim(eta) == 1 else points
+
+
 def _spec(obj: str | ObjectSpec) -> ObjectSpec:
     if isinstance(obj, ObjectSpec):
         return obj
@@ -281,22 +305,41 @@ class TrialConfig:
             ``hold_success`` uses 2 s).
         arm_speed: peak joint speed of the shaking motion, rad/s.
         close_time: time the fingers get to close with the object's gravity compensated, s.
-        max_slip: largest slip of the object in the palm frame that still counts as held, m.
+        max_slip: largest slip in the palm frame that still counts as held, m.
         max_start_penetration: a candidate whose open hand overlaps the object (or the arm) by more
             than this is rejected without simulation, m.
+        slip_at: where the slip is measured: ``"grasp_point"``, the point of the graspable part nearest
+            to the palm (:func:`grasp_point`), or ``"origin"``, the object frame's origin (as the
+            platform's ``hold_success``). Far from the hand the origin turns with the object: a bottle
+            whose origin is 25 cm below the neck "slips" 5 cm when it pivots 11 deg about a grasp that
+            does not move, a hammer only after 35 deg.
+        max_rotation_deg: a held object also turns less than this in the palm frame, deg (the same
+            bound for every object, wherever its frame's origin is); ``None``: no bound.
     """
 
     duration: float = 0.5
     arm_speed: float = 1.0
     close_time: float = 0.2
-    max_slip: float = 0.05
+    max_slip: float = 0.03
     max_start_penetration: float = 0.001
+    slip_at: Literal["grasp_point", "origin"] = "grasp_point"
+    max_rotation_deg: float | None = 45.0
 
     def __post_init__(self) -> None:
         for name in ("duration", "arm_speed", "close_time", "max_slip"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"trial: '{name}' must be positive, got {value}")
+        if self.slip_at not in ("grasp_point", "origin"):
+            raise ConfigError(
+                f"trial: unknown 'slip_at' {self.slip_at!r}; valid choices: 'grasp_point', 'origin'"
+            )
+        if self.max_rotation_deg is not None and not (
+            math.isfinite(self.max_rotation_deg) and 0 < self.max_rotation_deg <= 180
+        ):
+            raise ConfigError(
+                f"trial: 'max_rotation_deg' must be in (0, 180] deg or null, got {self.max_rotation_deg}"
+            )
         if not (math.isfinite(self.max_start_penetration) and self.max_start_penetration >= 0):
             raise ConfigError(
                 f"trial: 'max_start_penetration' must be >= 0 m, got {self.max_start_penetration}"
@@ -313,6 +356,7 @@ class TrialOutcomes:
         slip: ``(N,)`` slip in the palm frame, m (``inf`` where not simulated).
         start_penetration: ``(N,)`` start overlap of the object with the robot, m.
         finger_state: ``(N,)`` finger state at the end.
+        rotation: ``(N,)`` rotation of the object in the palm frame, deg (``inf`` where not simulated).
     """
 
     held: np.ndarray
@@ -320,10 +364,11 @@ class TrialOutcomes:
     slip: np.ndarray
     start_penetration: np.ndarray
     finger_state: np.ndarray
+    rotation: np.ndarray
 
     @staticmethod
     def empty() -> TrialOutcomes:
-        return TrialOutcomes(*(np.zeros(0, dtype=t) for t in (bool, bool, float, float, float)))
+        return TrialOutcomes(*(np.zeros(0, dtype=t) for t in (bool, bool, float, float, float, float)))
 
     @staticmethod
     def concat(parts: Sequence[TrialOutcomes]) -> TrialOutcomes:
@@ -349,10 +394,18 @@ def _rig(object_name: str) -> Any:
     return _RIGS[object_name]
 
 
-def _one_trial(job: tuple[str, np.ndarray, int, dict[str, float]]) -> tuple[bool, bool, float, float, float]:
+def _one_trial(
+    job: tuple[str, np.ndarray, int, dict[str, Any]],
+) -> tuple[bool, bool, float, float, float, float]:
     object_name, eta, seed, trial = job
-    r = _rig(object_name).trial(eta, int(seed), **trial)
-    return r.held, r.simulated, r.slip, r.start_penetration, r.finger_state
+    kw = dict(trial)
+    slip_at, max_rotation_deg = kw.pop("slip_at"), kw.pop("max_rotation_deg")
+    if slip_at == "grasp_point":
+        kw["slip_point"] = grasp_point(get_object(object_name).graspable_part, eta)
+    if max_rotation_deg is not None:
+        kw["max_rotation"] = math.radians(max_rotation_deg)
+    r = _rig(object_name).trial(eta, int(seed), **kw)
+    return r.held, r.simulated, r.slip, r.start_penetration, r.finger_state, math.degrees(r.rotation)
 
 
 def _init_worker() -> None:
@@ -392,6 +445,7 @@ class _Runner:
             slip=np.array(cols[2], dtype=float),
             start_penetration=np.array(cols[3], dtype=float),
             finger_state=np.array(cols[4], dtype=float),
+            rotation=np.array(cols[5], dtype=float),
         )
 
 
@@ -683,8 +737,9 @@ class GraspableSpace(nn.Module):
         P(eta | M_grasp) = sum_{k=1}^{K} pi_k N(eta | mu_k, Sigma_k)   (eq. 4),
         eta is a feasible grasp  <=>  log P(eta | M_grasp) >= log rho_grasp,
 
-    with ``rho_grasp`` set so that 99% of the demonstrations lie above it
-    (:meth:`GaussianMixture.fit_threshold` at quantile 0.01). ``weights``, ``means``, ``covariances`` and
+    with ``rho_grasp`` set so that a fraction of the training demonstrations lies below it
+    (:meth:`GaussianMixture.fit_threshold`; the paper: 0.01, the shipped models: 0.005, which keeps about
+    99% of held-out demonstrations above it). ``weights``, ``means``, ``covariances`` and
     ``log_threshold`` are the mixture's, so the catch planner takes this object directly.
 
     Args:

@@ -8,7 +8,10 @@ fingers close (``close_time``, the fingers need ~90 ms), then switched on; the a
 random direction ``sigma_i = +-1`` and frequency ``w_i / 2 pi`` uniform in [0.5, 1] Hz (from ``seed``),
 clipped into the conservative joint ranges. The object is held if, at the end, it still touches the
 hand, never touched the floor, and has slipped less than ``max_slip`` in the palm frame since the
-fingers closed.
+fingers closed. The slip is the displacement of one point of the object in the palm frame: by default
+the origin of the object's frame, or any ``slip_point`` (a grasp point on the handle, say: far from the
+hand, the origin of a long object moves a lot when the object merely turns a little about the grasp);
+optionally the object's rotation in the palm frame is bounded too (``max_rotation``).
 
 Before anything moves, the placement is checked: ``start_penetration`` is the deepest overlap of the
 object with the robot (hand or arm) in the open hand. A real hand cannot start inside the object, so
@@ -64,16 +67,20 @@ class HoldResult:
     """Outcome of one hold trial.
 
     Attributes:
-        held: the object is held at the end (contact, no floor contact, slip below the threshold).
+        held: the object is held at the end (contact, no floor contact, slip below the threshold and,
+            with ``max_rotation``, rotation below that).
         in_contact: the object touches the hand at the end.
         touched_floor: the object touched the floor at some point.
-        slip: displacement of the object's frame in the palm frame from the end of closing to the end, m
-            (``inf`` when the trial was not run because the start pose overlaps the robot).
+        slip: displacement of the slip point (default the object frame's origin) in the palm frame from the
+            end of closing to the end, m (``inf`` when the trial was not run because the start pose
+            overlaps the robot).
         finger_state: finger state at the end (0 open, 1 closed).
         palm_travel: path length of the palm during the arm motion, m.
         warnings: MuJoCo warnings raised during the trial, by name.
         start_penetration: deepest overlap of the object with the robot in the open hand, m (0: none).
         simulated: False when the trial was skipped for a start overlap above ``max_start_penetration``.
+        rotation: angle of the object's rotation in the palm frame over the same interval, rad (``inf``
+            when not simulated).
     """
 
     held: bool
@@ -85,6 +92,7 @@ class HoldResult:
     warnings: dict[str, int]
     start_penetration: float = 0.0
     simulated: bool = True
+    rotation: float = 0.0
 
 
 def grasp_pose_to_matrix(grasp_pose: Sequence[float] | np.ndarray) -> np.ndarray:
@@ -348,6 +356,8 @@ class HoldRig:
         max_slip: float = 0.05,
         fix_during_close: bool = True,
         max_start_penetration: float | None = None,
+        slip_point: Sequence[float] | np.ndarray | None = None,
+        max_rotation: float | None = None,
     ) -> HoldResult:
         """Run one hold trial (see the module docstring).
 
@@ -362,15 +372,27 @@ class HoldRig:
                 grasp forms around a still object; otherwise the first finger to touch may push it away).
             max_start_penetration: when the object starts deeper than this inside the robot (m), the
                 trial is not simulated and counts as not held; ``None`` runs every trial.
+            slip_point: ``(3,)`` point in the object frame whose displacement in the palm frame is the
+                slip, m; ``None``: the object frame's origin.
+            max_rotation: when given, the object also has to turn less than this in the palm frame, rad.
 
         Returns:
             The :class:`HoldResult`.
 
         Raises:
             ConfigError: a non-positive time, speed or threshold.
-            ShapeError, DataError: a malformed grasp pose.
+            ShapeError, DataError: a malformed grasp pose or slip point.
         """
         _check_positive(duration=duration, arm_speed=arm_speed, close_time=close_time, max_slip=max_slip)
+        if max_rotation is not None:
+            _check_positive(max_rotation=max_rotation)
+        point = np.zeros(3) if slip_point is None else np.asarray(slip_point, dtype=np.float64)
+        if point.shape != (3,):
+            raise ShapeError(
+                f"hold trial: 'slip_point' must be a (3,) point in the object frame, got shape {point.shape}"
+            )
+        if not np.all(np.isfinite(point)):
+            raise DataError(f"hold trial: 'slip_point' must be finite, got {point}")
         if max_start_penetration is not None and not (max_start_penetration >= 0.0):
             raise ConfigError(
                 f"hold trial: 'max_start_penetration' must be >= 0 or None, got {max_start_penetration}"
@@ -379,7 +401,9 @@ class HoldRig:
         s = self.scene
         m, d = s.model, s.data
         if max_start_penetration is not None and penetration > max_start_penetration:
-            return HoldResult(False, True, False, math.inf, 0.0, 0.0, {}, penetration, simulated=False)
+            return HoldResult(
+                False, True, False, math.inf, 0.0, 0.0, {}, penetration, simulated=False, rotation=math.inf
+            )
         p_wo, quat = self._pose
         a, dof = self._qadr, self._dof
 
@@ -400,12 +424,14 @@ class HoldRig:
             touched_floor |= self._contacts()[1]
         m.body_gravcomp[self._bodies] = 0.0
 
-        def obj_in_palm() -> np.ndarray:
+        def obj_in_palm() -> tuple[np.ndarray, np.ndarray]:
+            # The slip point and the object's orientation in the palm frame.
             p, R = s.palm_pose()
-            return R.T @ (d.xpos[self.root] - p)
+            R_obj = d.xmat[self.root].reshape(3, 3)
+            return R.T @ (d.xpos[self.root] + R_obj @ point - p), R.T @ R_obj
 
         mujoco.mj_forward(m, d)
-        start = obj_in_palm()
+        start, R_start = obj_in_palm()
         palm_prev, palm_travel = s.palm_pose()[0], 0.0
         for k in range(1, int(round(duration / dt)) + 1):
             t = k * dt
@@ -420,9 +446,12 @@ class HoldRig:
             palm_prev = palm_now.copy()
         mujoco.mj_forward(m, d)
         in_contact, _ = self._contacts()
-        slip = float(np.linalg.norm(obj_in_palm() - start))
+        end, R_end = obj_in_palm()
+        slip = float(np.linalg.norm(end - start))
+        rotation = math.acos(min(1.0, max(-1.0, (float(np.trace(R_end @ R_start.T)) - 1.0) / 2.0)))
+        turned = max_rotation is not None and not rotation < max_rotation
         return HoldResult(
-            held=in_contact and not touched_floor and slip < max_slip,
+            held=in_contact and not touched_floor and slip < max_slip and not turned,
             in_contact=in_contact,
             touched_floor=touched_floor,
             slip=slip,
@@ -430,6 +459,7 @@ class HoldRig:
             palm_travel=palm_travel,
             warnings=s.warnings(),
             start_penetration=penetration,
+            rotation=rotation,
         )
 
 
