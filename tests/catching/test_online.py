@@ -237,6 +237,8 @@ def test_bad_catcher_config_names_the_key():
         CatcherConfig(palm_speed=0.0)
     with pytest.raises(ConfigError, match="key 'reach_center': expected 3 finite numbers"):
         CatcherConfig(reach_center=[0.0, 0.0])
+    with pytest.raises(ConfigError, match="key 'horizon_margin': expected null or a number of seconds"):
+        CatcherConfig(horizon_margin=-0.1)
 
 
 class _Plan:
@@ -306,6 +308,32 @@ def test_planner_is_offered_only_slices_the_palm_can_reach_in_time(parts, seds):
     assert first_slice_lead, "the planner never replanned"
     # The forecast starts at the measurement: the cut removed its first slices (at least 0.09 s of them).
     assert min(first_slice_lead) >= cfg.replan.stop_before_contact
+
+
+def test_forecast_stops_after_the_catch_window_and_keeps_every_slice_in_it(parts, seds):
+    from torchcatch.catching.online import Catcher, CatcherConfig
+    from torchcatch.flight import BallisticModel
+    from torchcatch.sim.throws import simulate_throw
+
+    chain, planner, cds = parts
+    cfg = CatcherConfig(measurement=RecordingConfig(dropout_prob=0.0))
+    catcher = Catcher(chain, planner, BallisticModel(), seds, seds, cds, cfg, seed=0)
+    flight = simulate_throw("hammer", np.array([-2.4, 0.1, 0.9]), np.array([4.5, 0.0, 3.0]), np.array([3.0, -4.0, 2.0]),
+                            max_time=1.2)  # fmt: skip
+    usable = (np.linalg.norm(flight.pos, axis=1) <= cfg.max_slice_distance) & (
+        flight.pos[:, 2] >= cfg.floor_z
+    )
+    t_last = float(flight.t[np.nonzero(usable)[0][-1]])  # the last moment a slice could be planned on
+    catcher.reset(catcher.home, seed=0)
+    windows = []
+    for k in range(0, len(flight.t), 5):
+        t = float(flight.t[k])
+        catcher.tick(t, flight.pos[k], flight.quat[k])
+        if catcher.ekf.t is not None and t < t_last:
+            windows.append((t, catcher._catch_window()))
+    assert windows
+    assert all(w >= min(t_last - t, cfg.forecast_horizon) for t, w in windows)  # no usable slice is cut
+    assert min(w for _, w in windows) < 0.5 * cfg.forecast_horizon  # and late forecasts are short
 
 
 # ---------------------------------------------------------------------- the numpy tick

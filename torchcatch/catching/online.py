@@ -163,8 +163,12 @@ class CatcherConfig:
         ekf: EKF noise levels.
         ekf_init_frames: measurements used to start the EKF (least-squares velocity).
         forecast_dt: RK4 step of the forecast and spacing of the planner's slices, s.
-        forecast_horizon: the forecast runs this long past the measurement, s, then is cut where the
-            object reaches ``floor_z`` (the end of the flight).
+        forecast_horizon: the forecast runs at most this long past the measurement, s, then is cut where
+            the object reaches ``floor_z`` (the end of the flight).
+        horizon_margin: with a number (s), the forecast stops this long after the estimated state, flown
+            ballistically, has left the ``max_slice_distance`` sphere or reached ``floor_z``: slices past
+            that cannot be planned on, and the forecast is most of the planning time. None: always the
+            full ``forecast_horizon``.
         floor_z: height where a forecast flight ends, m.
         max_slice_distance: slices farther than this from the robot base are not planned on (no hand
             pose of the arm gets there), m.
@@ -198,6 +202,7 @@ class CatcherConfig:
     ekf_init_frames: int = 3
     forecast_dt: float = 0.01
     forecast_horizon: float = 1.0
+    horizon_margin: float | None = 0.1
     floor_z: float = 0.05
     max_slice_distance: float = 1.5
     min_catch_height: float | None = 0.25
@@ -222,6 +227,12 @@ class CatcherConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"key '{name}': expected a positive number, got {value!r}")
+        if self.horizon_margin is not None and not (
+            math.isfinite(self.horizon_margin) and self.horizon_margin >= 0
+        ):
+            raise ConfigError(
+                f"key 'horizon_margin': expected null or a number of seconds >= 0, got {self.horizon_margin!r}"
+            )
         if len(self.reach_center) != 3 or not all(math.isfinite(float(v)) for v in self.reach_center):
             raise ConfigError(f"key 'reach_center': expected 3 finite numbers (m), got {self.reach_center!r}")
         if self.min_catch_height is not None and not math.isfinite(self.min_catch_height):
@@ -738,7 +749,7 @@ class Catcher:
         if truth:
             fc = self._true_forecast(float(t))
         else:
-            fc = self.ekf.forecast(self.cfg.forecast_horizon, dt=self.cfg.forecast_dt)
+            fc = self.ekf.forecast(self._catch_window(), dt=self.cfg.forecast_dt)
         pos, vel = fc.position[0], fc.velocity[0]
         # The flight ends where the object reaches the floor; slices out of the arm's range are skipped.
         below = (pos[:, 2] < self.cfg.floor_z).nonzero()
@@ -778,6 +789,22 @@ class Catcher:
             R = gram_schmidt(eta[3:6], eta[6:9])
             self.target = Target(p=eta[:3].clone(), R=R, t=float(plan.t), plan=plan)
         return True
+
+    def _catch_window(self) -> float:
+        """Forecast horizon (s): the full one, or until the ballistic flight of the estimate has left the
+        slice sphere (after entering it) or reached the floor, plus ``horizon_margin``."""
+        cfg = self.cfg
+        if cfg.horizon_margin is None:
+            return cfg.forecast_horizon
+        x = self.ekf.state.numpy()
+        t = np.arange(0.0, cfg.forecast_horizon + 1e-9, 0.02)
+        p = x[None, :3] + t[:, None] * x[None, 7:10]
+        p[:, 2] -= 0.5 * 9.81 * t**2
+        inside = np.linalg.norm(p, axis=1) <= cfg.max_slice_distance
+        gone = (p[:, 2] < cfg.floor_z) | (~inside & (np.cumsum(inside) > 0))
+        if not gone.any():
+            return cfg.forecast_horizon
+        return float(min(cfg.forecast_horizon, t[int(gone.argmax())] + cfg.horizon_margin))
 
     def set_true_flight(self, flight: Any) -> None:
         """Give the true free flight of this throw, for ``forecast_source: truth`` (a diagnostic).
