@@ -125,6 +125,9 @@ class CatchingEvalConfig:
         models: model files.
         allow_stand_ins: replace missing model files by stand-ins (see the module docstring).
         stand_ins: how the stand-ins are made.
+        home_qpos: the ready posture (7 joint angles, rad) the arm waits in and every throw starts from;
+            None: :data:`~torchcatch.robot.IIWA_HOME` (palm at (-0.55, 0, 0.79) facing the thrower). The
+            null-space pull of the IK is ``catcher.motion.ik.rest``, set it alike.
         servo_kp: stiffness of robosuite's joint-position servo, 1/s^2
             (:func:`torchcatch.sim.robot.controller_config`; natural frequency ``sqrt(kp)``).
         servo_damping_ratio: its damping ratio.
@@ -150,6 +153,7 @@ class CatchingEvalConfig:
     models: ModelPaths = dataclasses.field(default_factory=ModelPaths)
     allow_stand_ins: bool = False
     stand_ins: StandInConfig = dataclasses.field(default_factory=StandInConfig)
+    home_qpos: list[float] | None = None
     servo_kp: float = 1000.0
     servo_damping_ratio: float = 1.0
     video_throws: int = 2
@@ -307,7 +311,9 @@ class ThrowRunner:
             chain, reach, pos, ori, cds = self._shared_parts()
             planner = CatchPlanner(_load_grasp(self.cfg, name, self.used), reach, self.cfg.planner)
             dynamics = _load_dynamics(self.cfg, name, self.used)
-            catcher = Catcher(chain, planner, dynamics, pos, ori, cds, self.cfg.catcher)
+            catcher = Catcher(
+                chain, planner, dynamics, pos, ori, cds, self.cfg.catcher, home_qpos=self.cfg.home_qpos
+            )
             w, h = self.cfg.video_size
             from torchcatch.sim.robot import controller_config
 
@@ -315,6 +321,7 @@ class ThrowRunner:
                 "CatchingEnv", object_name=name, throw=throw_for(self.cfg, name), has_offscreen_renderer=render,
                 camera_widths=w, camera_heights=h, seed=self.cfg.seed,
                 controller_configs=controller_config(self.cfg.servo_kp, self.cfg.servo_damping_ratio),
+                home_qpos=self.cfg.home_qpos,
             )  # fmt: skip
             self._built[key] = (env, catcher)
         return self._built[key]
