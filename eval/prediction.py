@@ -356,11 +356,14 @@ def _test_recordings(cfg: PredictionEvalConfig, name: str) -> list[Recording]:
 def scaling_study(
     cfg: PredictionEvalConfig, name: str, shipped: ObjectDynamics, recs: list[Recording]
 ) -> dict[str, Any]:
-    """SVR+EKF errors after training on each of ``cfg.train_throws`` throws, at the shipped hyperparameters.
+    """SVR+EKF errors after training on each of ``cfg.train_throws`` throws, with the shipped model's
+    hyperparameters, inputs and preprocessing.
 
     The training set is subsampled to the shipped model's ``max_samples``, so that more throws cover
     more of the state space at the same SVR problem size.
     """
+    from torchcatch.config import from_dict
+    from torchcatch.data.preprocess import PreprocessConfig
     from train.dynamics import DynamicsConfig, ensure_dataset, load_samples
 
     header_cfg = _shipped_config(cfg, name)
@@ -371,13 +374,15 @@ def scaling_study(
         data_dir=cfg.scaling_data_dir,
         data_config=cfg.data_config,
         max_samples=int(header_cfg.get("max_samples", 1200)),
+        inputs=shipped.inputs,  # the shipped model's inputs and preprocessing, like its hyperparameters
+        preprocess=from_dict(PreprocessConfig, header_cfg.get("preprocess")),
     )
     ensure_dataset(base, max(cfg.train_throws))
     hp = {k: float(shipped.hparams[k]) for k in ("C", "gamma", "epsilon")}
     for n in cfg.train_throws:
         samples = load_samples(dataclasses.replace(base, max_train_throws=n))
         t0 = time.perf_counter()
-        model = ObjectDynamics.fit(samples.zeta, samples.target, **hp)
+        model = ObjectDynamics.fit(samples.zeta, samples.target, **hp, inputs=base.inputs)
         fit_s = time.perf_counter() - t0
         metrics, _ = evaluate_object(name, {"svr": model}, recs, cfg)
         out[str(n)] = {**metrics["svr"], "n_samples": len(samples.zeta), "stride": samples.stride,
