@@ -46,12 +46,13 @@ class LasaConfig:
     """Options of the LASA benchmark."""
 
     seed: int = 0
-    n_components: int = 6
-    objective: Literal["likelihood", "mse"] = "mse"
-    margin: float = 1e-2  # lambda_max of every (A_k + A_k^T)/2 at most -margin (normalized units)
+    n_components: int = 8
+    objective: Literal["likelihood", "mse"] = "likelihood"
+    margin: float = 2e-2  # lambda_max of every (A_k + A_k^T)/2 at most -margin (normalized units)
     max_outer: int = 30
     max_inner: int = 100
     objective_tol: float = 1e-6
+    direction_weight: float = 1.0  # weight of the directional error (1 - cos) added to the objective
     shapes: list[str] = dataclasses.field(default_factory=lambda: list(SINGLE_PATTERN_SHAPES))
     train_demos: list[int] = dataclasses.field(default_factory=lambda: [1, 2, 3, 4])  # 1-based
     test_demos: list[int] = dataclasses.field(default_factory=lambda: [5, 6, 7])
@@ -169,6 +170,7 @@ def evaluate_shape(cfg: LasaConfig, name: str, rng: np.random.Generator) -> tupl
         max_outer=cfg.max_outer,
         max_inner=cfg.max_inner,
         objective_tol=cfg.objective_tol,
+        direction_weight=cfg.direction_weight,
         seed=cfg.seed,
     )
     info = model.fit([d[0] for d in train], [d[1] for d in train], attractor=np.zeros(2))

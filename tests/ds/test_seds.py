@@ -11,6 +11,7 @@ import torch
 from scipy.stats import multivariate_normal
 
 from torchcatch.ds import SEDS
+from torchcatch.ds.seds import direction_error
 from torchcatch.exceptions import ConvergenceError, DataError, NotFittedError, ShapeError, UnknownNameError
 
 # Fits are tiny but the machine is shared: one thread avoids oversubscription (it slows small ops ~10x).
@@ -169,6 +170,56 @@ def test_gradients_reach_every_parameter(demos, objective):
         assert p.grad.abs().sum() > 0, name
 
 
+@pytest.mark.parametrize("objective", ["mse", "likelihood"])
+def test_solver_objective_and_gradient_match_the_model(demos, objective):
+    # The solver computes the GMR in its own (K, N) layout for speed; value and gradient must be the model's.
+    model = SEDS(3, objective=objective, direction_weight=0.5)
+    solver = model.make_solver(*demos)
+    fast = solver.objective()
+    fast_grads = torch.autograd.grad(fast, solver._params)
+    ref_pred = model._predict_normalized(solver.z)
+    if objective == "mse":
+        ref = (ref_pred - solver.w).pow(2).sum(-1).mean()
+    else:
+        ref = -model._mean_log_likelihood(solver.z, solver.w)
+    ref = ref + 0.5 * direction_error(ref_pred, solver.w)
+    ref_grads = torch.autograd.grad(ref, solver._params)
+    assert fast.item() == pytest.approx(ref.item(), rel=1e-12)
+    for got, want in zip(fast_grads, ref_grads, strict=True):
+        np.testing.assert_allclose(got.numpy(), want.numpy(), rtol=1e-9, atol=1e-12)
+
+
+def test_direction_error_ground_truth():
+    target = torch.tensor([[1.0, 0.0], [0.0, 2.0], [3.0, 3.0], [-1.0, 0.5]], dtype=torch.float64)
+    assert float(direction_error(7.0 * target, target)) == pytest.approx(0.0, abs=1e-12)  # scale-free
+    assert float(direction_error(-target, target)) == pytest.approx(2.0, abs=1e-12)
+    ortho = torch.stack([-target[:, 1], target[:, 0]], -1)
+    assert float(direction_error(ortho, target)) == pytest.approx(1.0, abs=1e-12)
+    assert float(direction_error(ortho.T, target.T, dim=0)) == pytest.approx(1.0, abs=1e-12)
+    # One of four at 60 degrees: (1 - cos 60) / 4.
+    rot = torch.tensor([[0.5, -(3**0.5) / 2], [(3**0.5) / 2, 0.5]], dtype=torch.float64)
+    pred = target.clone()
+    pred[1] = rot @ target[1]
+    assert float(direction_error(pred, target)) == pytest.approx(0.5 / 4, rel=1e-9)
+    zero = torch.zeros(1, 2, dtype=torch.float64, requires_grad=True)
+    (grad,) = torch.autograd.grad(direction_error(zero, target[:1]), zero)
+    assert torch.isfinite(grad).all()
+
+
+def test_direction_weight_lowers_the_directional_error(demos):
+    # One component cannot follow the two-part field: the fit trades speed error against direction error,
+    # and weighting the direction term must move that trade towards the direction.
+    errors = []
+    for weight in (0.0, 5.0):
+        model = SEDS(1, objective="mse", direction_weight=weight, **SMALL)
+        model.fit(*demos, attractor=torch.zeros(2))
+        x, v = torch.cat(demos[0]), torch.cat(demos[1])
+        with torch.no_grad():
+            errors.append(float(direction_error(model(x), v)))
+        assert model.fit_info.max_eigenvalue < 0
+    assert errors[1] < 0.8 * errors[0], errors
+
+
 def test_augmented_lagrangian_reduces_the_violation(demos):
     model = SEDS(3, objective="mse", max_inner=20)
     solver = model.make_solver(*demos)
@@ -263,6 +314,8 @@ def test_unknown_objective_and_bad_options():
         SEDS(2, objective="mle")
     with pytest.raises(ValueError, match="feasibility_tol=0.01 must be below margin=0.001"):
         SEDS(2, feasibility_tol=1e-2)
+    with pytest.raises(ValueError, match="direction_weight must be >= 0, got -1.0"):
+        SEDS(2, direction_weight=-1.0)
 
 
 def test_use_before_fit_and_wrong_input_dim(fitted):

@@ -202,6 +202,9 @@ class SEDS(ZeroBiasGMR):
         penalty_max: mu is not grown beyond this.
         feasibility_tol: largest violation accepted as feasible (must be below ``margin``).
         objective_tol: relative change of the objective below which the fit has converged.
+        direction_weight: weight of the directional error ``mean(1 - cos angle(f(x), x_dot))`` added to
+            the objective (0: the plain objective). The directional error is scale-free, so it weighs the
+            slow samples near the attractor as much as the fast ones, which the MSE neglects.
         em_iters: EM iterations of the initialization.
         end_tolerance: see :func:`prepare_demonstrations`.
         seed: seeds the EM initialization.
@@ -219,6 +222,7 @@ class SEDS(ZeroBiasGMR):
         penalty_max: float = 1e8,
         feasibility_tol: float = 1e-4,
         objective_tol: float = 1e-6,
+        direction_weight: float = 0.0,
         em_iters: int = 200,
         end_tolerance: float = 0.02,
         seed: int = 0,
@@ -232,6 +236,8 @@ class SEDS(ZeroBiasGMR):
             raise ValueError(f"feasibility_tol={feasibility_tol} must be below margin={margin}")
         if penalty_growth <= 1:
             raise ValueError(f"penalty_growth must be > 1, got {penalty_growth!r}")
+        if not direction_weight >= 0:
+            raise ValueError(f"direction_weight must be >= 0, got {direction_weight!r}")
         if max_outer < 1 or max_inner < 1:
             raise ValueError(f"max_outer and max_inner must be >= 1, got {max_outer} and {max_inner}")
         self.margin = float(margin)
@@ -242,6 +248,7 @@ class SEDS(ZeroBiasGMR):
             penalty_max,
         )
         self.feasibility_tol, self.objective_tol = float(feasibility_tol), float(objective_tol)
+        self.direction_weight = float(direction_weight)
         self.em_iters, self.end_tolerance, self.seed = int(em_iters), float(end_tolerance), int(seed)
         self.fit_info: FitInfo | None = None
 
@@ -258,6 +265,7 @@ class SEDS(ZeroBiasGMR):
             "penalty_max": self.penalty_max,
             "feasibility_tol": self.feasibility_tol,
             "objective_tol": self.objective_tol,
+            "direction_weight": self.direction_weight,
             "em_iters": self.em_iters,
             "end_tolerance": self.end_tolerance,
             "seed": self.seed,
@@ -422,6 +430,25 @@ class SEDS(ZeroBiasGMR):
         return model
 
 
+def direction_error(
+    pred: torch.Tensor, target: torch.Tensor, dim: int = -1, eps: float = 1e-6
+) -> torch.Tensor:
+    """``mean_n (1 - cos angle(pred_n, target_n))``, smooth where a vector vanishes.
+
+    Args:
+        pred: (N, d) predicted velocities (or (d, N) with ``dim=0``).
+        target: demonstrated velocities, same shape.
+        dim: the coordinate dimension.
+        eps: added under the square root of the norms (keeps the gradient finite at 0).
+
+    Returns:
+        Scalar in [0, 2].
+    """
+    dot = (pred * target).sum(dim)
+    norms = (pred.pow(2).sum(dim) + eps * eps).sqrt() * (target.pow(2).sum(dim) + eps * eps).sqrt()
+    return (1 - dot / norms).mean()
+
+
 class SEDSSolver:
     """Augmented Lagrangian for the SEDS inequality constraints; one :meth:`step` = one outer iteration.
 
@@ -429,6 +456,9 @@ class SEDSSolver:
     L-BFGS (strong Wolfe line search, at most ``max_inner`` iterations), then updates
     ``lambda_k <- max(0, lambda_k + mu c_k)`` and multiplies ``mu`` by ``penalty_growth`` when two
     infeasible iterates in a row did not cut the worst violation by 4.
+    ``J`` is the MSE or the negative log-likelihood, plus ``direction_weight`` times
+    :func:`direction_error`; the GMR velocity is computed here in a (K, N) layout that is faster on CPU
+    than the model's own (N, K) one (same values and gradients).
 
     Args:
         model: the SEDS being fitted (initialized by :meth:`SEDS.make_solver`).
@@ -438,6 +468,7 @@ class SEDSSolver:
 
     def __init__(self, model: SEDS, z: torch.Tensor, w: torch.Tensor) -> None:
         self.model, self.z, self.w = model, z, w
+        self._zt, self._wt = z.T.contiguous(), w.T.contiguous()  # (d, N): see _predict
         self.multipliers = torch.zeros(model.n_components, dtype=z.dtype, device=z.device)
         self.penalty = model.penalty
         self.iteration = 0
@@ -458,11 +489,37 @@ class SEDSSolver:
             line_search_fn="strong_wolfe",
         )
 
-    def objective(self) -> torch.Tensor:
+    def _predict(self) -> torch.Tensor:
+        """The GMR velocity at the training inputs, (d, N), normalized units.
+
+        The same function as ``ZeroBiasGMR._predict_normalized``, computed in a (K, N) layout: a
+        softmax (and its backward) over a contiguous K axis of length ~6 is about 10x slower on CPU
+        than over the leading axis, and it dominated the inner iterations.
+        """
         m = self.model
+        d = m.d_in
+        chol = m.cholesky()
+        l11 = chol[:, :d, :d]
+        diff = self._zt[None] - m.mu_in[:, :, None]  # (K, d, N)
+        sol = torch.linalg.solve_triangular(l11, diff, upper=False)
+        log_det = torch.log(torch.diagonal(l11, dim1=-2, dim2=-1)).sum(-1)
+        log_w = -0.5 * sol.pow(2).sum(1) - log_det[:, None] + torch.log_softmax(m.logits, dim=0)[:, None]
+        h = torch.softmax(log_w, dim=0)  # (K, N); the constant of the Gaussians cancels here
+        return (h[:, None, :] * (m._gains(chol) @ self._zt)).sum(0)
+
+    def objective(self) -> torch.Tensor:
+        """The fit objective (MSE or negative log-likelihood, plus the weighted directional error)."""
+        m = self.model
+        pred = None
         if m.objective is Objective.MSE:
-            return (m._predict_normalized(self.z) - self.w).pow(2).sum(-1).mean()
-        return -m._mean_log_likelihood(self.z, self.w)
+            pred = self._predict()
+            value = (pred - self._wt).pow(2).sum(0).mean()
+        else:
+            value = -m._mean_log_likelihood(self.z, self.w)
+        if m.direction_weight > 0:
+            pred = self._predict() if pred is None else pred
+            value = value + m.direction_weight * direction_error(pred, self._wt, dim=0)
+        return value
 
     def constraints(self) -> torch.Tensor:
         """``c_k = lambda_max((A_k + A_k^T)/2) + margin``, (K,); feasible when all <= 0."""
