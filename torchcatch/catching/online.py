@@ -56,6 +56,7 @@ from torchcatch.data.recording import RecordingConfig
 from torchcatch.ds import CDS, TimingController
 from torchcatch.exceptions import ConfigError, DataError, ShapeError
 from torchcatch.flight import EKFConfig, PoseEKF
+from torchcatch.flight.dynamics import GRAVITY
 from torchcatch.flight.forecast import Forecast
 from torchcatch.geometry import axis_angle_to_matrix, gram_schmidt, matrix_to_axis_angle, pose9_from_pR
 from torchcatch.robot import DLSIK, IIWA_HOME, CriticallyDampedFilter, IKConfig, JointLimits, RobotChain
@@ -799,7 +800,7 @@ class Catcher:
         x = self.ekf.state.numpy()
         t = np.arange(0.0, cfg.forecast_horizon + 1e-9, 0.02)
         p = x[None, :3] + t[:, None] * x[None, 7:10]
-        p[:, 2] -= 0.5 * 9.81 * t**2
+        p[:, 2] += 0.5 * GRAVITY * t**2
         inside = np.linalg.norm(p, axis=1) <= cfg.max_slice_distance
         gone = (p[:, 2] < cfg.floor_z) | (~inside & (np.cumsum(inside) > 0))
         if not gone.any():

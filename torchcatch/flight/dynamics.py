@@ -74,6 +74,18 @@ def _qmul_pure(w: Tensor, u: Tensor, x: Tensor) -> Tensor:
     return torch.cat([-(u * x).sum(1, keepdim=True), w * x + torch.linalg.cross(u, x)], 1)
 
 
+def _unit_parts(zeta: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """``q, q_dot, |q|``, the unit quaternion's ``w (B, 1)`` and ``u (B, 3)``, and ``omega_b (B, 3)``.
+
+    ``omega_b = 2 vec(conj(q) (x) q_dot) / |q|^2``, the body angular velocity.
+    """
+    q, qd = zeta[:, 3:7], zeta[:, 10:14]
+    n = (q * q).sum(1, keepdim=True).sqrt()
+    w, u = q[:, :1] / n, q[:, 1:] / n
+    a, b = qd[:, :1] / n, qd[:, 1:] / n
+    return q, qd, n, w, u, 2.0 * (w * b - a * u - torch.linalg.cross(u, b))
+
+
 @torch.jit.script
 def body_features(zeta: Tensor) -> Tensor:
     """``(B, 14)`` states -> ``(B, 9)`` features ``[omega_b, up_b, v_b]`` in the object's axes.
@@ -81,11 +93,7 @@ def body_features(zeta: Tensor) -> Tensor:
     ``omega_b = 2 vec(conj(q) (x) q_dot) / |q|^2`` (body angular velocity, rad/s), ``up_b = R^T e_z``,
     ``v_b = R^T p_dot`` (m/s), with ``R = R(q / |q|)``.
     """
-    q, qd = zeta[:, 3:7], zeta[:, 10:14]
-    n = (q * q).sum(1, keepdim=True).sqrt()
-    w, u = q[:, :1] / n, q[:, 1:] / n
-    a, b = qd[:, :1] / n, qd[:, 1:] / n
-    omega = 2.0 * (w * b - a * u - torch.linalg.cross(u, b))
+    q, qd, n, w, u, omega = _unit_parts(zeta)
     up = torch.zeros_like(u)
     up[:, 2] = 1.0
     return torch.cat([omega, _rotate(w, -u, up), _rotate(w, -u, zeta[:, 7:10])], 1)
@@ -98,11 +106,7 @@ def body_acceleration(zeta: Tensor, y: Tensor) -> Tensor:
     ``p_ddot = g + R a_b``; ``q_ddot = (q_dot (x) (0, omega_b) + q (x) (0, alpha_b)) / 2``, the derivative
     of ``q_dot = q (x) (0, omega_b) / 2``.
     """
-    q, qd = zeta[:, 3:7], zeta[:, 10:14]
-    n = (q * q).sum(1, keepdim=True).sqrt()
-    w, u = q[:, :1] / n, q[:, 1:] / n
-    a, b = qd[:, :1] / n, qd[:, 1:] / n
-    omega = 2.0 * (w * b - a * u - torch.linalg.cross(u, b))
+    q, qd, n, w, u, omega = _unit_parts(zeta)
     p_ddot = _rotate(w, u, y[:, :3])
     p_ddot[:, 2] += -9.81  # GRAVITY (TorchScript cannot read module floats)
     q_ddot = 0.5 * (_qmul_pure(qd[:, :1], qd[:, 1:], omega) + _qmul_pure(q[:, :1], q[:, 1:], y[:, 3:6]))
@@ -114,11 +118,7 @@ def body_targets(zeta: Tensor, xi_ddot: Tensor) -> Tensor:
 
     ``a_b = R^T (p_ddot - g)``; ``alpha_b = vec(2 conj(q) (x) (q_ddot - q_dot (x) (0, omega_b) / 2)) / |q|^2``.
     """
-    q, qd = zeta[:, 3:7], zeta[:, 10:14]
-    n = (q * q).sum(1, keepdim=True).sqrt()
-    w, u = q[:, :1] / n, q[:, 1:] / n
-    a, b = qd[:, :1] / n, qd[:, 1:] / n
-    omega = 2.0 * (w * b - a * u - torch.linalg.cross(u, b))
+    q, qd, n, w, u, omega = _unit_parts(zeta)
     specific = xi_ddot[:, :3].clone()
     specific[:, 2] -= GRAVITY
     r = (xi_ddot[:, 3:7] - 0.5 * _qmul_pure(qd[:, :1], qd[:, 1:], omega)) / n
