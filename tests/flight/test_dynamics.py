@@ -154,8 +154,11 @@ def test_save_load_round_trip(tmp_path, kernel_ridge_cls, random_states):
     path = model.save(tmp_path / "bottle.safetensors", "bottle", config={"seed": 3})
     loaded = ObjectDynamics.load(path, object_name="bottle")
     x = random_states(7, 10)
-    torch.testing.assert_close(loaded(x), model(x), rtol=0, atol=0)
-    torch.testing.assert_close(loaded.jacobian(x), model.jacobian(x), rtol=0, atol=0)
+    for name, value in model.state_dict().items():  # the stored numbers are the same bits
+        assert torch.equal(loaded.state_dict()[name], value), name
+    # The outputs may differ in the last bit: the loaded tensors' memory layout can take another BLAS path.
+    torch.testing.assert_close(loaded(x), model(x), rtol=1e-13, atol=1e-15)
+    torch.testing.assert_close(loaded.jacobian(x), model.jacobian(x), rtol=1e-12, atol=1e-14)
     assert loaded.object_name == "bottle"
     assert loaded.hparams == model.hparams
     assert ObjectDynamics.load(path).object_name == "bottle"  # no check asked for
