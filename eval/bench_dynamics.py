@@ -6,8 +6,8 @@ on one thread, then runs the grouped cross-validated grid search (:func:`torchca
 against sklearn's SVR looped over the same candidates, folds and outputs, and writes ``metrics.json``
 (see :func:`run`). ``--grid_samples 300 --grid_Cs "[1, 10]"`` etc. shrink the grid part for a quick run;
 ``--grid_samples 0`` skips it. The forecast part times one 1-s RK4 forecast (10 ms steps) of the shipped
-model ``forecast_model`` from a recorded state of its object, the fused TorchScript path against the
-generic one (``--forecast_model ""`` skips it).
+model ``forecast_model`` from a recorded state of its object: the compiled numba path (the default), the
+TorchScript one and the generic one (``--forecast_model ""`` skips it).
 """
 
 from __future__ import annotations
@@ -138,7 +138,11 @@ def grid_benchmark(cfg: BenchDynamicsConfig) -> dict:
 
 
 def forecast_benchmark(cfg: BenchDynamicsConfig) -> dict:
-    """Latency of one forecast of the shipped model, fused (the online loop's path) and generic, same run."""
+    """Latency of one forecast of the shipped model: numba (the online loop's path), TorchScript, generic.
+
+    All three in the same run, on one thread. The first call compiles the numba kernel (or loads it from
+    numba's cache): ``forecast_compile_s`` is how long it took.
+    """
     from torchcatch.data.dataset import load_recordings
     from torchcatch.flight import ObjectDynamics, forecast
 
@@ -146,13 +150,25 @@ def forecast_benchmark(cfg: BenchDynamicsConfig) -> dict:
     rec = load_recordings(cfg.forecast_data, "test")[0]
     z0 = torch.as_tensor(np.concatenate([rec.true_xi[:1], rec.true_xi_dot[:1]], 1))
     kw = {"horizon": cfg.forecast_horizon, "dt": cfg.forecast_dt}
-    fused = time_ms(lambda: forecast(model, z0, **kw), repeats=cfg.forecast_repeats, warmup=5)
+    t0 = time.perf_counter()
+    forecast(model, z0, backend="numba", **kw)
+    compile_s = time.perf_counter() - t0
+    fused = time_ms(
+        lambda: forecast(model, z0, backend="numba", **kw), repeats=cfg.forecast_repeats, warmup=5
+    )
+    script = time_ms(
+        lambda: forecast(model, z0, backend="torch", **kw), repeats=cfg.forecast_repeats, warmup=5
+    )
     generic = time_ms(
         lambda: forecast(model, z0, fused=False, **kw), repeats=max(5, cfg.forecast_repeats // 5)
     )
     return {
         "forecast_ms_median": median(fused),
         "forecast_ms_p90": float(np.percentile(fused, 90)),
+        "forecast_ms_median_torch": median(script),
+        "forecast_ms_p90_torch": float(np.percentile(script, 90)),
+        "forecast_speedup_vs_torch": median(script) / median(fused),
+        "forecast_compile_s": compile_s,
         "forecast_ms_generic_median": median(generic),
         "forecast_model": cfg.forecast_model,
         "forecast_inputs": model.inputs,
@@ -171,7 +187,9 @@ def run(cfg: BenchDynamicsConfig) -> dict:
         ``max_abs_pred_diff_over_std`` and the iteration counts; with ``grid_samples > 0`` also
         ``grid_time_ratio`` (our grid search / sklearn's loop), both times, the best candidates of both and
         ``grid_max_rel_mse_diff`` (largest relative difference of a candidate's validation MSE); with a
-        ``forecast_model``, ``forecast_ms_median`` (one 1-s forecast, fused path) and the generic path's.
+        ``forecast_model``, ``forecast_ms_median`` (one 1-s forecast, the numba path), the TorchScript path's
+        ``forecast_ms_median_torch`` (and their ratio ``forecast_speedup_vs_torch``), the first numba call's
+        ``forecast_compile_s`` and the generic path's ``forecast_ms_generic_median``.
     """
     from sklearn.svm import SVR  # a reference for benchmarks only
 

@@ -3,6 +3,11 @@
 The quaternion is renormalized after every step and its rate projected onto the tangent space
 (``q_dot ⊥ q``), so that a long forecast neither drifts off the unit sphere nor accumulates a
 norm-changing rate. Forecasts are batched over starting states and run without autograd.
+
+An SVR-based :class:`~torchcatch.flight.ObjectDynamics` is integrated as one RBF expansion
+(:func:`rbf_expansion`): by a compiled numba kernel (``backend="numba"``, the default for float64 CPU states
+when numba imports; :mod:`torchcatch.flight._forecast_numba`) or a TorchScript loop (``backend="torch"``),
+the same method and numbers as the generic path (:func:`rk4_step` per step, any model).
 """
 
 from __future__ import annotations
@@ -11,6 +16,7 @@ import functools
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -18,7 +24,9 @@ from torchcatch.exceptions import ConfigError
 from torchcatch.flight.dynamics import AccelerationModel, body_features, check_state
 from torchcatch.geometry import pose9_from_pR, quat_mul, quat_rate_to_angular_velocity, quat_to_matrix
 
-__all__ = ["Forecast", "forecast", "rk4_step", "project_quaternion_", "rbf_expansion"]
+__all__ = ["Forecast", "forecast", "rk4_step", "project_quaternion_", "rbf_expansion", "BACKENDS"]
+
+BACKENDS = ("auto", "numba", "torch")
 
 
 @dataclass(frozen=True)
@@ -359,6 +367,40 @@ def _steps(horizon: float, dt: float) -> list[float]:
     return [dt] * (n - 1) + [last]
 
 
+@functools.cache
+def _numba_kernels():
+    """The compiled forecast module, or ``None`` if numba does not import (imported on first use, ~0.3 s)."""
+    try:
+        from torchcatch.flight import _forecast_numba
+    except ImportError:  # pragma: no cover - numba is a dependency
+        return None
+    return _forecast_numba
+
+
+def _numba_args(model: object, expansion: tuple[Tensor, ...] | None, zeta0: Tensor) -> tuple | str:
+    """The numba kernel's arguments after ``traj, hs`` (cached on the model), or why it cannot run."""
+    if expansion is None:
+        return f"an SVR-based ObjectDynamics (one RBF expansion), got a {type(model).__name__}"
+    if zeta0.dtype != torch.float64 or zeta0.device.type != "cpu":
+        return f"float64 CPU states, got {zeta0.dtype} on {zeta0.device}"
+    if _numba_kernels() is None:  # imported only when it can be used
+        return "the numba package (pip install numba)"
+    cache = getattr(model, "_rbf_numba_cache", None)
+    if cache is not None and cache[0] is expansion:
+        return cache[1]
+    S_t, s_term, A, b, scale, shift, gamma = expansion
+    body = getattr(model, "inputs", "state") == "body"
+    n_in, n_out = (9, 6) if body else (14, 7)
+    M = S_t.shape[1]
+    shapes = [tuple(t.shape) for t in (S_t, s_term, A, b, scale, shift)]
+    if shapes != [(n_in, M), (M,), (M, n_out), (n_out,), (n_in,), (n_in,)]:
+        return f"an expansion with {n_in} inputs and {n_out} outputs, got shapes {shapes}"
+    arrays = [np.ascontiguousarray(t.numpy()) for t in (S_t, s_term, A.T, b, scale, shift)]
+    args = (*arrays, float(gamma), body)
+    object.__setattr__(model, "_rbf_numba_cache", (expansion, args))
+    return args
+
+
 @torch.no_grad()
 def forecast(
     model: AccelerationModel,
@@ -367,6 +409,7 @@ def forecast(
     dt: float = 0.01,
     t0: float = 0.0,
     fused: bool = True,
+    backend: str = "auto",
 ) -> Forecast:
     """Integrate the flight from each starting state for ``horizon`` seconds with RK4.
 
@@ -378,25 +421,47 @@ def forecast(
         dt: RK4 step (s), > 0; 10 ms by default.
         t0: time of the starting states (s); ``Forecast.t`` starts there.
         fused: when the model is an SVR-based :class:`~torchcatch.flight.ObjectDynamics`, integrate it as one
-            RBF expansion in a TorchScript loop (same method and numbers as the generic path, ~2-4x faster).
+            RBF expansion (same method and numbers as the generic path, to rounding); ``False``: the generic
+            path, :func:`rk4_step` per step.
+        backend: how the fused path runs. ``"numba"``: the compiled kernel (float64 CPU states; ~30x
+            faster than TorchScript at batch 1, ``python -m eval.bench_dynamics``); ``"torch"``: the
+            TorchScript loop; ``"auto"``: numba when it imports and the states are float64 on the CPU, else
+            TorchScript. The first numba forecast of a process compiles the kernel (~6 s, once per install:
+            numba caches it on disk; ~1 s to load it from there).
 
     Returns:
         :class:`Forecast` with ``t: (T,)`` and ``zeta: (B, T, 14)``, ``T = ceil(horizon / dt) + 1``.
 
     Raises:
-        ShapeError, DataError: bad ``zeta0``.  ConfigError: ``horizon < 0`` or ``dt <= 0`` or not finite.
+        ShapeError, DataError: bad ``zeta0``.  ConfigError: ``horizon < 0`` or ``dt <= 0`` or not finite; an
+        unknown ``backend``; ``backend="numba"`` when it cannot run (no numba, no RBF expansion, not float64
+        CPU states, ``fused=False``).
     """
     if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
         raise ConfigError(f"forecast: dt must be a positive finite number of seconds, got {dt!r}")
     if not (isinstance(horizon, (int, float)) and math.isfinite(horizon) and horizon >= 0):
         raise ConfigError(f"forecast: horizon must be a finite number of seconds >= 0, got {horizon!r}")
+    if not (isinstance(backend, str) and backend in BACKENDS):
+        raise ConfigError(
+            f"forecast: backend must be one of {', '.join(map(repr, BACKENDS))}, got {backend!r}"
+        )
+    if backend == "numba" and not fused:
+        raise ConfigError(
+            "forecast: backend='numba' runs the fused path, but fused=False asks for the generic one"
+        )
     zeta0 = check_state(zeta0, "zeta0")
     steps = _steps(float(horizon), float(dt))
     # Time-major buffer: each step reads slice k and writes slice k + 1 with no copies.
     traj = torch.empty((len(steps) + 1, *zeta0.shape), dtype=zeta0.dtype, device=zeta0.device)
     project_quaternion_(traj[0].copy_(zeta0))
     expansion = rbf_expansion(model, zeta0.dtype) if fused else None
-    if expansion is not None and steps:
+    nb_args = _numba_args(model, expansion, zeta0) if backend != "torch" and fused else None
+    if backend == "numba" and isinstance(nb_args, str):
+        raise ConfigError(f"forecast: backend='numba' needs {nb_args}; use backend='torch' or 'auto'")
+    if isinstance(nb_args, tuple):
+        if steps:
+            _numba_kernels().rbf_rk4(traj.numpy(), np.array(steps, dtype=np.float64), *nb_args)
+    elif expansion is not None and steps:
         *tensors, gamma = expansion
         maps = list(body_maps(zeta0.dtype)) if getattr(model, "inputs", "state") == "body" else []
         _rbf_rk4(traj, steps, *tensors, float(gamma), maps)

@@ -1,0 +1,182 @@
+"""The compiled (numba) forecast: equal to the TorchScript and generic paths, backend choice and errors.
+
+The first forecast of a process compiles the kernel (about 6 s with an empty numba cache, under 1 s from
+the cache); the ``compiled`` fixture does it up front so that the cost shows as that fixture's setup.
+"""
+
+from __future__ import annotations
+
+import importlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from torchcatch.exceptions import ConfigError
+from torchcatch.flight import BallisticModel, EKFConfig, ObjectDynamics, PoseEKF, forecast
+from torchcatch.flight.forecast import project_quaternion_
+
+pytest.importorskip("numba")
+from torchcatch.flight import _forecast_numba  # noqa: E402
+
+forecast_module = importlib.import_module("torchcatch.flight.forecast")  # the package exports the function
+
+MODELS = Path(__file__).resolve().parents[2] / "models" / "dynamics"
+SHIPPED = sorted(p.stem for p in MODELS.glob("*.safetensors"))
+ATOL = 1e-10  # the paths differ by the order of the RBF sums only: ~1e-13 over a 1-s forecast
+
+
+@pytest.fixture(scope="module")
+def shipped() -> dict[str, ObjectDynamics]:
+    return {name: ObjectDynamics.load(MODELS / f"{name}.safetensors") for name in SHIPPED}
+
+
+@pytest.fixture(scope="module")
+def compiled(shipped) -> None:
+    """Compile (or load from the cache) the kernel, and warm TorchScript up, once, outside the timed tests."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as the tests run (conftest): TorchScript re-optimizes when it changes
+    for backend in ("numba", "torch", "torch"):  # TorchScript optimizes on its second call
+        forecast(shipped["bottle"], _flight_states(1, 0), 0.02, backend=backend)
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def state_model() -> ObjectDynamics:
+    """A small SVR model of the 14-D state (``inputs="state"``), fitted in ~0.2 s."""
+    g = torch.Generator().manual_seed(3)
+    zeta = _flight_states(150, 3)
+    acc = torch.tanh(zeta[:, :7] @ torch.randn(7, 7, generator=g, dtype=torch.float64) * 0.3) * 2.0
+    acc[:, 2] -= 9.81
+    return ObjectDynamics.fit(zeta, acc, C=10.0, gamma=0.1, epsilon=0.05)
+
+
+def _flight_states(n: int, seed: int) -> torch.Tensor:
+    """``(n, 14)`` throw-like states (about 1 m up, 3 m/s forward and up, a few rad/s of spin)."""
+    g = torch.Generator().manual_seed(seed)
+    p = torch.randn(n, 3, generator=g, dtype=torch.float64) * 0.3 + torch.tensor([0.0, 0.0, 1.0])
+    v = torch.randn(n, 3, generator=g, dtype=torch.float64) + torch.tensor([3.0, 0.0, 3.0])
+    q = torch.randn(n, 4, generator=g, dtype=torch.float64)
+    q = q / q.norm(dim=1, keepdim=True)
+    omega = torch.randn(n, 3, generator=g, dtype=torch.float64) * 4.0
+    w, u = q[:, :1], q[:, 1:]  # q_dot = (0, omega) (x) q / 2, world-frame omega
+    q_dot = 0.5 * torch.cat([-(omega * u).sum(1, keepdim=True), w * omega + torch.linalg.cross(omega, u)], 1)
+    return torch.cat([p, q, v, q_dot], 1)
+
+
+def _assert_same(a, b, atol: float = ATOL) -> None:
+    torch.testing.assert_close(a.zeta, b.zeta, rtol=0, atol=atol)
+    torch.testing.assert_close(a.t, b.t, rtol=0, atol=0)
+
+
+def test_exp_is_within_2_5_eps_of_the_reference_and_handles_the_ends(compiled):
+    rng = np.random.default_rng(0)
+    x = np.concatenate([rng.uniform(-708, 709, 50_000), rng.uniform(-1, 0, 50_000), [0.0, -0.0, -708.0]])
+    y = x.copy()
+    _forecast_numba.exp_inplace(y, np.empty_like(y))
+    ref = np.exp(x)
+    assert float((np.abs(y - ref) / ref).max()) < 2.5 * np.finfo(np.float64).eps
+    assert y[-3] == 1.0 and y[-2] == 1.0
+    ends = np.array([-708.5, -1000.0, -np.inf, np.nan])
+    _forecast_numba.exp_inplace(ends, np.empty(4))
+    assert ends[:3].tolist() == [0.0, 0.0, 0.0] and np.isnan(ends[3])  # below -708: 0 (true value < 3e-308)
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+@pytest.mark.parametrize("batch", [1, 5])
+def test_shipped_body_model_numba_equals_torchscript(name, batch, shipped, compiled):
+    model = shipped[name]
+    assert model.inputs == "body"
+    z0 = _flight_states(batch, batch)
+    for horizon, n_slices in ((1.0, 101), (0.237, 25)):  # a multiple of dt, and a shortened last step
+        fast = forecast(model, z0, horizon, backend="numba")
+        assert fast.zeta.shape == (batch, n_slices, 14) and float(fast.t[-1]) == horizon
+        _assert_same(fast, forecast(model, z0, horizon, backend="torch"))
+
+
+def test_shipped_body_model_numba_equals_the_generic_integrator(shipped, compiled):
+    model = shipped["bottle"]
+    z0 = _flight_states(5, 7)
+    z0[2, 3:7] *= 1.7  # a non-unit start quaternion (and its rate) is projected first on every path
+    z0[2, 10:14] *= 1.7
+    _assert_same(forecast(model, z0, 0.237, backend="numba"), forecast(model, z0, 0.237, fused=False))
+
+
+@pytest.mark.parametrize("batch", [1, 5])
+def test_state_model_numba_equals_torchscript_and_generic(batch, state_model, compiled):
+    assert state_model.inputs == "state"
+    z0 = _flight_states(batch, 10 + batch)
+    for horizon in (0.5, 0.237):
+        fast = forecast(state_model, z0, horizon, dt=0.02, t0=1.5, backend="numba")
+        _assert_same(fast, forecast(state_model, z0, horizon, dt=0.02, t0=1.5, backend="torch"))
+        _assert_same(fast, forecast(state_model, z0, horizon, dt=0.02, t0=1.5, fused=False))
+
+
+def test_zero_horizon_is_the_projected_start(shipped, state_model, compiled):
+    z0 = _flight_states(3, 4)
+    z0[:, 3:7] *= 2.0
+    for model in (shipped["bottle"], state_model):
+        fc = forecast(model, z0, 0.0, t0=0.5, backend="numba")
+        assert fc.zeta.shape == (3, 1, 14) and fc.t.tolist() == [0.5]
+        torch.testing.assert_close(fc.zeta[:, 0], project_quaternion_(z0.clone()), rtol=0, atol=0)
+
+
+def test_auto_runs_numba_for_float64_and_torchscript_otherwise(shipped, compiled, monkeypatch):
+    model = shipped["hammer"]
+    z0 = _flight_states(2, 5)
+    calls = []
+    kernel = _forecast_numba.rbf_rk4
+    monkeypatch.setattr(_forecast_numba, "rbf_rk4", lambda *a: calls.append(1) or kernel(*a))
+    fc = forecast(model, z0, 0.3)
+    assert calls == [1]
+    _assert_same(fc, forecast(model, z0, 0.3, backend="torch"))
+    # float32: TorchScript in float32 (numba is float64 only)
+    fc32 = forecast(model, z0.float(), 0.3)
+    assert calls == [1] and fc32.zeta.dtype == torch.float32
+    torch.testing.assert_close(fc32.zeta, fc.zeta.float(), rtol=0, atol=1e-4)
+    # without numba, auto falls back to TorchScript and backend="numba" says what is missing
+    monkeypatch.setattr(forecast_module, "_numba_kernels", lambda: None)
+    _assert_same(forecast(model, z0, 0.3), fc)
+    with pytest.raises(ConfigError, match=r"backend='numba' needs the numba package \(pip install numba\)"):
+        forecast(model, z0, 0.3, backend="numba")
+
+
+def test_pose_ekf_forecast_takes_the_numba_path(shipped, compiled, monkeypatch):
+    model = shipped["bottle"]
+    ekf = PoseEKF(model, EKFConfig())
+    start = _flight_states(1, 6)[0]
+    ekf.reset(torch.tensor([0.0, 0.01]), torch.stack([start[:7], start[:7] + 0.01 * start[7:]]))
+    calls = []
+    kernel = _forecast_numba.rbf_rk4
+    monkeypatch.setattr(_forecast_numba, "rbf_rk4", lambda *a: calls.append(1) or kernel(*a))
+    fc = ekf.forecast(0.5)
+    assert calls == [1]
+    _assert_same(fc, forecast(model, ekf.state, 0.5, t0=ekf.t, backend="torch"))
+
+
+@pytest.mark.parametrize(
+    ("model", "kwargs", "match"),
+    [
+        ("bottle", {"backend": "cuda"}, r"backend must be one of 'auto', 'numba', 'torch', got 'cuda'"),
+        ("bottle", {"backend": None}, r"backend must be one of 'auto', 'numba', 'torch', got None"),
+        (
+            "bottle",
+            {"backend": "numba", "fused": False},
+            "backend='numba' runs the fused path, but fused=False",
+        ),
+        ("ballistic", {"backend": "numba"}, "needs an SVR-based ObjectDynamics .*, got a BallisticModel"),
+        (
+            "bottle",
+            {"backend": "numba", "dtype": torch.float32},
+            "needs float64 CPU states, got torch.float32",
+        ),
+    ],
+)
+def test_bad_backend(model, kwargs, match, shipped):
+    m = BallisticModel() if model == "ballistic" else shipped[model]
+    z0 = _flight_states(1, 0).to(kwargs.pop("dtype", torch.float64))
+    with pytest.raises(ConfigError, match=match):
+        forecast(m, z0, 0.5, **kwargs)
+    with pytest.raises(ConfigError, match=match):  # also when there is no step to take
+        forecast(m, z0, 0.0, **kwargs)
