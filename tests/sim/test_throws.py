@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -16,7 +17,9 @@ from torchcatch.sim.throws import (
     PAPER_SIM,
     TABLE1,
     Range3,
+    ThrowAim,
     ThrowConfig,
+    aim_throw,
     ballistic_deviation,
     resolve_ranges,
     sample_throw,
@@ -191,6 +194,46 @@ def test_bad_inputs() -> None:
         Range3((1.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     with pytest.raises(ConfigError, match="unknown choice 'table2'; valid choices: 'paper_sim', 'table1'"):
         from_dict(ThrowConfig, {"preset": "table2"})
+
+
+def _crossing(flight, plane_x: float) -> np.ndarray:
+    x = flight.com[:, 0]
+    k = int(np.nonzero((x[:-1] < plane_x) & (x[1:] >= plane_x))[0][0])
+    w = (plane_x - x[k]) / (x[k + 1] - x[k])
+    return (1 - w) * flight.com[k] + w * flight.com[k + 1]
+
+
+@pytest.mark.parametrize("name", ["box", "water_bottle"])
+def test_an_aimed_throw_crosses_the_window_in_air(name: str) -> None:
+    # The box loses much of its speed to the air and the water moves: the aim is the simulated flight's.
+    cfg = ThrowConfig(preset="table1")
+    aim = ThrowAim(plane_x=-0.5, y=(-0.2, 0.2), z=(0.6, 1.0), release_z=(-50.0, 50.0))  # no clamping here
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        init = sample_throw(name, cfg, rng)
+        aimed = aim_throw(name, init, aim, rng, cfg)
+        # velocity, spin, orientation, water and release distance are the drawn throw's
+        for field in ("v0", "w0", "q0", "internal_qpos"):
+            np.testing.assert_array_equal(getattr(aimed, field), getattr(init, field))
+        assert aimed.x0[0] == init.x0[0]
+        flight = simulate_throw(name, aimed.x0, aimed.v0, aimed.w0, aimed.q0, aimed.internal_qpos,
+                                timestep=cfg.timestep, stop_below_z=None)  # fmt: skip
+        at = _crossing(flight, aim.plane_x)
+        assert -0.2 - 1e-6 <= at[1] <= 0.2 + 1e-6 and 0.6 - 1e-6 <= at[2] <= 1.0 + 1e-6, at
+
+
+def test_aim_keeps_throws_that_never_reach_the_plane_and_clamps_the_release_height() -> None:
+    rng = np.random.default_rng(0)
+    init = sample_throw("bottle", ThrowConfig(preset="table1"), rng)
+    away = dataclasses.replace(init, v0=-init.v0, w0=np.zeros(3))
+    assert aim_throw("bottle", away, ThrowAim(), rng) is away
+    # a window 5 m up needs a release above the allowed heights: released at the bound
+    high = aim_throw("bottle", init, ThrowAim(z=(5.0, 5.5), release_z=(0.5, 2.0)), rng)
+    assert high.x0[2] == 2.0
+    with pytest.raises(ConfigError, match=r"aim 'z' must be \(low, high\) with low <= high"):
+        ThrowAim(z=(1.0, 0.5))
+    with pytest.raises(ConfigError, match="aim 'plane_x' must be a finite x"):
+        ThrowAim(plane_x=float("nan"))
 
 
 @pytest.mark.slow

@@ -47,6 +47,8 @@ __all__ = [
     "TABLE1",
     "resolve_ranges",
     "sample_throw",
+    "ThrowAim",
+    "aim_throw",
     "centre_of_mass",
     "simulate_throw",
     "ballistic_deviation",
@@ -246,6 +248,82 @@ def sample_throw(obj: ObjectSpec | str, cfg: ThrowConfig, rng: np.random.Generat
     if cfg.velocity_of == "com":
         v0 = v0 + np.cross(w0, x0 - centre_of_mass(spec, x0, q0, internal))
     return ThrowInit(x0=x0, q0=q0, v0=v0, w0=w0, internal_qpos=internal)
+
+
+@dataclasses.dataclass
+class ThrowAim:
+    """Where a thrower aims: a window in the plane ``x = plane_x`` (world frame, m).
+
+    Table I gives the release positions in the paper's motion-capture frame, whose placement relative
+    to the robot the paper does not state; its thrower threw at the robot. :func:`aim_throw` keeps a
+    drawn throw's velocity, spin, orientation and release distance ``x0`` and moves the release point
+    sideways and up or down so that the centre of mass, flown ballistically, crosses the plane at a
+    point drawn uniformly from the window.
+
+    Attributes:
+        plane_x: x of the aim plane (m).
+        y: (low, high) of the window's y (m).
+        z: (low, high) of the window's z (m).
+        release_z: (low, high) heights a release point may be moved to (m): a hand throws from about
+            hip to above head height; a throw that would need a release outside is released at the
+            nearest bound and misses the window.
+    """
+
+    plane_x: float = -0.5
+    y: tuple[float, float] = (-0.2, 0.2)
+    z: tuple[float, float] = (0.6, 1.0)
+    release_z: tuple[float, float] = (0.5, 2.0)
+
+    def __post_init__(self) -> None:
+        for name in ("y", "z", "release_z"):
+            lo_hi = tuple(getattr(self, name))
+            if len(lo_hi) != 2 or not all(math.isfinite(float(v)) for v in lo_hi) or lo_hi[0] > lo_hi[1]:
+                raise ConfigError(f"aim '{name}' must be (low, high) with low <= high (m), got {lo_hi!r}")
+            setattr(self, name, (float(lo_hi[0]), float(lo_hi[1])))
+        if not math.isfinite(self.plane_x):
+            raise ConfigError(f"aim 'plane_x' must be a finite x (m), got {self.plane_x!r}")
+
+
+def aim_throw(
+    obj: ObjectSpec | str,
+    init: ThrowInit,
+    aim: ThrowAim,
+    rng: np.random.Generator,
+    cfg: ThrowConfig | None = None,
+) -> ThrowInit:
+    """``init`` with its release point moved in y and z so that it crosses the aim window.
+
+    The throw is simulated once (air included: a light box loses a third of its speed); the flight
+    simulator has no floor and the air model does not depend on position, so moving the release point
+    moves the whole flight by the same amount. The centre of mass's crossing of ``aim.plane_x`` is moved
+    to a point drawn uniformly from the window. A throw whose centre of mass never crosses the plane
+    within ``cfg.max_time`` is returned unchanged; the window point is drawn either way, so later draws
+    do not depend on it.
+
+    Args:
+        obj: object name or spec.
+        init: the drawn throw.
+        aim: the aim window.
+        rng: draws the window point.
+        cfg: the simulator options of the throw (time step, air, ``max_time``); default ``ThrowConfig()``.
+    """
+    cfg = cfg if cfg is not None else ThrowConfig()
+    y_aim = rng.uniform(*aim.y)
+    z_aim = rng.uniform(*aim.z)
+    flight = simulate_throw(
+        obj, init.x0, init.v0, init.w0, init.q0, init.internal_qpos, timestep=cfg.timestep,
+        max_time=cfg.max_time, density=cfg.density, viscosity=cfg.viscosity, stop_below_z=None,
+    )  # fmt: skip
+    x = flight.com[:, 0]
+    past = np.nonzero((x[:-1] < aim.plane_x) & (x[1:] >= aim.plane_x))[0]
+    if past.size == 0:
+        return init
+    k = int(past[0])
+    w = (aim.plane_x - x[k]) / (x[k + 1] - x[k])
+    at = (1.0 - w) * flight.com[k] + w * flight.com[k + 1]
+    x0 = init.x0 + np.array([0.0, y_aim - at[1], z_aim - at[2]])
+    x0[2] = min(max(x0[2], aim.release_z[0]), aim.release_z[1])
+    return dataclasses.replace(init, x0=x0)
 
 
 def centre_of_mass(
