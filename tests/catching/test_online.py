@@ -241,9 +241,11 @@ def test_bad_catcher_config_names_the_key():
         CatcherConfig(horizon_margin=-0.1)
 
 
-class _Plan:
-    def __init__(self, p):
-        self.eta = torch.cat([torch.as_tensor(p, dtype=torch.float64), torch.zeros(6, dtype=torch.float64)])
+IIWA_HOME_LIST = [0.0, -0.2, 0.0, 1.7, 0.0, 1.5, 0.0]
+
+
+def _eta(p):
+    return torch.cat([torch.as_tensor(p, dtype=torch.float64), torch.zeros(6, dtype=torch.float64)])
 
 
 def test_plans_beyond_the_stretched_arm_are_not_followed(parts, seds):
@@ -258,16 +260,16 @@ def test_plans_beyond_the_stretched_arm_are_not_followed(parts, seds):
     p_straight = chain.fk(torch.zeros(1, 7, dtype=torch.float64))[0][0]
     reach = float((p_straight - center).norm())
     assert 0.95 < reach < 1.05
-    assert catcher._within_reach(_Plan(chain.fk(torch.tensor([IIWA_HOME], dtype=torch.float64))[0][0]))
+    assert catcher._within_reach(_eta(chain.fk(torch.tensor([IIWA_HOME], dtype=torch.float64))[0][0]))
     assert not catcher._within_reach(
-        _Plan(center + torch.tensor([0.0, 1.1 * reach, 0.0], dtype=torch.float64))
+        _eta(center + torch.tensor([0.0, 1.1 * reach, 0.0], dtype=torch.float64))
     )
     off = Catcher(chain, planner, BallisticModel(), seds, seds, cds, CatcherConfig(max_palm_reach=None))
-    assert off._within_reach(_Plan(center + torch.tensor([0.0, 5.0, 0.0], dtype=torch.float64)))
+    assert off._within_reach(_eta(center + torch.tensor([0.0, 5.0, 0.0], dtype=torch.float64)))
 
 
 class TimedPlanner(RecordingPlanner):
-    """The real planner; keeps the slice times it was offered and the desired palm position at each call."""
+    """The real planner; keeps the slice times it was offered and the commanded arm's palm at each call."""
 
     def __init__(self, planner, catcher_ref):
         super().__init__(planner)
@@ -276,7 +278,8 @@ class TimedPlanner(RecordingPlanner):
 
     def plan(self, forecast_t, obj_p, obj_R, obj_v, hand_eta):
         c = self.catcher_ref[0]
-        self.offered.append((forecast_t.clone(), obj_p.clone(), c.p_des.clone(), c.target is not None))
+        p_arm = torch.from_numpy(c.kin.fk_jacobian(c.q_cmd)[0]).to(obj_p.dtype)
+        self.offered.append((forecast_t.clone(), obj_p.clone(), p_arm, c.target is not None))
         return super().plan(forecast_t, obj_p, obj_R, obj_v, hand_eta)
 
 
@@ -289,7 +292,7 @@ def test_planner_is_offered_only_slices_the_palm_can_reach_in_time(parts, seds):
     chain, planner, cds = parts
     ref = []
     spy = TimedPlanner(planner, ref)
-    cfg = CatcherConfig(measurement=RecordingConfig(dropout_prob=0.0), palm_speed=4.0)
+    cfg = CatcherConfig(measurement=RecordingConfig(dropout_prob=0.0), palm_speed=4.0, joint_reach=None)
     catcher = Catcher(chain, spy, BallisticModel(), seds, seds, cds, cfg, seed=0)
     ref.append(catcher)
     flight = simulate_throw("hammer", np.array([-2.0, 0.0, 0.9]), np.array([4.5, 0.0, 2.5]), np.zeros(3),
@@ -299,9 +302,9 @@ def test_planner_is_offered_only_slices_the_palm_can_reach_in_time(parts, seds):
     for k in range(len(flight.t)):
         t = float(flight.t[k])
         catcher.tick(t, flight.pos[k], flight.quat[k])
-        for ts, pos, p_des, had_target in spy.offered[n_calls:]:
+        for ts, pos, p_arm, had_target in spy.offered[n_calls:]:
             if had_target:  # the first plan may fall back to every slice in range
-                lead = cfg.replan.stop_before_contact + (pos - p_des).norm(dim=-1) / cfg.palm_speed
+                lead = cfg.replan.stop_before_contact + (pos - p_arm).norm(dim=-1) / cfg.palm_speed
                 assert bool((ts - t >= lead - 1e-9).all())
                 first_slice_lead.append(float(ts[0]) - t)
         n_calls = len(spy.offered)
@@ -470,7 +473,97 @@ def test_plans_near_the_floor_are_not_followed(parts, seds):
 
     chain, planner, cds = parts
     catcher = Catcher(chain, planner, BallisticModel(), seds, seds, cds, CatcherConfig(min_catch_height=0.25))
-    assert catcher._within_reach(_Plan([0.5, 0.0, 0.30]))
-    assert not catcher._within_reach(_Plan([0.5, 0.0, 0.20]))  # the fingers would be on the floor
+    assert catcher._within_reach(_eta([0.5, 0.0, 0.30]))
+    assert not catcher._within_reach(_eta([0.5, 0.0, 0.20]))  # the fingers would be on the floor
     off = Catcher(chain, planner, BallisticModel(), seds, seds, cds, CatcherConfig(min_catch_height=None))
-    assert off._within_reach(_Plan([0.5, 0.0, 0.20]))
+    assert off._within_reach(_eta([0.5, 0.0, 0.20]))
+
+
+def test_the_desired_palm_never_outruns_max_speed(parts, seds):
+    from torchcatch.catching.online import Catcher, CatcherConfig, MotionConfig, Target
+    from torchcatch.flight import BallisticModel
+
+    chain, planner, cds = parts
+    p, R = chain.fk(torch.tensor(IIWA_HOME_LIST, dtype=torch.float64)[None])
+    speeds = {}
+    for cap in (None, 1.5):
+        c = Catcher(
+            chain,
+            planner,
+            BallisticModel(),
+            seds,
+            seds,
+            cds,
+            CatcherConfig(motion=MotionConfig(max_speed=cap)),
+        )
+        c.reset(c.home)
+        c.target = Target(
+            p[0] + torch.tensor([0.3, -0.3, 0.0], dtype=torch.float64), R[0], 0.25, None
+        )  # 0.42 m in 0.1 s
+        path = []
+        for k in range(40):
+            c.control(k * 0.002)
+            path.append(c._p.copy())
+        speeds[cap] = np.linalg.norm(np.diff(np.asarray(path), axis=0), axis=1).max() / 0.002
+    assert speeds[None] > 3.0  # the boosted DS asks for more than the arm can do
+    assert speeds[1.5] <= 1.5 + 1e-9
+    with pytest.raises(ConfigError, match="key 'max_speed': expected null or a positive speed"):
+        MotionConfig(max_speed=0.0)
+
+
+def _plan_at(eta, t):
+    """A one-slice feasible PlanResult at pose ``eta (9,)`` and time ``t``."""
+    from torchcatch.catching.planner import PlanResult
+
+    one = torch.ones(1, dtype=torch.float64)
+    return PlanResult(
+        eta=eta, t=t, log_likelihood=0.0, index=0, feasible=True, slice_eta=eta[None], slice_start=eta[None],
+        slice_log_likelihood=0 * one, slice_grasp_log_prob=0 * one, slice_reach_log_prob=0 * one,
+        slice_palm_cos=one, slice_feasible=torch.ones(1, dtype=torch.bool), slice_kept=one,
+    )  # fmt: skip
+
+
+def test_a_plan_is_followed_only_if_the_joints_get_there_in_time(parts, seds):
+    from torchcatch.catching.online import Catcher, CatcherConfig, JointReachConfig
+    from torchcatch.flight import BallisticModel
+    from torchcatch.geometry import pose9_from_pR
+
+    chain, planner, cds = parts
+    catcher = Catcher(chain, planner, BallisticModel(), seds, seds, cds, CatcherConfig())
+    catcher.reset(catcher.home)
+    q_far = torch.tensor(IIWA_HOME_LIST, dtype=torch.float64) + torch.tensor(
+        [1.2, 0.3, 0.0, -0.4, 0.0, 0.0, 0.0]
+    )
+    p, R = chain.fk(q_far[None])
+    eta = pose9_from_pR(p[0], R[0])
+    p_home, _ = chain.fk(torch.tensor(IIWA_HOME_LIST, dtype=torch.float64)[None])
+    assert float((p[0] - p_home[0]).norm()) > 0.5
+    lead = catcher.cfg.motion.arrival_lead
+    soon = lead + 0.08  # 0.5 m and more in 80 ms: no configuration of the arm gets there
+    late = lead + 2.0
+    assert catcher._reachable_slice(_plan_at(eta, soon), torch.tensor([soon]), 0.0) is None
+    chosen = catcher._reachable_slice(_plan_at(eta, late), torch.tensor([late]), 0.0)
+    assert chosen is not None and chosen[0] == pytest.approx(late)
+    assert (
+        catcher._reachable_slice(_plan_at(eta, late), torch.tensor([late]), late - lead + 0.01) is None
+    )  # past
+    off = Catcher(chain, planner, BallisticModel(), seds, seds, cds, CatcherConfig(joint_reach=None))
+    assert off._reachable_slice(_plan_at(eta, soon), torch.tensor([soon]), 0.0)[0] == pytest.approx(soon)
+    with pytest.raises(ConfigError, match="key 'speed_fraction'"):
+        JointReachConfig(speed_fraction=0.0)
+
+
+def test_a_flight_through_the_grasp_space_is_catchable_and_one_thrown_away_is_not(parts, seds):
+    from torchcatch.catching.online import Catcher, CatcherConfig
+    from torchcatch.flight import BallisticModel
+    from torchcatch.sim.throws import simulate_throw
+
+    chain, planner, cds = parts
+    catcher = Catcher(chain, planner, BallisticModel(), seds, seds, cds, CatcherConfig())
+    catcher.reset(catcher.home)
+    toward = simulate_throw("hammer", np.array([-2.0, 0.0, 0.9]), np.array([4.5, 0.0, 2.5]), np.zeros(3),
+                            density=0.0, viscosity=0.0, max_time=0.8)  # fmt: skip
+    away = simulate_throw("hammer", np.array([-2.0, 0.0, 0.9]), np.array([-4.5, 0.0, 2.5]), np.zeros(3),
+                          density=0.0, viscosity=0.0, max_time=0.8)  # fmt: skip
+    assert catcher.catchable(toward)
+    assert not catcher.catchable(away)

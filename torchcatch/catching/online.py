@@ -58,7 +58,13 @@ from torchcatch.exceptions import ConfigError, DataError, ShapeError
 from torchcatch.flight import EKFConfig, PoseEKF
 from torchcatch.flight.dynamics import GRAVITY
 from torchcatch.flight.forecast import Forecast
-from torchcatch.geometry import axis_angle_to_matrix, gram_schmidt, matrix_to_axis_angle, pose9_from_pR
+from torchcatch.geometry import (
+    axis_angle_to_matrix,
+    gram_schmidt,
+    matrix_to_axis_angle,
+    pose9_from_pR,
+    quat_to_matrix,
+)
 from torchcatch.robot import DLSIK, IIWA_HOME, CriticallyDampedFilter, IKConfig, JointLimits, RobotChain
 
 __all__ = [
@@ -118,6 +124,11 @@ class MotionConfig:
             before ``t* - close_lead``: the hand waits half open for the object instead of closing as
             soon as the desired palm pose nears the target (the DS arrives ``arrival_lead`` early, and
             fingers closed before the contact knock the object away). None: no cap.
+        max_speed: the desired palm moves at most this fast (m/s); None: as fast as the boosted DS asks.
+            The timing controller's boost can ask for 10 m/s; the arm cannot follow, the IK state runs
+            ahead of the real arm, and the arm chases targets at its joint-velocity limits, sometimes
+            the long way round.
+        max_angular_speed: the same for the desired palm rotation (rad/s).
         ik_iters: DLS updates per tick.
         ik: IK options (damping, orientation weight, ...).
         filter_omega: natural frequency of the critically damped joint filter, rad/s.
@@ -132,6 +143,8 @@ class MotionConfig:
     arrival_lead: float = 0.05
     close_lead: float | None = None
     preshape: float | None = None
+    max_speed: float | None = 1.5
+    max_angular_speed: float | None = 4.0
     ik_iters: int = 1
     ik: IKConfig = dataclasses.field(default_factory=IKConfig)
     filter_omega: float = 60.0
@@ -149,10 +162,37 @@ class MotionConfig:
             raise ConfigError(f"key 'arrival_lead': expected a time >= 0 (s), got {self.arrival_lead!r}")
         if self.close_lead is not None and not (math.isfinite(self.close_lead) and self.close_lead >= 0):
             raise ConfigError(f"key 'close_lead': expected null or a time >= 0 (s), got {self.close_lead!r}")
+        for name in ("max_speed", "max_angular_speed"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value > 0):
+                raise ConfigError(f"key '{name}': expected null or a positive speed, got {value!r}")
         if self.preshape is not None and not (0.0 <= self.preshape <= 1.0):
             raise ConfigError(
                 f"key 'preshape': expected null or a finger state in [0, 1], got {self.preshape!r}"
             )
+
+
+@dataclasses.dataclass
+class JointReachConfig:
+    """The joint-space check of a plan: can the arm get from where it is to the pose in time?
+
+    Attributes:
+        iters: DLS updates from the commanded joints toward the pose.
+        pos_tol: they must end this close to the pose's position (m) ...
+        rot_tol: ... and orientation (rad).
+        speed_fraction: no joint may need more than this fraction of the time left at its velocity
+            limit (the joints accelerate, the servo lags, and the IK path is not straight in joint space).
+        candidates: feasible slices tried, the planner's choice first, then by likelihood.
+    """
+
+    iters: int = 40
+    pos_tol: float = 0.01
+    rot_tol: float = 0.1
+    speed_fraction: float = 1.0
+    candidates: int = 8
+
+    def __post_init__(self) -> None:
+        _check_keys(self, ("pos_tol", "rot_tol", "speed_fraction"), ("iters", "candidates"))
 
 
 @dataclasses.dataclass
@@ -187,6 +227,9 @@ class CatcherConfig:
             switch to a target the arm has no time to reach. The first plan prefers such slices and
             falls back to every slice in range. None keeps only the ``stop_before_contact`` cut.
         replan: when replanning stops (0.09 s before the predicted contact).
+        joint_reach: a feasible plan becomes the arm's target only if the arm can get to it in time
+            from its current joints (:class:`JointReachConfig`); else the next most likely feasible
+            slice is tried. None: the planner's choice is followed (the paper).
         motion: DS, IK and filter options.
         control_dt: control period, s (500 Hz).
         limits: joint position and velocity limits of the IK, the filter and the clipping.
@@ -211,6 +254,7 @@ class CatcherConfig:
     max_palm_reach: float | None = 0.97
     palm_speed: float | None = 1.5
     replan: ReplanConfig = dataclasses.field(default_factory=ReplanConfig)
+    joint_reach: JointReachConfig | None = dataclasses.field(default_factory=JointReachConfig)
     motion: MotionConfig = dataclasses.field(default_factory=MotionConfig)
     control_dt: float = 0.002
     limits: JointLimits = dataclasses.field(default_factory=JointLimits)
@@ -426,6 +470,14 @@ def _no_overshoot(x: np.ndarray, x_dot: np.ndarray, dt: float) -> np.ndarray:
     step = math.sqrt(float(x_dot @ x_dot)) * dt
     dist = math.sqrt(float(x @ x))
     return x_dot * (dist / step) if step > dist > 0.0 else x_dot
+
+
+def _cap_speed(v: np.ndarray, vmax: float | None) -> np.ndarray:
+    """``v`` shortened to norm ``vmax`` if longer (None: unchanged)."""
+    if vmax is None:
+        return v
+    n = math.sqrt(float(v @ v))
+    return v * (vmax / n) if n > vmax else v
 
 
 def _log_rotation(R: np.ndarray) -> np.ndarray:
@@ -691,7 +743,10 @@ class Catcher:
         self.position_timing.reset()
         self.orientation_timing.reset()
         self._tick = 0
-        self.timings = {k: [] for k in ("plan_ms", "ekf_ms", "forecast_ms", "planner_ms", "tick_ms")}
+        self.n_not_in_time = 0  # feasible plans no slice of which the arm could get to in time
+        self.timings = {
+            k: [] for k in ("plan_ms", "ekf_ms", "forecast_ms", "planner_ms", "joint_check_ms", "tick_ms")
+        }
 
     # ------------------------------------------------------------------ one 500 Hz tick
     def tick(self, t: float, obj_p: np.ndarray, obj_q: np.ndarray) -> TickOutput:
@@ -760,9 +815,13 @@ class Catcher:
             near = near & (pos[:end, 2] >= self.cfg.min_catch_height)
         # A slice closer in time than the replanning cut-off cannot be reached any more: planning on it
         # would switch the arm to a target it has no time to get to, and then freeze there.
+        # Distances and the ascent's start are the commanded arm's palm (where the arm is), not the
+        # desired pose (which leads it).
+        p_arm, R_arm, _ = self.kin.fk_jacobian(self.q_cmd)
+        p_arm_t = torch.from_numpy(p_arm)
         lead = torch.full_like(fc.t[:end], self.cfg.replan.stop_before_contact)
         if self.cfg.palm_speed is not None:
-            lead = lead + (pos[:end] - self.p_des.to(pos.dtype)).norm(dim=-1) / self.cfg.palm_speed
+            lead = lead + (pos[:end] - p_arm_t.to(pos.dtype)).norm(dim=-1) / self.cfg.palm_speed
         timely = near & (fc.t[:end] - t >= lead)
         # Without a target yet, a throw that is in reach but too fast is still planned on (and then
         # counts as late, not unreachable); with one, only slices the palm can get to in time.
@@ -774,22 +833,64 @@ class Catcher:
             self.n_empty_forecasts += 1
             self.timings["plan_ms"].append((t_fc - t_start) * 1e3)
             return False
-        hand_eta = pose9_from_pR(self.p_des, self.R_des)
+        hand_eta = pose9_from_pR(p_arm_t, torch.from_numpy(R_arm))
         plan = self.planner.plan(fc.t[idx], pos[idx], fc.rotation[0][idx], vel[idx], hand_eta)
         t_plan = time.perf_counter()
-        self.timings["planner_ms"].append((t_plan - t_fc) * 1e3)
-        self.timings["plan_ms"].append((t_plan - t_start) * 1e3)
         self.n_plans += 1
         self.last_plan = plan
         if self.first_plan_time is None:
             self.first_plan_time = float(t)
-        if plan.feasible and self._within_reach(plan):
+        if plan.feasible and self._within_reach(plan.eta):
             self.n_feasible += 1
             self.ever_feasible = True
-            eta = plan.eta.to(torch.float64)
-            R = gram_schmidt(eta[3:6], eta[6:9])
-            self.target = Target(p=eta[:3].clone(), R=R, t=float(plan.t), plan=plan)
+            chosen = self._reachable_slice(plan, fc.t[idx], float(t))
+            if chosen is not None:
+                t_star, eta = chosen
+                R = gram_schmidt(eta[3:6], eta[6:9])
+                self.target = Target(p=eta[:3].clone(), R=R, t=t_star, plan=plan)
+            else:
+                self.n_not_in_time += 1
+        t_end = time.perf_counter()
+        self.timings["planner_ms"].append((t_plan - t_fc) * 1e3)
+        self.timings["joint_check_ms"].append((t_end - t_plan) * 1e3)
+        self.timings["plan_ms"].append((t_end - t_start) * 1e3)
         return True
+
+    def _reachable_slice(
+        self, plan: PlanResult, times: torch.Tensor, t: float
+    ) -> tuple[float, torch.Tensor] | None:
+        """The most likely feasible slice whose pose the arm can get to in time, as ``(t*, eta (9,))``.
+
+        The reachable-space density says a pose is reachable by *some* configuration; the arm has to
+        get there from the one it is in. From the commanded joints, ``joint_reach.iters`` DLS updates
+        solve for the pose; it is taken if they converge and no joint needs more than
+        ``speed_fraction`` of the time left (``t* - t - arrival_lead``) at its velocity limit. The
+        planner's choice is tried first, then the other feasible slices by likelihood, at most
+        ``joint_reach.candidates`` in all. None: none passes (the current target is kept).
+        Without ``joint_reach`` the planner's choice is returned.
+        """
+        jr = self.cfg.joint_reach
+        if jr is None:
+            return float(plan.t), plan.eta.to(torch.float64)
+        feasible = plan.slice_feasible.nonzero()[:, 0]
+        order = feasible[plan.slice_log_likelihood[feasible].argsort(descending=True)].tolist()
+        order = [plan.index] + [k for k in order if k != plan.index]
+        q0 = self.q_cmd
+        for k in order[: jr.candidates]:
+            eta = plan.slice_eta[k].to(torch.float64)
+            if not self._within_reach(eta):
+                continue
+            budget = float(times[k]) - t - self.cfg.motion.arrival_lead
+            if budget <= 0:
+                continue
+            p, R = eta[:3].numpy(), gram_schmidt(eta[3:6], eta[6:9]).numpy()
+            q = self.kin.dls_step(q0.copy(), p, R, iters=jr.iters)
+            p_q, R_q, _ = self.kin.fk_jacobian(q)
+            if np.linalg.norm(p_q - p) > jr.pos_tol or np.linalg.norm(_log_rotation(R @ R_q.T)) > jr.rot_tol:
+                continue
+            if float(np.max(np.abs(q - q0) / self.vel_limits)) <= jr.speed_fraction * budget:
+                return float(times[k]), eta
+        return None
 
     def _catch_window(self) -> float:
         """Forecast horizon (s): the full one, or until the ballistic flight of the estimate has left the
@@ -831,6 +932,41 @@ class Catcher:
             )
         self._true = (float(t[0]), float(t[1] - t[0]), torch.from_numpy(zeta))
 
+    def catchable(self, flight: Any) -> bool:
+        """Whether the true flight ever enters the catchable space: the paper's test for excluding a throw.
+
+        The planner is run once on the whole flight (every ``forecast_dt`` from release to the floor,
+        the slices the loop would plan on: within ``max_slice_distance``, above ``min_catch_height``),
+        from the ready posture's palm; the throw is catchable if a slice is feasible (both thresholds,
+        the palm cone, the wrist shell) with its palm within ``max_palm_reach``. Neither the forecast nor
+        the arm's speed enter: a throw that passes through the space counts, whether or not the loop
+        gets there. Call after :meth:`reset`.
+
+        Args:
+            flight: the throw's :class:`~torchcatch.sim.throws.Flight` without the robot.
+        """
+        cfg = self.cfg
+        t = np.asarray(flight.t, dtype=np.float64)
+        step = float(t[1] - t[0]) if t.shape[0] > 1 else cfg.forecast_dt
+        idx = np.arange(0, t.shape[0], max(1, int(round(cfg.forecast_dt / step))))
+        pos = np.asarray(flight.pos, dtype=np.float64)[idx]
+        keep = (np.linalg.norm(pos, axis=1) <= cfg.max_slice_distance) & (pos[:, 2] >= cfg.floor_z)
+        if cfg.min_catch_height is not None:
+            keep &= pos[:, 2] >= cfg.min_catch_height
+        idx = idx[keep]
+        if idx.size == 0:
+            return False
+        p_home, R_home, _ = self.kin.fk_jacobian(self.home)
+        plan = self.planner.plan(
+            torch.from_numpy(t[idx]), torch.from_numpy(pos[keep]),
+            quat_to_matrix(torch.from_numpy(np.asarray(flight.quat, dtype=np.float64)[idx])),
+            torch.from_numpy(np.asarray(flight.vel, dtype=np.float64)[idx]),
+            pose9_from_pR(torch.from_numpy(p_home), torch.from_numpy(R_home)),
+        )  # fmt: skip
+        return any(
+            self._within_reach(plan.slice_eta[k]) for k in plan.slice_feasible.nonzero()[:, 0].tolist()
+        )
+
     def _true_forecast(self, t: float) -> Forecast:
         """The true flight from ``t`` on, every ``forecast_dt`` for ``forecast_horizon`` (to its end)."""
         t0, step, zeta = self._true
@@ -844,15 +980,15 @@ class Catcher:
         idx = torch.from_numpy(idx[keep])
         return Forecast(torch.as_tensor(t0 + step * idx.to(torch.float64)), zeta[idx][None])
 
-    def _within_reach(self, plan: PlanResult) -> bool:
-        """Whether the planned palm position lies within ``max_palm_reach`` of the shoulder and above
-        ``min_catch_height``.
+    def _within_reach(self, eta: torch.Tensor) -> bool:
+        """Whether the planned palm position (``eta[:3]``) lies within ``max_palm_reach`` of the shoulder
+        and above ``min_catch_height``.
 
         The reachable-space GMM is a smooth density and leaks past the edge of the workspace; a palm
         target beyond the stretched arm would leave the IK stuck short of it (the elbow straight), and
         one near the floor puts the hand on it.
         """
-        p = plan.eta[:3].to(torch.float64)
+        p = eta[:3].to(torch.float64)
         if self.cfg.min_catch_height is not None and float(p[2]) < self.cfg.min_catch_height:
             return False
         if self.cfg.max_palm_reach is None:
@@ -900,7 +1036,7 @@ class Catcher:
             else:
                 x_dot = self.position_timing.boost * self._position_np(x[None])[0]
             x_dot = _no_overshoot(x, x_dot, dt)
-            v = tR @ x_dot if m.position_frame == "target" else x_dot
+            v = _cap_speed(tR @ x_dot if m.position_frame == "target" else x_dot, m.max_speed)
             self._p = self._p + v * dt
             # Orientation: xi_o = log(R*^T R), in the target frame.
             xi_o = _log_rotation(tR.T @ self._R)
@@ -909,12 +1045,12 @@ class Catcher:
                 w = self.orientation_timing.step(torch.from_numpy(xi_o), zero, time_left).x_dot.numpy()
             else:
                 w = self.orientation_timing.boost * self._orientation_np(xi_o[None])[0]
-            w = _no_overshoot(xi_o, w, dt)
+            w = _cap_speed(_no_overshoot(xi_o, w, dt), m.max_angular_speed)
             self._R = tR @ _exp_rotation(xi_o + w * dt)
             # Fingers: one tick of Algorithm 1 (CDS.step with the timed hand velocity), on the frozen
             # inference and slave models: xi_f~ = E[xi_f | |x + x_dot dt|], xi_f += alpha f_f(beta (xi_f - xi_f~)) dt.
             c = self.cds.config
-            step = x + x_dot * dt
+            step = self._p - tp  # x + x_dot dt, in base axes (same norm in either frame)
             psi = np.array([[math.sqrt(float(step @ step))]])
             f_dot = self._slave_np(c.beta * (self._xi_f - self._inference_np(psi)))
             self._xi_f = np.clip(self._xi_f + c.alpha * f_dot * dt, 0.0, 1.0)
@@ -957,6 +1093,11 @@ class ClassifyConfig:
         velocity_steps: a joint commanded at its velocity limit for this many consecutive ticks of the
             approach counts as a velocity limit (the arm could not move faster).
         max_time: the episode ends here if nothing was planned (s).
+        unreachable_from: what decides that a throw is ``unreachable`` (excluded): ``"flight"``, its true
+            flight never entered the catchable space (:meth:`Catcher.catchable`; the paper excluded the
+            throws that never entered the reachable space), or ``"loop"``, no plan of the loop was ever
+            feasible (a forecast error can then count a throw that was never catchable, or exclude one
+            that was).
     """
 
     hold_time: float = 1.0
@@ -966,8 +1107,13 @@ class ClassifyConfig:
     torque_steps: int = 5
     velocity_steps: int = 25
     max_time: float = 2.0
+    unreachable_from: Literal["flight", "loop"] = "flight"
 
     def __post_init__(self) -> None:
+        if self.unreachable_from not in ("flight", "loop"):
+            raise ConfigError(
+                f"key 'unreachable_from': unknown choice {self.unreachable_from!r}; valid choices: 'flight', 'loop'"
+            )
         _check_keys(
             self, ("hold_time", "held_window", "late_position", "late_angle_deg", "max_time"),
             ("torque_steps", "velocity_steps"),
@@ -1001,6 +1147,11 @@ class ThrowResult:
         robot_floor_time: first time an arm link or the hand touched the floor (s), or None.
         first_target_distance: palm distance to the first followed target when it was set (m);
         first_target_lead: its t* minus the time it was set (s).
+        catchable: the true flight entered the catchable space (:meth:`Catcher.catchable`); None when
+            not checked (``unreachable_from: loop``).
+        loop_feasible: a plan of the loop itself was feasible (on its forecasts).
+        plans_not_in_time: feasible plans of which no slice could be reached in time from the arm's
+            joints (``joint_reach``), so the target was not changed.
         plan_ms: per-measurement times of EKF + forecast + planner; tick_ms: per-tick control times.
         steps: control ticks simulated.
         warnings: MuJoCo warnings, by name.
@@ -1033,6 +1184,9 @@ class ThrowResult:
     robot_floor_time: float | None = None
     first_target_distance: float | None = None
     first_target_lead: float | None = None
+    catchable: bool | None = None
+    loop_feasible: bool = False
+    plans_not_in_time: int = 0
     frames: list[np.ndarray] = dataclasses.field(default_factory=list)
 
     def summary(self) -> dict[str, Any]:
@@ -1058,8 +1212,9 @@ def classify(
     closer to the plan then (:func:`run_throw`); a late arm that meets the object on its way has
     touched it, but it failed because it was not there.
 
-    1. ``unreachable``: no plan was ever feasible (the flight never entered the reachable space, or
-       never with a feasible grasp): the arm never moved. Reported and excluded, as in the paper.
+    1. ``unreachable`` (``ever_feasible`` False): the throw never entered the catchable space (by
+       default judged on its true flight, :attr:`ClassifyConfig.unreachable_from`). Reported and
+       excluded, as in the paper.
     2. ``success``: held ``hold_time`` after t* (object touching palm or fingers, not the floor).
     3. the palm was not at the planned pose (farther than ``late_position`` or ``late_angle_deg``, or
        never measured): ``limits`` if on the way there an arm joint reached its hard range, a motor
@@ -1121,8 +1276,12 @@ def run_throw(
     env.set_next_throw(init)
     env.reset()
     catcher.reset(env.arm_qpos(), seed=seed)
+    true_flight = None
+    if catcher.cfg.forecast_source == "truth" or cfg.unreachable_from == "flight":
+        true_flight = env.free_flight(max_time=cfg.max_time + cfg.hold_time)
     if catcher.cfg.forecast_source == "truth":  # diagnostic: the loop is told the true free flight
-        catcher.set_true_flight(env.free_flight(max_time=cfg.max_time + cfg.hold_time))
+        catcher.set_true_flight(true_flight)
+    catchable = catcher.catchable(true_flight) if cfg.unreachable_from == "flight" else None
     dt = env.dt
     window = max(1, int(round(cfg.held_window / dt)))
     recent_hand: list[bool] = []
@@ -1203,7 +1362,7 @@ def run_throw(
                                     _pose_error_rank(palm_err, palm_ang, cfg)):  # fmt: skip
         decided_err, decided_ang = contact_err, contact_ang
     outcome = classify(
-        catcher.ever_feasible,
+        catcher.ever_feasible if catchable is None else catchable,
         held,
         hand_time is not None,
         joint_limit or torque_limit or velocity_limit,
@@ -1238,6 +1397,9 @@ def run_throw(
         robot_floor_time=robot_floor_time,
         first_target_distance=first_dist,
         first_target_lead=first_lead,
+        catchable=catchable,
+        loop_feasible=catcher.ever_feasible,
+        plans_not_in_time=catcher.n_not_in_time,
         frames=frames,
     )
 
