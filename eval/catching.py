@@ -54,7 +54,7 @@ from torchcatch import config
 from torchcatch.catching.online import FAILURE_CLASSES, CatcherConfig, ClassifyConfig
 from torchcatch.catching.planner import PlannerConfig
 from torchcatch.exceptions import ConfigError, ModelFileError, unknown
-from torchcatch.sim.throws import ThrowConfig
+from torchcatch.sim.throws import ThrowAim, ThrowConfig
 
 _REPO = Path(__file__).resolve().parents[1]
 _ALL_OBJECTS = ["bottle", "box", "hammer", "racket", "water_bottle"]
@@ -119,6 +119,11 @@ class CatchingEvalConfig:
             the ``throw`` section of ``data_config`` (Table I for the real objects, as in the paper);
             "config": the ``throw`` section above for all objects.
         data_config: the per-object dataset config, ``{object}`` replaced by the object's name.
+        aim: where the thrower aims (:class:`~torchcatch.sim.throws.ThrowAim`): each drawn throw keeps
+            its velocity, spin, orientation and release distance, and its release point is moved
+            sideways and up or down so that it crosses this window in front of the arm. Table I's
+            positions are in the paper's motion-capture frame, whose placement relative to the robot
+            is not given. None: the release points as drawn.
         catcher: the online loop (measurement model, EKF, forecast, replanning, motion, joint limits).
         planner: the catch planner.
         classify: success rule and failure thresholds.
@@ -147,6 +152,7 @@ class CatchingEvalConfig:
     throw: ThrowConfig = dataclasses.field(default_factory=ThrowConfig)
     throw_source: Literal["data", "config"] = "data"
     data_config: str = "configs/data/{object}.yaml"
+    aim: ThrowAim | None = dataclasses.field(default_factory=ThrowAim)
     catcher: CatcherConfig = dataclasses.field(default_factory=CatcherConfig)
     planner: PlannerConfig = dataclasses.field(default_factory=lambda: PlannerConfig(palm_axis="+x"))
     classify: ClassifyConfig = dataclasses.field(default_factory=ClassifyConfig)
@@ -329,13 +335,17 @@ class ThrowRunner:
     def run(self, name: str, index: int, render_every: int = 0) -> tuple[dict[str, Any], Any]:
         """Run throw ``index`` of object ``name``; returns its record and the :class:`ThrowResult`."""
         from torchcatch.catching.online import run_throw
-        from torchcatch.sim.throws import sample_throw
+        from torchcatch.sim.throws import aim_throw, sample_throw
 
         env, catcher = self.parts(name, render=render_every > 0)
         j = _ALL_OBJECTS.index(name)
         ss = np.random.SeedSequence([self.cfg.seed, j, index])
-        throw_seed, noise_seed = (int(s.generate_state(1)[0]) for s in ss.spawn(2))
+        throw_seed, noise_seed, aim_seed = (int(s.generate_state(1)[0]) for s in ss.spawn(3))
         init = sample_throw(name, throw_for(self.cfg, name), np.random.default_rng(throw_seed))
+        if self.cfg.aim is not None:
+            init = aim_throw(
+                name, init, self.cfg.aim, np.random.default_rng(aim_seed), throw_for(self.cfg, name)
+            )
         t0 = time.perf_counter()
         res = run_throw(
             env, catcher, init, self.cfg.classify, seed=noise_seed, render_every=render_every,
@@ -439,6 +449,14 @@ def _metrics(cfg: CatchingEvalConfig, records: list[dict[str, Any]], wall: float
     out["failures"] = {c: sum(f[c] for f in failures.values()) for c in FAILURE_CLASSES}
     out["failures_per_object"] = failures
     out["excluded_unreachable"] = out["failures"]["unreachable"]
+    out["unreachable_from"] = cfg.classify.unreachable_from
+    # How the loop's own forecasts disagreed with the true flights' catchability (unreachable_from flight).
+    checked = [r for r in records if r.get("catchable") is not None]
+    out["excluded_but_loop_feasible"] = sum(not r["catchable"] and r["loop_feasible"] for r in checked)
+    out["catchable_never_loop_feasible"] = sum(r["catchable"] and not r["loop_feasible"] for r in checked)
+    out["plans_not_in_time"] = sum(r.get("plans_not_in_time", 0) for r in records)
+    out["aim"] = None if cfg.aim is None else config.to_dict(cfg.aim)
+    out["home_qpos"] = cfg.home_qpos
     plan = [x for r in records for x in r["plan_ms"]]
     ticks = [x for r in records for x in r["tick_ms_sample"]]
     out["plan_ms_median"] = _safe_median(plan)

@@ -8,6 +8,11 @@ workers: 1                   # > 1: Lightning predict loop with strategy ddp_spa
 seed: 1000                   # held-out seeds (training throws use other seeds)
 throw_source: data           # each object thrown from the ranges its dynamics were trained on (configs/data/<object>.yaml)
 data_config: "configs/data/{object}.yaml"
+aim:                         # the thrower aims at the arm: each drawn throw keeps its velocity, spin, orientation
+  plane_x: -0.5              # and release distance; its release point moves in y and z so that the centre of
+  y: [-0.2, 0.2]             # mass (ballistic) crosses x = plane_x inside this window. Table I's positions are
+  z: [0.6, 1.0]              # in the paper's mocap frame, not placed relative to the robot. null: as drawn
+  release_z: [0.5, 2.0]      # a release moved outside these heights is released at the bound (and misses)
 throw:                       # used for every object with throw_source: config
   preset: paper_sim          # paper Sec. III-A ranges: x0 [-2.5+-0.5, 0.15+-0.3, 0.8+-0.3] m, v0 [5+-2, 0+-0.3, 3+-0.5] m/s, +-10 rad/s
   position: null
@@ -48,6 +53,13 @@ catcher:
   palm_speed: 1.5            # m/s; slices the palm cannot reach in time at this speed are not planned on
   replan:
     stop_before_contact: 0.09  # s (paper Fig. 16)
+  joint_reach:               # a feasible plan is followed only if the arm can get there in time from its joints:
+    iters: 40                # DLS updates from the commanded joints; they must converge to 1 cm / 0.1 rad ...
+    pos_tol: 0.01
+    rot_tol: 0.1
+    speed_fraction: 1.0      # ... and no joint may need more than the time left (t* - t - arrival_lead) at its
+                             # velocity limit (0.8 caught 4 of 10 counted throws, 1.0 6 of 10, 4 throws per object)
+    candidates: 8            # the planner's slice first, then the next most likely feasible ones
   motion:
     position_frame: base     # position DS input p - p* in base axes ("target": R*^T (p - p*))
     reach_radius: 0.005
@@ -60,6 +72,9 @@ catcher:
     close_lead: 0.03         # s; fingers commanded closed from t* - 0.03 on (the hand closes in ~76 ms) ...
     preshape: 0.0            # ... and held open before: CDS alone closed them as the desired palm (which
                              # arrives arrival_lead early) neared the target, so objects bounced off closed fingers
+    max_speed: 1.5           # m/s; the desired palm never outruns the arm (the boosted DS asked for up to
+                             # 10 m/s: the IK ran ahead and the arm chased it at its velocity limits)
+    max_angular_speed: 4.0   # rad/s, the same for the palm rotation
     ik_iters: 1
     ik:
       max_iters: 100
@@ -71,7 +86,7 @@ catcher:
       damping_max: 1.0
       max_step: 0.3
       null_gain: 0.1           # null-space pull to the ready posture: without it joints 3 and 5 drift in
-      rest: [0.0, -0.2, 0.0, 1.7, 0.0, 1.5, 0.0]   # opposite directions by up to 2.8 rad (IIWA_HOME)
+      rest: [-0.907, -1.422, -0.905, -1.617, 1.255, 0.959, -0.555]  # opposite directions by up to 2.8 rad (= home_qpos)
       restarts: 8
       patience: 10
       seed: 0
@@ -120,6 +135,11 @@ stand_ins:
   closing_distance: 0.1
   seds_max_outer: 15
   seds_max_inner: 40
+# The ready posture the arm waits in (python -m eval.ready_posture): of 2M random configurations with the palm near
+# the planned catches of 60 training-seed throws, the one from which the IK gets to them fastest at the LWR 4+
+# limits (mean slowest-joint time 0.50 s, all reached; from IIWA_HOME 0.72 s, 93% reached). IIWA_HOME holds
+# joint 6 0.5 rad from its limit, and palms tilted up toward a falling object need more.
+home_qpos: [-0.907, -1.422, -0.905, -1.617, 1.255, 0.959, -0.555]
 servo_kp: 1000.0             # robosuite joint-position servo stiffness (1/s^2; sqrt(kp) = 31.6 rad/s)
 servo_damping_ratio: 1.0
 video_throws: 2
