@@ -461,6 +461,9 @@ def _metrics(cfg: CatchingEvalConfig, records: list[dict[str, Any]], wall: float
     ticks = [x for r in records for x in r["tick_ms_sample"]]
     out["plan_ms_median"] = _safe_median(plan)
     out["plan_ms_p99"] = _quantile(plan, 0.99)
+    stages = sorted({k for r in records for k in r.get("stage_ms", {})})
+    out["stage_ms_median"] = {k: _safe_median([r["stage_ms"][k] for r in records if k in r.get("stage_ms", {})])
+                              for k in stages}  # fmt: skip  # medians over throws of each throw's median
     out["tick_ms_median"] = _safe_median(ticks)
     out["tick_ms_p99"] = _quantile(ticks, 0.99)
     out["forecast_source"] = cfg.catcher.forecast_source

@@ -1,6 +1,6 @@
 """``make demo``: catch a few throws of every object with the shipped models and print the result.
 
-Runs :func:`eval.catching.run` on ``configs/eval/catching.yaml`` with 2 throws per object (override
+Runs :func:`eval.catching.run` on ``configs/eval/catching.yaml`` with 3 throws per object (override
 with ``--throws``), writes ``runs/demo/metrics.json`` and ``runs/demo/catching.mp4``, and prints the
 success rates and where the video is. The full evaluation is ``python -m eval.catching``.
 """
@@ -19,7 +19,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     from eval.catching import main as catching_main
 
     args = list(sys.argv[1:] if argv is None else argv)
-    defaults = ["--config", "configs/eval/catching.yaml", "--throws", "2", "--video_throws", "1"]
+    defaults = ["--config", "configs/eval/catching.yaml", "--throws", "3", "--video_throws", "1"]
     defaults += ["--out_dir", "runs/demo"]
     metrics = catching_main(defaults + args)  # later flags win
 

@@ -1152,6 +1152,8 @@ class ThrowResult:
         loop_feasible: a plan of the loop itself was feasible (on its forecasts).
         plans_not_in_time: feasible plans of which no slice could be reached in time from the arm's
             joints (``joint_reach``), so the target was not changed.
+        stage_ms: median time of each stage of a measurement (``ekf_ms``, ``forecast_ms``,
+            ``planner_ms``, ``joint_check_ms``) over this throw, ms.
         plan_ms: per-measurement times of EKF + forecast + planner; tick_ms: per-tick control times.
         steps: control ticks simulated.
         warnings: MuJoCo warnings, by name.
@@ -1187,6 +1189,7 @@ class ThrowResult:
     catchable: bool | None = None
     loop_feasible: bool = False
     plans_not_in_time: int = 0
+    stage_ms: dict[str, float] = dataclasses.field(default_factory=dict)
     frames: list[np.ndarray] = dataclasses.field(default_factory=list)
 
     def summary(self) -> dict[str, Any]:
@@ -1400,6 +1403,11 @@ def run_throw(
         catchable=catchable,
         loop_feasible=catcher.ever_feasible,
         plans_not_in_time=catcher.n_not_in_time,
+        stage_ms={
+            k: float(np.median(v))
+            for k, v in catcher.timings.items()
+            if k not in ("plan_ms", "tick_ms") and v
+        },
         frames=frames,
     )
 
