@@ -875,14 +875,14 @@ class Catcher:
         feasible = plan.slice_feasible.nonzero()[:, 0]
         order = feasible[plan.slice_log_likelihood[feasible].argsort(descending=True)].tolist()
         order = [plan.index] + [k for k in order if k != plan.index]
+        lead = t + self.cfg.motion.arrival_lead
+        order = [k for k in order if float(times[k]) > lead]  # no time left at all: not worth an IK
         q0 = self.q_cmd
         for k in order[: jr.candidates]:
             eta = plan.slice_eta[k].to(torch.float64)
             if not self._within_reach(eta):
                 continue
-            budget = float(times[k]) - t - self.cfg.motion.arrival_lead
-            if budget <= 0:
-                continue
+            budget = float(times[k]) - lead
             p, R = eta[:3].numpy(), gram_schmidt(eta[3:6], eta[6:9]).numpy()
             q = self.kin.dls_step(q0.copy(), p, R, iters=jr.iters)
             p_q, R_q, _ = self.kin.fk_jacobian(q)
