@@ -180,3 +180,15 @@ def test_bad_backend(model, kwargs, match, shipped):
         forecast(m, z0, 0.5, **kwargs)
     with pytest.raises(ConfigError, match=match):  # also when there is no step to take
         forecast(m, z0, 0.0, **kwargs)
+
+
+def test_fast_rk4_step_is_rk4_step(shipped, state_model, compiled):
+    from torchcatch.flight.forecast import fast_rk4_step, rk4_step
+
+    for model in (shipped["bottle"], state_model, BallisticModel()):  # the last one: the generic fallback
+        z0 = _flight_states(3, 11)
+        z0[:, 3:7] *= 1.01  # as the EKF leaves it: not projected before the step
+        before = z0.clone()
+        fast = fast_rk4_step(model, z0, 1.0 / 240.0)
+        torch.testing.assert_close(fast, rk4_step(model, z0, 1.0 / 240.0), rtol=0, atol=1e-12)
+        assert torch.equal(z0, before)

@@ -18,7 +18,7 @@ from torch import Tensor
 
 from torchcatch.exceptions import ConfigError, DataError, NotFittedError, ShapeError
 from torchcatch.flight.dynamics import STATE_DIM, AccelerationModel
-from torchcatch.flight.forecast import Forecast, forecast, project_quaternion_, rk4_step
+from torchcatch.flight.forecast import Forecast, fast_rk4_step, forecast, project_quaternion_
 from torchcatch.geometry import quat_continuity
 
 __all__ = ["EKFConfig", "PoseEKF", "init_from_measurements"]
@@ -246,7 +246,7 @@ class PoseEKF:
                 with torch.no_grad():
                     A[7:] = self.model.jacobian(x[None])[0].to(torch.float64)
                     F = self._eye + h * A + (0.5 * h * h) * (A @ A)
-                    x = rk4_step(self.model, x[None], h)[0]
+                    x = fast_rk4_step(self.model, x[None], h)[0]
                 P = F @ P @ F.T + Q
             if not (bool(torch.isfinite(x).all()) and bool(torch.isfinite(P).all())):
                 raise DataError(
