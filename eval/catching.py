@@ -341,11 +341,10 @@ class ThrowRunner:
         j = _ALL_OBJECTS.index(name)
         ss = np.random.SeedSequence([self.cfg.seed, j, index])
         throw_seed, noise_seed, aim_seed = (int(s.generate_state(1)[0]) for s in ss.spawn(3))
-        init = sample_throw(name, throw_for(self.cfg, name), np.random.default_rng(throw_seed))
+        throw = throw_for(self.cfg, name)  # reads the object's data config
+        init = sample_throw(name, throw, np.random.default_rng(throw_seed))
         if self.cfg.aim is not None:
-            init = aim_throw(
-                name, init, self.cfg.aim, np.random.default_rng(aim_seed), throw_for(self.cfg, name)
-            )
+            init = aim_throw(name, init, self.cfg.aim, np.random.default_rng(aim_seed), throw)
         t0 = time.perf_counter()
         res = run_throw(
             env, catcher, init, self.cfg.classify, seed=noise_seed, render_every=render_every,

@@ -65,7 +65,8 @@ class ReadyConfig:
 def catch_targets(cfg: ReadyConfig, ev: CatchingEvalConfig) -> tuple[torch.Tensor, torch.Tensor, list[str]]:
     """``(P (N, 3), R (N, 3, 3), objects)``: the planned catching poses of the feasible throws."""
     from torchcatch.catching import CatchPlanner
-    from torchcatch.geometry import gram_schmidt, pose9_from_pR, quat_to_matrix
+    from torchcatch.catching.online import plan_true_flight
+    from torchcatch.geometry import gram_schmidt, pose9_from_pR
     from torchcatch.robot import IIWA_HOME
     from torchcatch.sim.throws import aim_throw, sample_throw, simulate_throw
 
@@ -84,17 +85,9 @@ def catch_targets(cfg: ReadyConfig, ev: CatchingEvalConfig) -> tuple[torch.Tenso
                 init = aim_throw(name, init, ev.aim, rng, throw)
             fl = simulate_throw(name, init.x0, init.v0, init.w0, init.q0, init.internal_qpos,
                                 timestep=throw.timestep, density=throw.density, viscosity=throw.viscosity)  # fmt: skip
-            step = max(1, int(round(ev.catcher.forecast_dt / throw.timestep)))
-            k = np.arange(int(math.ceil(cfg.plan_after / throw.timestep)), len(fl.t), step)
-            pos = fl.pos[k]
-            keep = np.linalg.norm(pos, axis=1) <= ev.catcher.max_slice_distance
-            if ev.catcher.min_catch_height is not None:
-                keep &= pos[:, 2] >= ev.catcher.min_catch_height
-            k = k[keep]
-            if k.size == 0:
+            res = plan_true_flight(planner, ev.catcher, fl, hand, start=cfg.plan_after)
+            if res is None:
                 continue
-            res = planner.plan(torch.from_numpy(fl.t[k]), torch.from_numpy(fl.pos[k]),
-                               quat_to_matrix(torch.from_numpy(fl.quat[k])), torch.from_numpy(fl.vel[k]), hand)  # fmt: skip
             if res.feasible:
                 eta = res.eta.to(torch.float64)
                 P.append(eta[:3])

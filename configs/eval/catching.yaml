@@ -10,7 +10,7 @@ throw_source: data           # each object thrown from the ranges its dynamics w
 data_config: "configs/data/{object}.yaml"
 aim:                         # the thrower aims at the arm: each drawn throw keeps its velocity, spin, orientation
   plane_x: -0.5              # and release distance; its release point moves in y and z so that the centre of
-  y: [-0.2, 0.2]             # mass (ballistic) crosses x = plane_x inside this window. Table I's positions are
+  y: [-0.2, 0.2]             # mass (simulated flight) crosses x = plane_x in this window. Table I's positions are
   z: [0.6, 1.0]              # in the paper's mocap frame, not placed relative to the robot. null: as drawn
   release_z: [0.5, 2.0]      # a release moved outside these heights is released at the bound (and misses)
 throw:                       # used for every object with throw_source: config
@@ -58,7 +58,7 @@ catcher:
     pos_tol: 0.01
     rot_tol: 0.1
     speed_fraction: 1.0      # ... and no joint may need more than the time left (t* - t - arrival_lead) at its
-                             # velocity limit (0.8 caught 4 of 10 counted throws, 1.0 6 of 10, 4 throws per object)
+                             # velocity limit (10 throws per object: 1.0 and 1.25 both caught 11 of 27 counted)
     candidates: 8            # the planner's slice first, then the next most likely feasible ones
   motion:
     position_frame: base     # position DS input p - p* in base axes ("target": R*^T (p - p*))

@@ -17,6 +17,7 @@ from torchcatch.catching.online import (
 )
 from torchcatch.data.recording import RecordingConfig
 from torchcatch.exceptions import ConfigError
+from torchcatch.robot import IIWA_HOME
 
 Q_ID = np.array([1.0, 0.0, 0.0, 0.0])
 
@@ -239,9 +240,6 @@ def test_bad_catcher_config_names_the_key():
         CatcherConfig(reach_center=[0.0, 0.0])
     with pytest.raises(ConfigError, match="key 'horizon_margin': expected null or a number of seconds"):
         CatcherConfig(horizon_margin=-0.1)
-
-
-IIWA_HOME_LIST = [0.0, -0.2, 0.0, 1.7, 0.0, 1.5, 0.0]
 
 
 def _eta(p):
@@ -484,7 +482,7 @@ def test_the_desired_palm_never_outruns_max_speed(parts, seds):
     from torchcatch.flight import BallisticModel
 
     chain, planner, cds = parts
-    p, R = chain.fk(torch.tensor(IIWA_HOME_LIST, dtype=torch.float64)[None])
+    p, R = chain.fk(torch.tensor(IIWA_HOME, dtype=torch.float64)[None])
     speeds = {}
     for cap in (None, 1.5):
         c = Catcher(
@@ -531,12 +529,10 @@ def test_a_plan_is_followed_only_if_the_joints_get_there_in_time(parts, seds):
     chain, planner, cds = parts
     catcher = Catcher(chain, planner, BallisticModel(), seds, seds, cds, CatcherConfig())
     catcher.reset(catcher.home)
-    q_far = torch.tensor(IIWA_HOME_LIST, dtype=torch.float64) + torch.tensor(
-        [1.2, 0.3, 0.0, -0.4, 0.0, 0.0, 0.0]
-    )
+    q_far = torch.tensor(IIWA_HOME, dtype=torch.float64) + torch.tensor([1.2, 0.3, 0.0, -0.4, 0.0, 0.0, 0.0])
     p, R = chain.fk(q_far[None])
     eta = pose9_from_pR(p[0], R[0])
-    p_home, _ = chain.fk(torch.tensor(IIWA_HOME_LIST, dtype=torch.float64)[None])
+    p_home, _ = chain.fk(torch.tensor(IIWA_HOME, dtype=torch.float64)[None])
     assert float((p[0] - p_home[0]).norm()) > 0.5
     lead = catcher.cfg.motion.arrival_lead
     soon = lead + 0.08  # 0.5 m and more in 80 ms: no configuration of the arm gets there

@@ -223,8 +223,8 @@ class CatcherConfig:
             it only drives the arm into its stretched singularity. None switches the check off.
         palm_speed: once the arm has a target, a slice is planned on only if the palm can get there in
             time at this mean speed (m/s): its time must be at least
-            ``stop_before_contact + |p_slice - p_des| / palm_speed`` ahead, so a late replan cannot
-            switch to a target the arm has no time to reach. The first plan prefers such slices and
+            ``stop_before_contact + |p_slice - p_arm| / palm_speed`` ahead (``p_arm``: the commanded
+            joints' palm), so a late replan cannot switch to a target the arm has no time to reach. The first plan prefers such slices and
             falls back to every slice in range. None keeps only the ``stop_before_contact`` cut.
         replan: when replanning stops (0.09 s before the predicted contact).
         joint_reach: a feasible plan becomes the arm's target only if the arm can get to it in time
@@ -294,6 +294,55 @@ class CatcherConfig:
             raise ConfigError(
                 f"key 'max_palm_reach': expected null or a positive distance (m), got {self.max_palm_reach!r}"
             )
+
+
+def plannable_slices(pos: torch.Tensor, cfg: CatcherConfig) -> torch.Tensor:
+    """``(T,)`` which slices of a flight at positions ``pos (T, 3)`` the loop plans on.
+
+    Those before the flight first reaches ``floor_z`` (where it ends), within ``max_slice_distance`` of
+    the base (farther, no hand pose of the arm gets there) and not below ``min_catch_height``.
+    """
+    below = (pos[:, 2] < cfg.floor_z).nonzero()
+    end = int(below[0, 0]) if below.numel() else pos.shape[0]
+    ok = pos.norm(dim=-1) <= cfg.max_slice_distance
+    if cfg.min_catch_height is not None:
+        ok &= pos[:, 2] >= cfg.min_catch_height
+    ok[end:] = False
+    return ok
+
+
+def plan_true_flight(
+    planner: CatchPlanner, cfg: CatcherConfig, flight: Any, hand_eta: torch.Tensor, start: float = 0.0
+) -> PlanResult | None:
+    """The planner run once on a true flight, on the slices the loop would plan on.
+
+    The flight (a :class:`~torchcatch.sim.throws.Flight`) is taken every ``cfg.forecast_dt`` from time
+    ``start`` on and cut to :func:`plannable_slices`.
+
+    Args:
+        planner: the catch planner.
+        cfg: the loop's options (slice spacing and range).
+        flight: the true flight, on a uniform time grid from 0.
+        hand_eta: (9,) the hand pose the ascent starts from.
+        start: the first slice time (s).
+
+    Returns:
+        The :class:`PlanResult`, or None when no slice is in range.
+    """
+    t = np.asarray(flight.t, dtype=np.float64)
+    step = float(t[1] - t[0]) if t.shape[0] > 1 else cfg.forecast_dt
+    idx = np.arange(0, t.shape[0], max(1, int(round(cfg.forecast_dt / step))))
+    idx = idx[t[idx] >= start - 1e-9]
+    pos = torch.from_numpy(np.asarray(flight.pos, dtype=np.float64)[idx])
+    keep = plannable_slices(pos, cfg).numpy()
+    idx = idx[keep]
+    if idx.size == 0:
+        return None
+    return planner.plan(
+        torch.from_numpy(t[idx]), pos[torch.from_numpy(keep)],
+        quat_to_matrix(torch.from_numpy(np.asarray(flight.quat, dtype=np.float64)[idx])),
+        torch.from_numpy(np.asarray(flight.vel, dtype=np.float64)[idx]), hand_eta,
+    )  # fmt: skip
 
 
 def _quat_mul_rotvec(q: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -807,24 +856,20 @@ class Catcher:
         else:
             fc = self.ekf.forecast(self._catch_window(), dt=self.cfg.forecast_dt)
         pos, vel = fc.position[0], fc.velocity[0]
-        # The flight ends where the object reaches the floor; slices out of the arm's range are skipped.
-        below = (pos[:, 2] < self.cfg.floor_z).nonzero()
-        end = int(below[0, 0]) if below.numel() else pos.shape[0]
-        near = pos[:end].norm(dim=-1) <= self.cfg.max_slice_distance
-        if self.cfg.min_catch_height is not None:
-            near = near & (pos[:end, 2] >= self.cfg.min_catch_height)
+        near = plannable_slices(pos, self.cfg)
         # A slice closer in time than the replanning cut-off cannot be reached any more: planning on it
         # would switch the arm to a target it has no time to get to, and then freeze there.
         # Distances and the ascent's start are the commanded arm's palm (where the arm is), not the
         # desired pose (which leads it).
         p_arm, R_arm, _ = self.kin.fk_jacobian(self.q_cmd)
         p_arm_t = torch.from_numpy(p_arm)
-        lead = torch.full_like(fc.t[:end], self.cfg.replan.stop_before_contact)
+        lead = torch.full_like(fc.t, self.cfg.replan.stop_before_contact)
         if self.cfg.palm_speed is not None:
-            lead = lead + (pos[:end] - p_arm_t.to(pos.dtype)).norm(dim=-1) / self.cfg.palm_speed
-        timely = near & (fc.t[:end] - t >= lead)
-        # Without a target yet, a throw that is in reach but too fast is still planned on (and then
-        # counts as late, not unreachable); with one, only slices the palm can get to in time.
+            lead = lead + (pos - p_arm_t.to(pos.dtype)).norm(dim=-1) / self.cfg.palm_speed
+        timely = near & (fc.t - t >= lead)
+        # Without a target yet, a throw that is in reach but too fast is still planned on (with
+        # ``classify.unreachable_from: loop`` it then counts as late, not unreachable; ``joint_reach``
+        # drops its slices that have no time left); with one, only slices the palm can get to in time.
         idx = (timely if self.target is not None or bool(timely.any()) else near).nonzero()[:, 0]
         t_fc = time.perf_counter()
         self.timings["ekf_ms"].append((t_ekf - t_start) * 1e3)
@@ -945,24 +990,11 @@ class Catcher:
         Args:
             flight: the throw's :class:`~torchcatch.sim.throws.Flight` without the robot.
         """
-        cfg = self.cfg
-        t = np.asarray(flight.t, dtype=np.float64)
-        step = float(t[1] - t[0]) if t.shape[0] > 1 else cfg.forecast_dt
-        idx = np.arange(0, t.shape[0], max(1, int(round(cfg.forecast_dt / step))))
-        pos = np.asarray(flight.pos, dtype=np.float64)[idx]
-        keep = (np.linalg.norm(pos, axis=1) <= cfg.max_slice_distance) & (pos[:, 2] >= cfg.floor_z)
-        if cfg.min_catch_height is not None:
-            keep &= pos[:, 2] >= cfg.min_catch_height
-        idx = idx[keep]
-        if idx.size == 0:
-            return False
         p_home, R_home, _ = self.kin.fk_jacobian(self.home)
-        plan = self.planner.plan(
-            torch.from_numpy(t[idx]), torch.from_numpy(pos[keep]),
-            quat_to_matrix(torch.from_numpy(np.asarray(flight.quat, dtype=np.float64)[idx])),
-            torch.from_numpy(np.asarray(flight.vel, dtype=np.float64)[idx]),
-            pose9_from_pR(torch.from_numpy(p_home), torch.from_numpy(R_home)),
-        )  # fmt: skip
+        hand = pose9_from_pR(torch.from_numpy(p_home), torch.from_numpy(R_home))
+        plan = plan_true_flight(self.planner, self.cfg, flight, hand)
+        if plan is None:
+            return False
         return any(
             self._within_reach(plan.slice_eta[k]) for k in plan.slice_feasible.nonzero()[:, 0].tolist()
         )
