@@ -1,6 +1,6 @@
-"""The compiled (numba) forecast: equal to the TorchScript and generic paths, backend choice and errors.
+"""The compiled (numba) forecast, Jacobian and EKF prediction: equal to the torch paths, fallbacks, errors.
 
-The first forecast of a process compiles the kernel (about 6 s with an empty numba cache, under 1 s from
+The first forecast of a process compiles the kernels (about 15 s with an empty numba cache, ~1 s from
 the cache); the ``compiled`` fixture does it up front so that the cost shows as that fixture's setup.
 """
 
@@ -15,7 +15,9 @@ import torch
 
 from torchcatch.exceptions import ConfigError
 from torchcatch.flight import BallisticModel, EKFConfig, ObjectDynamics, PoseEKF, forecast
-from torchcatch.flight.forecast import project_quaternion_
+from torchcatch.flight import ekf as ekf_module
+from torchcatch.flight.dynamics import autograd_jacobian
+from torchcatch.flight.forecast import fast_jacobian, project_quaternion_
 
 pytest.importorskip("numba")
 from torchcatch.flight import _forecast_numba  # noqa: E402
@@ -39,6 +41,10 @@ def compiled(shipped) -> None:
     torch.set_num_threads(1)  # as the tests run (conftest): TorchScript re-optimizes when it changes
     for backend in ("numba", "torch", "torch"):  # TorchScript optimizes on its second call
         forecast(shipped["bottle"], _flight_states(1, 0), 0.02, backend=backend)
+    fast_jacobian(shipped["bottle"], _flight_states(1, 0))
+    ekf = PoseEKF(shipped["bottle"], EKFConfig())
+    ekf.reset(0.0, _flight_states(1, 0)[0, :7])
+    ekf.predict(0.01)
     torch.set_num_threads(threads)
 
 
@@ -192,3 +198,103 @@ def test_fast_rk4_step_is_rk4_step(shipped, state_model, compiled):
         fast = fast_rk4_step(model, z0, 1.0 / 240.0)
         torch.testing.assert_close(fast, rk4_step(model, z0, 1.0 / 240.0), rtol=0, atol=1e-12)
         assert torch.equal(z0, before)
+
+
+def _count_calls(monkeypatch, name: str) -> list[int]:
+    """Record the calls of the kernel ``_forecast_numba.<name>`` (which still runs)."""
+    calls: list[int] = []
+    kernel = getattr(_forecast_numba, name)
+    monkeypatch.setattr(_forecast_numba, name, lambda *a: calls.append(1) or kernel(*a))
+    return calls
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_fast_jacobian_of_shipped_body_models_equals_autograd(name, shipped, compiled, monkeypatch):
+    model = shipped[name]
+    z = _flight_states(3, 20)
+    z[1, 3:7] *= 1.3  # off the unit sphere: the body maps are homogeneous in q, so is their Jacobian
+    z[1, 10:14] *= 0.7
+    calls = _count_calls(monkeypatch, "rbf_jacobian")
+    J = fast_jacobian(model, z)
+    assert calls == [1] and J.shape == (3, 7, 14) and J.dtype == torch.float64
+    # Analytic against autograd through forward: rounding only (measured ~2e-12 on entries up to ~30).
+    torch.testing.assert_close(J, autograd_jacobian(model, z), rtol=0, atol=1e-10)
+    # ObjectDynamics.jacobian of a body model is central differences, ~1e-6 off.
+    torch.testing.assert_close(J, model.jacobian(z), rtol=0, atol=2e-5)
+
+
+def test_fast_jacobian_of_a_state_model_equals_the_closed_form_and_autograd(state_model, compiled):
+    z = _flight_states(4, 21)
+    J = fast_jacobian(state_model, z)
+    torch.testing.assert_close(J, state_model.jacobian(z), rtol=0, atol=1e-11)  # KernelSVR.jacobian
+    torch.testing.assert_close(J, autograd_jacobian(state_model, z), rtol=0, atol=1e-11)
+
+
+def test_fast_jacobian_falls_back_to_model_jacobian(shipped, compiled, monkeypatch):
+    calls = _count_calls(monkeypatch, "rbf_jacobian")
+    z = _flight_states(2, 22)
+    ballistic = BallisticModel()
+    assert torch.equal(fast_jacobian(ballistic, z), ballistic.jacobian(z))
+    z32 = z.float()  # numba runs float64 only
+    assert torch.equal(fast_jacobian(shipped["box"], z32), shipped["box"].jacobian(z32))
+    assert calls == []
+
+
+def _ekf_run(model, start: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """States and covariances of a filter run: 240 Hz updates, a dropped one, a 3-sub-step gap."""
+    truth = forecast(model, start, 0.2, dt=1.0 / 240.0).zeta[0]
+    gen = torch.Generator().manual_seed(4)
+    meas = truth[:, :7] + 0.002 * torch.randn(truth.shape[0], 7, generator=gen, dtype=torch.float64)
+    ekf = PoseEKF(model, EKFConfig())
+    ekf.reset(torch.arange(3, dtype=torch.float64) / 240.0, meas[:3])
+    states, covs = [], []
+    for k in range(3, 24):
+        t = k / 240.0 + (0.02 if k >= 12 else 0.0)  # k = 12: 0.0242 s after the last, 3 sub-steps
+        ekf.update(t, None if k == 6 else meas[k])
+        states.append(ekf.state)
+        covs.append(ekf.covariance)
+    return torch.stack(states), torch.stack(covs)
+
+
+@pytest.mark.parametrize("which", ["bottle", "state"])
+def test_pose_ekf_predict_kernel_equals_the_torch_loop(which, shipped, state_model, compiled, monkeypatch):
+    model = shipped["bottle"] if which == "bottle" else state_model
+    start = _flight_states(1, 23)[0]
+    calls = _count_calls(monkeypatch, "ekf_predict")
+    x_fast, P_fast = _ekf_run(model, start)
+    assert len(calls) == 21  # one kernel call per prediction, sub-steps included
+    with monkeypatch.context() as m:  # the torch loop (model.jacobian, F, fast_rk4_step, F P F^T + Q)
+        m.setattr(ekf_module, "_compiled_predict", lambda *a: None)
+        x_torch, P_torch = _ekf_run(model, start)
+        # ... with an exact Jacobian: the same numbers to rounding
+        m.setattr(model, "jacobian", lambda z: autograd_jacobian(model, z))
+        x_exact, P_exact = _ekf_run(model, start)
+    assert len(calls) == 21
+    scale = P_exact.abs().amax((1, 2), keepdim=True)  # covariance entries span ~1e-6 .. 1e1
+    torch.testing.assert_close(x_fast, x_exact, rtol=0, atol=1e-12)
+    torch.testing.assert_close(P_fast / scale, P_exact / scale, rtol=0, atol=1e-12)
+    # The body model's own Jacobian is central differences (~1e-6 relative): filtered states ~1e-8 apart.
+    torch.testing.assert_close(x_fast, x_torch, rtol=0, atol=1e-6)
+    torch.testing.assert_close(P_fast / scale, P_torch / scale, rtol=0, atol=1e-6)
+
+
+def test_pose_ekf_of_a_baseline_predicts_in_torch(monkeypatch, compiled):
+    from torchcatch.flight.forecast import rk4_step
+
+    calls = _count_calls(monkeypatch, "ekf_predict")
+    model = BallisticModel()
+    ekf = PoseEKF(model, EKFConfig())
+    start = _flight_states(1, 24)[0]
+    times = torch.tensor([0.0, 0.01], dtype=torch.float64)
+    ekf.reset(times, torch.stack([start[:7], start[:7] + 0.01 * start[7:]]))
+    x0, P0 = ekf.state, ekf.covariance
+    h = 1.0 / 240.0
+    ekf.predict(0.01 + h)
+    assert calls == []
+    A = torch.zeros(14, 14, dtype=torch.float64)
+    A[:7, 7:] = torch.eye(7, dtype=torch.float64)
+    A[7:] = model.jacobian(x0[None])[0]
+    F = torch.eye(14, dtype=torch.float64) + h * A + (0.5 * h * h) * (A @ A)
+    P = F @ P0 @ F.T + ekf._process_noise(h)
+    torch.testing.assert_close(ekf.state, rk4_step(model, x0[None], h)[0], rtol=0, atol=1e-15)
+    torch.testing.assert_close(ekf.covariance, 0.5 * (P + P.T), rtol=0, atol=1e-15)

@@ -10,9 +10,14 @@ vectors per acceleration: three vectorized loops over them, with a vectorizable 
 (:func:`exp_inplace`). Results agree with the TorchScript path to rounding (~1e-13 over a 1-s forecast:
 the RBF sums are accumulated in another order than BLAS does, and ``exp`` has a relative error < 2.5 eps).
 
+The EKF's prediction step is here too: :func:`rbf_jacobian`, the analytic ``d xi_ddot / d zeta`` of the same
+models (the RBF expansion's gradient, then the input scaling and the body maps by the chain rule, written
+out), and :func:`ekf_predict`, whole prediction sub-steps (Jacobian, transition matrix, RK4 step, covariance)
+in one call, so that :meth:`~torchcatch.flight.PoseEKF.predict` runs no torch op per sub-step.
+
 Importing this module imports numba (~0.3 s); :mod:`torchcatch.flight.forecast` does it on first use.
 All arrays are float64 and C-contiguous (one compiled specialization, cached on disk by ``cache=True``:
-~6 s to compile once, ~1 s to load in a new process).
+~15 s to compile once, ~1 s to load in a new process).
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["rbf_rk4", "exp_inplace"]
+__all__ = ["rbf_rk4", "rbf_jacobian", "ekf_predict", "exp_inplace"]
 
 _GRAVITY = -9.81  # m/s^2 along the base z, as torchcatch.flight.dynamics.GRAVITY
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -181,6 +186,257 @@ def _accel(z, S_t, s_term, A_t, b, scale, shift, gamma, body, feat, u, arg, scra
         _state_accel(z, S_t, s_term, A_t, b, scale, shift, gamma, u, arg, scratch, y, out)
 
 
+@_jit_sum
+def _rbf_grad(u, e, S_t, A_t, gamma, d, G):
+    """``G (n_out, n_in) = dy / du`` of :func:`_rbf` at ``u (n_in,)``, given its ``e = exp(arg) (M,)``.
+
+    ``G[j, i] = sum_m A_t[j, m] e_m (S_t[i, m] - 2 gamma u_i)`` (``S_t = 2 gamma S^T``: the derivative of
+    ``-gamma |u - s_m|^2``); ``d (M,)`` is work space. The difference is taken per support vector, not as
+    ``(A_t e S_t^T)[j, i] - 2 gamma u_i (y_j - b_j)``, which would cancel.
+    """
+    n_in, M = S_t.shape
+    for i in range(n_in):
+        c = 2.0 * gamma * u[i]
+        for m in range(M):
+            d[m] = e[m] * (S_t[i, m] - c)
+        for j in range(A_t.shape[0]):
+            s = 0.0
+            for m in range(M):
+                s += d[m] * A_t[j, m]
+            G[j, i] = s
+
+
+@_jit
+def _rot_form(a0, a1, a2, a3, b0, b1, b2, b3, out):
+    """``out (3, 3)``: the symmetric bilinear form of ``M(q) = |q|^2 R(q / |q|)``, ``M(q) = B(q, q)``.
+
+    So ``dM / dq_k = 2 B(q, e_k)``. Row-major, as ``r00 .. r22`` of :func:`_body_accel`.
+    """
+    p00, p11, p22, p33 = a0 * b0, a1 * b1, a2 * b2, a3 * b3
+    s01, s02, s03 = a0 * b1 + a1 * b0, a0 * b2 + a2 * b0, a0 * b3 + a3 * b0
+    s12, s13, s23 = a1 * b2 + a2 * b1, a1 * b3 + a3 * b1, a2 * b3 + a3 * b2
+    out[0, 0] = p00 + p11 - p22 - p33
+    out[0, 1] = s12 - s03
+    out[0, 2] = s13 + s02
+    out[1, 0] = s12 + s03
+    out[1, 1] = p00 - p11 + p22 - p33
+    out[1, 2] = s23 - s01
+    out[2, 0] = s13 - s02
+    out[2, 1] = s23 + s01
+    out[2, 2] = p00 - p11 - p22 + p33
+
+
+@_jit
+def _conj_mul_vec(a0, a1, a2, a3, b0, b1, b2, b3):
+    """``vec(conj(a) (x) b) = a0 b_vec - b0 a_vec - a_vec x b_vec``, bilinear (``omega_b`` is 2 of it / |q|^2)."""
+    return (
+        a0 * b1 - b0 * a1 - (a2 * b3 - a3 * b2),
+        a0 * b2 - b0 * a2 - (a3 * b1 - a1 * b3),
+        a0 * b3 - b0 * a3 - (a1 * b2 - a2 * b1),
+    )
+
+
+@_jit
+def _mul_pure(p0, p1, p2, p3, x0, x1, x2):
+    """``p (x) (0, x) = (-p_vec . x, p0 x + p_vec x x)``, bilinear."""
+    return (
+        -(p1 * x0 + p2 * x1 + p3 * x2),
+        p0 * x0 + (p2 * x2 - p3 * x1),
+        p0 * x1 + (p3 * x0 - p1 * x2),
+        p0 * x2 + (p1 * x1 - p2 * x0),
+    )
+
+
+@_jit
+def _unit4(k):
+    """The ``k``-th unit 4-vector as a tuple."""
+    return (
+        (1.0 if k == 0 else 0.0),
+        (1.0 if k == 1 else 0.0),
+        (1.0 if k == 2 else 0.0),
+        (1.0 if k == 3 else 0.0),
+    )
+
+
+@_jit
+def _body_jacobian(z, G, scale, y, R, dR, Jf, Gz, J):
+    """``J (7, 14) = d xi_ddot / d z`` of :func:`_body_accel` at ``z (14,)`` (chain rule, by hand).
+
+    Given ``G = dy / du (6, 9)`` and ``y (6,)`` of the RBF at ``z``'s features. ``R (3, 3)``,
+    ``dR (4, 3, 3)`` (``dR[k] = dR / dq_k``), ``Jf (9, 14)`` (``d features / d z``) and ``Gz (6, 14)``
+    (``dy / dz``) are work space. Writing ``M = B(q, q)`` (:func:`_rot_form`) and ``R = M / |q|^2``:
+    ``dR / dq_k = (2 B(q, e_k) - 2 q_k R) / |q|^2``; ``omega_b = 2 V(q, q_dot) / |q|^2``
+    (:func:`_conj_mul_vec`, bilinear); ``up_b = R^T e_z``, ``v_b = R^T p_dot``; then
+    ``p_ddot = R a_b + g`` and ``q_ddot = (q_dot (x) (0, omega_b) + q (x) (0, alpha_b)) / 2``.
+    """
+    q0, q1, q2, q3 = z[3], z[4], z[5], z[6]
+    d0, d1, d2, d3 = z[10], z[11], z[12], z[13]
+    vx, vy, vz = z[7], z[8], z[9]
+    inv_n2 = 1.0 / (q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+    c = 2.0 * inv_n2
+    _rot_form(q0, q1, q2, q3, q0, q1, q2, q3, R)
+    for a in range(3):
+        for bb in range(3):
+            R[a, bb] *= inv_n2
+    wx, wy, wz = _conj_mul_vec(q0, q1, q2, q3, d0, d1, d2, d3)
+    wx, wy, wz = c * wx, c * wy, c * wz
+    Jf[:, :] = 0.0
+    for k in range(4):
+        qk = z[3 + k]
+        e0, e1, e2, e3 = _unit4(k)
+        dRk = dR[k]
+        _rot_form(q0, q1, q2, q3, e0, e1, e2, e3, dRk)
+        for a in range(3):
+            for bb in range(3):
+                dRk[a, bb] = (2.0 * dRk[a, bb] - (2.0 * qk) * R[a, bb]) * inv_n2
+        # omega_b: d / dq_k = c V(e_k, q_dot) - 2 q_k omega_b / |q|^2;  d / dq_dot_k = c V(q, e_k)
+        f = 2.0 * qk * inv_n2
+        ox, oy, oz = _conj_mul_vec(e0, e1, e2, e3, d0, d1, d2, d3)
+        Jf[0, 3 + k], Jf[1, 3 + k], Jf[2, 3 + k] = c * ox - f * wx, c * oy - f * wy, c * oz - f * wz
+        ox, oy, oz = _conj_mul_vec(q0, q1, q2, q3, e0, e1, e2, e3)
+        Jf[0, 10 + k], Jf[1, 10 + k], Jf[2, 10 + k] = c * ox, c * oy, c * oz
+        for i in range(3):
+            Jf[3 + i, 3 + k] = dRk[2, i]  # up_b = R^T e_z
+            Jf[6 + i, 3 + k] = dRk[0, i] * vx + dRk[1, i] * vy + dRk[2, i] * vz  # v_b = R^T p_dot
+    for i in range(3):
+        for a in range(3):
+            Jf[6 + i, 7 + a] = R[a, i]
+    # dy / dz = G diag(scale) Jf
+    for j in range(6):
+        for col in range(14):
+            s = 0.0
+            for i in range(9):
+                s += (G[j, i] * scale[i]) * Jf[i, col]
+            Gz[j, col] = s
+    ax, ay, az, alx, aly, alz = y[0], y[1], y[2], y[3], y[4], y[5]
+    for col in range(14):
+        # p_ddot = R a_b + g
+        for a in range(3):
+            J[a, col] = R[a, 0] * Gz[0, col] + R[a, 1] * Gz[1, col] + R[a, 2] * Gz[2, col]
+        # q_ddot through omega_b (features 0..2) and alpha_b (outputs 3..5)
+        m0, m1, m2, m3 = _mul_pure(d0, d1, d2, d3, Jf[0, col], Jf[1, col], Jf[2, col])
+        n0, n1, n2, n3 = _mul_pure(q0, q1, q2, q3, Gz[3, col], Gz[4, col], Gz[5, col])
+        J[3, col] = 0.5 * (m0 + n0)
+        J[4, col] = 0.5 * (m1 + n1)
+        J[5, col] = 0.5 * (m2 + n2)
+        J[6, col] = 0.5 * (m3 + n3)
+    for k in range(4):  # the explicit dependences: R on q in p_ddot, q_dot and q in q_ddot
+        dRk = dR[k]
+        for a in range(3):
+            J[a, 3 + k] += dRk[a, 0] * ax + dRk[a, 1] * ay + dRk[a, 2] * az
+        e0, e1, e2, e3 = _unit4(k)
+        m0, m1, m2, m3 = _mul_pure(e0, e1, e2, e3, alx, aly, alz)
+        J[3, 3 + k] += 0.5 * m0
+        J[4, 3 + k] += 0.5 * m1
+        J[5, 3 + k] += 0.5 * m2
+        J[6, 3 + k] += 0.5 * m3
+        m0, m1, m2, m3 = _mul_pure(e0, e1, e2, e3, wx, wy, wz)
+        J[3, 10 + k] += 0.5 * m0
+        J[4, 10 + k] += 0.5 * m1
+        J[5, 10 + k] += 0.5 * m2
+        J[6, 10 + k] += 0.5 * m3
+
+
+@_jit
+def _accel_jacobian(
+    z, S_t, s_term, A_t, b, scale, shift, gamma, body, feat, u, arg, scratch, y, G, R, dR, Jf, Gz, a, J
+):
+    """``a (7,) = f(z)`` (as :func:`_accel`, the same numbers) and ``J (7, 14) = df / dz`` at ``z (14,)``.
+
+    ``G (n_out, n_in)``, ``R (3, 3)``, ``dR (4, 3, 3)``, ``Jf (9, 14)``, ``Gz (6, 14)`` are work space
+    (the last four for ``body`` only), besides the RBF's buffers; ``scratch`` doubles as the gradient's.
+    """
+    _accel(z, S_t, s_term, A_t, b, scale, shift, gamma, body, feat, u, arg, scratch, y, a)
+    _rbf_grad(u, arg, S_t, A_t, gamma, scratch, G)  # arg holds exp(arg) now, u the scaled features
+    if body:
+        _body_jacobian(z, G, scale, y, R, dR, Jf, Gz, J)
+    else:
+        for j in range(7):
+            for k in range(14):
+                J[j, k] = G[j, k] * scale[k]
+
+
+@_jit
+def rbf_jacobian(zeta, out, S_t, s_term, A_t, b, scale, shift, gamma, body):
+    """In place: ``out (B, 7, 14) = d xi_ddot / d zeta`` at ``zeta (B, 14)``, analytic.
+
+    The arguments after ``out`` are :func:`rbf_rk4`'s. One RBF evaluation and its gradient per row
+    (``~n_in n_out M`` multiply-adds).
+    """
+    n_in, M = S_t.shape
+    n_out = A_t.shape[0]
+    u = np.empty(n_in)
+    feat = np.empty(n_in)
+    arg = np.empty(M)
+    scratch = np.empty(M)
+    y = np.empty(n_out)
+    G = np.empty((n_out, n_in))
+    R = np.empty((3, 3))
+    dR = np.empty((4, 3, 3))
+    Jf = np.empty((9, 14))
+    Gz = np.empty((6, 14))
+    a = np.empty(7)
+    for r in range(zeta.shape[0]):
+        _accel_jacobian(
+            zeta[r],
+            S_t,
+            s_term,
+            A_t,
+            b,
+            scale,
+            shift,
+            gamma,
+            body,
+            feat,
+            u,
+            arg,
+            scratch,
+            y,
+            G,
+            R,
+            dR,
+            Jf,
+            Gz,
+            a,
+            out[r],
+        )
+    return out
+
+
+@_jit
+def _rk4_step(
+    z, h, a1, S_t, s_term, A_t, b, scale, shift, gamma, body, feat, u, arg, scratch, y, stage, a2, a3, a4, out
+):
+    """``out (14,)``: one RK4 step (RKN form) of ``z (14,)`` over ``h`` (s) given ``a1 = f(z) (7,)``, projected.
+
+    ``stage (14,)``, ``a2, a3, a4 (7,)`` and the RBF's buffers are work space. The four stage accelerations,
+    the RKN update, then ``q <- q / |q|`` and ``q_dot <- (q_dot - q (q . q_dot)) / |q|``.
+    """
+    for i in range(7):
+        stage[i] = z[i] + (0.5 * h) * z[7 + i]
+        stage[7 + i] = z[7 + i] + (0.5 * h) * a1[i]
+    _accel(stage, S_t, s_term, A_t, b, scale, shift, gamma, body, feat, u, arg, scratch, y, a2)
+    for i in range(7):
+        stage[i] = z[i] + (0.5 * h) * z[7 + i] + (0.25 * h * h) * a1[i]
+        stage[7 + i] = z[7 + i] + (0.5 * h) * a2[i]
+    _accel(stage, S_t, s_term, A_t, b, scale, shift, gamma, body, feat, u, arg, scratch, y, a3)
+    for i in range(7):
+        stage[i] = z[i] + h * z[7 + i] + (0.5 * h * h) * a2[i]
+        stage[7 + i] = z[7 + i] + h * a3[i]
+    _accel(stage, S_t, s_term, A_t, b, scale, shift, gamma, body, feat, u, arg, scratch, y, a4)
+    for i in range(7):
+        a23 = a2[i] + a3[i]
+        out[i] = z[i] + h * z[7 + i] + (h * h / 6.0) * (a1[i] + a23)
+        out[7 + i] = z[7 + i] + (h / 6.0) * (a1[i] + a4[i]) + (h / 3.0) * a23
+    norm = math.sqrt(out[3] * out[3] + out[4] * out[4] + out[5] * out[5] + out[6] * out[6])
+    dot = 0.0
+    for i in range(3, 7):
+        out[i] /= norm
+        dot += out[i] * out[7 + i]
+    for i in range(3, 7):
+        out[7 + i] = (out[7 + i] - out[i] * dot) / norm
+
+
 @_jit
 def rbf_rk4(traj, hs, S_t, s_term, A_t, b, scale, shift, gamma, body):
     """In place: integrate ``traj[0]`` over the steps ``hs`` with RK4 (RKN form), filling ``traj[1:]``.
@@ -194,9 +450,8 @@ def rbf_rk4(traj, hs, S_t, s_term, A_t, b, scale, shift, gamma, body):
         body: the expansion's inputs are the 9 body features and outputs the 6 body accelerations
             (``n_in, n_out = 9, 6``); else the 14-D state and the 7-D ``xi_ddot``.
 
-    Each row is integrated on its own (rows are independent), step by step exactly as ``_rbf_rk4``:
-    four stage accelerations, the RKN update, then ``q <- q / |q|`` and
-    ``q_dot <- (q_dot - q (q . q_dot)) / |q|``.
+    Each row is integrated on its own (rows are independent), step by step exactly as ``_rbf_rk4``
+    (:func:`_rk4_step`).
     """
     n_in, M = S_t.shape
     u = np.empty(n_in)
@@ -211,31 +466,148 @@ def rbf_rk4(traj, hs, S_t, s_term, A_t, b, scale, shift, gamma, body):
     a4 = np.empty(7)
     for r in range(traj.shape[1]):
         for k in range(hs.shape[0]):
-            h = hs[k]
             z = traj[k, r]
-            out = traj[k + 1, r]
             _accel(z, S_t, s_term, A_t, b, scale, shift, gamma, body, feat, u, arg, scratch, y, a1)
-            for i in range(7):
-                stage[i] = z[i] + (0.5 * h) * z[7 + i]
-                stage[7 + i] = z[7 + i] + (0.5 * h) * a1[i]
-            _accel(stage, S_t, s_term, A_t, b, scale, shift, gamma, body, feat, u, arg, scratch, y, a2)
-            for i in range(7):
-                stage[i] = z[i] + (0.5 * h) * z[7 + i] + (0.25 * h * h) * a1[i]
-                stage[7 + i] = z[7 + i] + (0.5 * h) * a2[i]
-            _accel(stage, S_t, s_term, A_t, b, scale, shift, gamma, body, feat, u, arg, scratch, y, a3)
-            for i in range(7):
-                stage[i] = z[i] + h * z[7 + i] + (0.5 * h * h) * a2[i]
-                stage[7 + i] = z[7 + i] + h * a3[i]
-            _accel(stage, S_t, s_term, A_t, b, scale, shift, gamma, body, feat, u, arg, scratch, y, a4)
-            for i in range(7):
-                a23 = a2[i] + a3[i]
-                out[i] = z[i] + h * z[7 + i] + (h * h / 6.0) * (a1[i] + a23)
-                out[7 + i] = z[7 + i] + (h / 6.0) * (a1[i] + a4[i]) + (h / 3.0) * a23
-            norm = math.sqrt(out[3] * out[3] + out[4] * out[4] + out[5] * out[5] + out[6] * out[6])
-            dot = 0.0
-            for i in range(3, 7):
-                out[i] /= norm
-                dot += out[i] * out[7 + i]
-            for i in range(3, 7):
-                out[7 + i] = (out[7 + i] - out[i] * dot) / norm
+            _rk4_step(
+                z,
+                hs[k],
+                a1,
+                S_t,
+                s_term,
+                A_t,
+                b,
+                scale,
+                shift,
+                gamma,
+                body,
+                feat,
+                u,
+                arg,
+                scratch,
+                y,
+                stage,
+                a2,
+                a3,
+                a4,
+                traj[k + 1, r],
+            )
     return traj
+
+
+@_jit
+def _matmul(X, Y, out, transpose_y):
+    """``out (n, n) = X Y`` (or ``X Y^T``) for ``(n, n)`` matrices, the products of one EKF sub-step."""
+    n = X.shape[0]
+    for i in range(n):
+        for j in range(n):
+            s = 0.0
+            for k in range(n):
+                s += X[i, k] * (Y[j, k] if transpose_y else Y[k, j])
+            out[i, j] = s
+
+
+@_jit
+def ekf_predict(x, P, h, n, Q, S_t, s_term, A_t, b, scale, shift, gamma, body):
+    """In place: ``n`` EKF prediction sub-steps of ``h`` (s) of the state ``x (14,)`` and covariance ``P (14, 14)``.
+
+    Per sub-step, as the torch path of :meth:`~torchcatch.flight.PoseEKF.predict`: ``J = df / dx (7, 14)``
+    at ``x`` (:func:`_accel_jacobian`), ``A = [[0, I], [J]]``, ``F = I + h A + h^2 A^2 / 2``, ``x <-`` one
+    RK4 step (:func:`_rk4_step`, whose first stage is the ``f(x)`` evaluated with ``J``),
+    ``P <- F P F^T + Q`` with ``Q (14, 14)``; then ``P <- (P + P^T) / 2``. The arguments after ``Q`` are
+    :func:`rbf_rk4`'s. Returns whether ``x`` and ``P`` are all finite.
+    """
+    n_in, M = S_t.shape
+    n_out = A_t.shape[0]
+    u = np.empty(n_in)
+    feat = np.empty(n_in)
+    arg = np.empty(M)
+    scratch = np.empty(M)
+    y = np.empty(n_out)
+    G = np.empty((n_out, n_in))
+    R = np.empty((3, 3))
+    dR = np.empty((4, 3, 3))
+    Jf = np.empty((9, 14))
+    Gz = np.empty((6, 14))
+    J = np.empty((7, 14))
+    stage = np.empty(14)
+    x_next = np.empty(14)
+    a1 = np.empty(7)
+    a2 = np.empty(7)
+    a3 = np.empty(7)
+    a4 = np.empty(7)
+    A = np.zeros((14, 14))
+    for i in range(7):
+        A[i, 7 + i] = 1.0
+    AA = np.empty((14, 14))
+    F = np.empty((14, 14))
+    FP = np.empty((14, 14))
+    half_h2 = 0.5 * h * h
+    for _ in range(n):
+        _accel_jacobian(
+            x,
+            S_t,
+            s_term,
+            A_t,
+            b,
+            scale,
+            shift,
+            gamma,
+            body,
+            feat,
+            u,
+            arg,
+            scratch,
+            y,
+            G,
+            R,
+            dR,
+            Jf,
+            Gz,
+            a1,
+            J,
+        )
+        for i in range(7):
+            for k in range(14):
+                A[7 + i, k] = J[i, k]
+        _matmul(A, A, AA, False)
+        for i in range(14):
+            for k in range(14):
+                F[i, k] = ((1.0 if i == k else 0.0) + h * A[i, k]) + half_h2 * AA[i, k]
+        _rk4_step(
+            x,
+            h,
+            a1,
+            S_t,
+            s_term,
+            A_t,
+            b,
+            scale,
+            shift,
+            gamma,
+            body,
+            feat,
+            u,
+            arg,
+            scratch,
+            y,
+            stage,
+            a2,
+            a3,
+            a4,
+            x_next,
+        )
+        x[:] = x_next
+        _matmul(F, P, FP, False)
+        _matmul(FP, F, P, True)
+        for i in range(14):
+            for k in range(14):
+                P[i, k] += Q[i, k]
+    finite = True
+    for i in range(14):
+        finite = finite and math.isfinite(x[i])
+        for k in range(i + 1):
+            sym = 0.5 * (P[i, k] + P[k, i])  # as 0.5 * (P + P^T), bit for bit
+            P[i, k] = sym
+            P[k, i] = sym
+            finite = finite and math.isfinite(sym)
+    return finite

@@ -18,7 +18,15 @@ from torch import Tensor
 
 from torchcatch.exceptions import ConfigError, DataError, NotFittedError, ShapeError
 from torchcatch.flight.dynamics import STATE_DIM, AccelerationModel
-from torchcatch.flight.forecast import Forecast, fast_rk4_step, forecast, project_quaternion_
+from torchcatch.flight.forecast import (
+    Forecast,
+    _numba_args,
+    _numba_kernels,
+    fast_rk4_step,
+    forecast,
+    project_quaternion_,
+    rbf_expansion,
+)
 from torchcatch.geometry import quat_continuity
 
 __all__ = ["EKFConfig", "PoseEKF", "init_from_measurements"]
@@ -140,6 +148,28 @@ def init_from_measurements(times: Any, meas: Any, cfg: EKFConfig) -> tuple[float
     return float(times[-1]), x, P
 
 
+def _compiled_predict(
+    model: AccelerationModel, x: Tensor, P: Tensor, h: float, n: int, Q: Tensor
+) -> tuple[Tensor, Tensor, bool] | None:
+    """``n`` prediction sub-steps of ``h`` (s) in one compiled kernel call, or ``None`` if the model has none.
+
+    For the models :func:`~torchcatch.flight.forecast.fast_rk4_step` compiles (SVR-based
+    :class:`~torchcatch.flight.ObjectDynamics`, numba available): the analytic Jacobian, ``F``, the RK4 step
+    and ``F P F^T + Q`` per sub-step, then ``(P + P^T) / 2`` (``_forecast_numba.ekf_predict``), the same
+    method as the torch loop of :meth:`PoseEKF.predict`. ``x (14,)``, ``P (14, 14)``, ``Q (14, 14)``
+    (float64) are not modified. Returns the new ``(x, P)`` and whether both are finite.
+    """
+    args = _numba_args(model, rbf_expansion(model, x.dtype), x)
+    if not isinstance(args, tuple):
+        return None
+    x = x.clone(memory_format=torch.contiguous_format)
+    P = P.clone(memory_format=torch.contiguous_format)
+    finite = _numba_kernels().ekf_predict(
+        x.numpy(), P.numpy(), float(h), int(n), Q.contiguous().numpy(), *args
+    )
+    return x, P, bool(finite)
+
+
 class PoseEKF:
     r"""EKF with state ``[xi; xi_dot]`` (14-D) and pose measurements (7-D).
 
@@ -150,6 +180,11 @@ class PoseEKF:
     ``exp(h A)``, i.e. consistent with the RK4 step to second order), and the continuous white-noise
     process noise ``Q = s^2 [[h^3/3, h^2/2], [h^2/2, h]]`` per coordinate.
     Measurement ``z = H x + v``, ``H = [I_7, 0]``, updated in Joseph form.
+
+    For an SVR-based :class:`~torchcatch.flight.ObjectDynamics` (numba available) a prediction is one
+    compiled kernel call (analytic Jacobian, ``F``, RK4 step and ``F P F^T + Q`` per sub-step; the same
+    numbers as the torch loop with an exact Jacobian, to rounding); other models (the baselines) run the
+    torch loop with their ``jacobian``.
 
     Args:
         model: acceleration model with ``jacobian``.
@@ -240,20 +275,26 @@ class PoseEKF:
             n = max(1, math.ceil(dt / self.cfg.max_step - 1e-9))
             h = dt / n
             Q = self._process_noise(h)
-            A = torch.zeros(STATE_DIM, STATE_DIM, dtype=torch.float64)
-            A[:7, 7:] = self._eye[:7, :7]
-            for _ in range(n):
-                with torch.no_grad():
-                    A[7:] = self.model.jacobian(x[None])[0].to(torch.float64)
-                    F = self._eye + h * A + (0.5 * h * h) * (A @ A)
-                    x = fast_rk4_step(self.model, x[None], h)[0]
-                P = F @ P @ F.T + Q
-            if not (bool(torch.isfinite(x).all()) and bool(torch.isfinite(P).all())):
+            compiled = _compiled_predict(self.model, x, P, h, n, Q)
+            if compiled is not None:
+                x, P, finite = compiled
+            else:
+                A = torch.zeros(STATE_DIM, STATE_DIM, dtype=torch.float64)
+                A[:7, 7:] = self._eye[:7, :7]
+                for _ in range(n):
+                    with torch.no_grad():
+                        A[7:] = self.model.jacobian(x[None])[0].to(torch.float64)
+                        F = self._eye + h * A + (0.5 * h * h) * (A @ A)
+                        x = fast_rk4_step(self.model, x[None], h)[0]
+                    P = F @ P @ F.T + Q
+                finite = bool(torch.isfinite(x).all()) and bool(torch.isfinite(P).all())
+                P = 0.5 * (P + P.T)
+            if not finite:
                 raise DataError(
                     f"PoseEKF: the process model gave NaN or infinite values predicting from t={self.t} to "
                     f"t={t}; state before: {self._x.tolist()}"
                 )
-            self._x, self._P = x, 0.5 * (P + P.T)
+            self._x, self._P = x, P
             self.t = t
         return self.state
 

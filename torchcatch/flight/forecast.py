@@ -7,7 +7,8 @@ norm-changing rate. Forecasts are batched over starting states and run without a
 An SVR-based :class:`~torchcatch.flight.ObjectDynamics` is integrated as one RBF expansion
 (:func:`rbf_expansion`): by a compiled numba kernel (``backend="numba"``, the default for float64 CPU states
 when numba imports; :mod:`torchcatch.flight._forecast_numba`) or a TorchScript loop (``backend="torch"``),
-the same method and numbers as the generic path (:func:`rk4_step` per step, any model).
+the same method and numbers as the generic path (:func:`rk4_step` per step, any model). The EKF's single
+steps and Jacobians have compiled versions too (:func:`fast_rk4_step`, :func:`fast_jacobian`).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ __all__ = [
     "forecast",
     "rk4_step",
     "fast_rk4_step",
+    "fast_jacobian",
     "project_quaternion_",
     "rbf_expansion",
     "BACKENDS",
@@ -149,6 +151,11 @@ def rbf_expansion(model: object, dtype: torch.dtype) -> tuple[Tensor, ...] | Non
     ``s_term = -g |S|^2``, cast to ``dtype``; cached on the model.
     """
     regressor = getattr(model, "regressor", None)
+    cache = getattr(model, "_rbf_expansion_cache", None)
+    sv = getattr(regressor, "support_vectors", None)
+    if cache is not None and sv is not None:  # first: the checks below are ~20 us of nn.Module lookups
+        if cache[0] == (dtype, sv.data_ptr(), model.acc_std.data_ptr(), model.zeta_std.data_ptr()):
+            return cache[1]
     needed = ("support_vectors", "dual_coef", "intercept", "gamma", "vector_output")
     if regressor is None or not all(hasattr(regressor, n) for n in needed):
         return None
@@ -156,9 +163,6 @@ def rbf_expansion(model: object, dtype: torch.dtype) -> tuple[Tensor, ...] | Non
     if int(regressor.vector_output) != 0 or regressor.support_vectors.numel() == 0:
         return None
     key = (dtype, regressor.support_vectors.data_ptr(), model.acc_std.data_ptr(), model.zeta_std.data_ptr())
-    cache = getattr(model, "_rbf_expansion_cache", None)
-    if cache is not None and cache[0] == key:
-        return cache[1]
     g = float(regressor.gamma)
     S = regressor.support_vectors.to(torch.float64)
     A = regressor.dual_coef.to(torch.float64).T * model.acc_std.to(torch.float64)
@@ -425,6 +429,26 @@ def fast_rk4_step(model: AccelerationModel, zeta: Tensor, h: float) -> Tensor:
     traj[0].copy_(zeta)
     _numba_kernels().rbf_rk4(traj.numpy(), np.array([float(h)], dtype=np.float64), *args)
     return traj[1]
+
+
+@torch.no_grad()
+def fast_jacobian(model: AccelerationModel, zeta: Tensor) -> Tensor:
+    """``model.jacobian(zeta)``, ``d xi_ddot / d zeta: (B, 7, 14)`` at ``zeta: (B, 14)``, compiled when it can be.
+
+    For an SVR-based :class:`~torchcatch.flight.ObjectDynamics` on float64 CPU states with numba available
+    (the models :func:`fast_rk4_step` compiles) the analytic Jacobian of the RBF expansion, the input scaling
+    and, for ``inputs="body"``, the body maps (``_forecast_numba.rbf_jacobian``): equal to autograd to
+    rounding, where ``ObjectDynamics.jacobian`` of a body model takes central differences (~1e-8 relative)
+    and ~15x longer at batch 1 (~0.9 against ~0.06 ms for the shipped bottle model). Anything else goes to
+    ``model.jacobian``. ``zeta`` is not modified.
+    """
+    expansion = rbf_expansion(model, zeta.dtype)
+    args = _numba_args(model, expansion, zeta)
+    if not isinstance(args, tuple) or zeta.ndim != 2 or zeta.shape[1] != 14:
+        return model.jacobian(zeta)
+    out = torch.empty((zeta.shape[0], 7, 14), dtype=zeta.dtype)
+    _numba_kernels().rbf_jacobian(np.ascontiguousarray(zeta.detach().numpy()), out.numpy(), *args)
+    return out
 
 
 @torch.no_grad()
