@@ -780,15 +780,14 @@ def _nb_retract(e, u, moving, col, sign, cos_t, sin_t):
     return projected
 
 
-def _nb_log_dens(x, mu, P, cst, out):
+def _nb_log_dens(x, mu, P, cst, out, d):
     """out[c] = log pi_c N(x | mu_c, Sigma_c) (-inf when negligible); returns the largest value.
 
     z = (x - mu_c)^T P_c with P_c upper triangular (P_c P_c^T = Sigma_c^-1): its first three entries
     depend on the position only and their squares alone bound the density from above, so a component
-    whose bound is _SKIP_GAP below the best value found is not evaluated further.
+    whose bound is _SKIP_GAP below the best value found is not evaluated further. ``d`` (9,) is scratch.
     """
     best = -np.inf
-    d = np.empty(9)
     for c in range(mu.shape[0]):
         d0, d1, d2 = x[0] - mu[c, 0], x[1] - mu[c, 1], x[2] - mu[c, 2]
         z0 = d0 * P[c, 0, 0]
@@ -820,28 +819,53 @@ def _nb_logsumexp(x, top):
     return top + math.log(s)
 
 
-def _nb_accumulate(logp, top, lam, h, x, newton, A, b, N):
+def _nb_accumulate(logp, top, lam, h, x, newton, A, b, N, r, g):
     """Mean-shift sums at x: A = sum_c r_c Lambda_c, b = sum_c r_c Lambda_c mu_c (r = softmax(logp)).
 
     With ``newton``, N = A - Cov_r(g_c) is minus the Hessian of the log-density at x, where
     g_c = Lambda_c (mu_c - x) are the components' gradients (their r-weighted mean is b - A x, the
-    gradient of the log-density). Negligible r are skipped; the sums over components are BLAS calls.
+    gradient of the log-density). Negligible r are skipped. ``r`` (C,) and ``g`` (9,) are scratch.
     """
     C = logp.shape[0]
-    r = np.zeros(C)
     total = 0.0
     for c in range(C):
         if logp[c] > top - _SKIP_GAP:
             r[c] = math.exp(logp[c] - top)
             total += r[c]
-    r /= total
-    A[:, :] = np.dot(r, lam.reshape(C, 81)).reshape(9, 9)
-    b[:] = np.dot(r, h)
+        else:
+            r[c] = 0.0
+    inv = 1.0 / total
+    for i in range(9):
+        b[i] = 0.0
+        for j in range(9):
+            A[i, j] = 0.0
+            N[i, j] = 0.0
+    for c in range(C):
+        w = r[c] * inv
+        if w == 0.0:
+            continue
+        for i in range(9):
+            b[i] += w * h[c, i]
+            for j in range(9):
+                A[i, j] += w * lam[c, i, j]
+        if newton:
+            for i in range(9):
+                s = h[c, i]
+                for j in range(9):
+                    s -= lam[c, i, j] * x[j]
+                g[i] = s
+            for i in range(9):
+                for j in range(9):
+                    N[i, j] -= w * g[i] * g[j]
     if newton:
-        G = h - np.dot(lam.reshape(C * 9, 9), x).reshape(C, 9)  # g_c, rows
-        g = b - np.dot(A, x)
-        Gr = G * r.reshape(C, 1)
-        N[:, :] = A - (np.dot(G.T, Gr) - np.outer(g, g))
+        for i in range(9):
+            s = b[i]
+            for j in range(9):
+                s -= A[i, j] * x[j]
+            g[i] = s
+        for i in range(9):
+            for j in range(9):
+                N[i, j] += A[i, j] + g[i] * g[j]
 
 
 def _nb_sandwich(A, Jm, AJ, H, add):
@@ -1076,6 +1100,9 @@ def _nb_search(
     x_obj = np.empty(9)
     lg = np.empty(K)
     lr = np.empty(L)
+    rg = np.empty(K)
+    rr = np.empty(L)
+    gsc = np.empty(9)
     Ag = np.empty((9, 9))
     bg = np.empty(9)
     Ar = np.empty((9, 9))
@@ -1226,10 +1253,10 @@ def _nb_search(
             # ascent (eq. 11): Gauss-Newton on the mean-shift quadratic in the tangent space
             for _ in range(steps):
                 _nb_to_object(e, Rt, pt, x_obj)
-                top_g = _nb_log_dens(x_obj, mu_g, P_g, c_g, lg)
-                top_r_ = _nb_log_dens(e, mu_r, P_r, c_r, lr)
-                _nb_accumulate(lg, top_g, lam_g, h_g, x_obj, newton and not on_cone, Ag, bg, Ng)
-                _nb_accumulate(lr, top_r_, lam_r, h_r, e, newton and not on_cone, Ar, br, Nr)
+                top_g = _nb_log_dens(x_obj, mu_g, P_g, c_g, lg, gsc)
+                top_r_ = _nb_log_dens(e, mu_r, P_r, c_r, lr, gsc)
+                _nb_accumulate(lg, top_g, lam_g, h_g, x_obj, newton and not on_cone, Ag, bg, Ng, rg, gsc)
+                _nb_accumulate(lr, top_r_, lam_r, h_r, e, newton and not on_cone, Ar, br, Nr, rr, gsc)
                 # J: d eta = [dp; omega x e1; omega x e2]; Jo = Omega^T J (object frame)
                 for a in range(3):
                     J[a, a] = 1.0
@@ -1314,8 +1341,8 @@ def _nb_search(
             if skip:
                 out[t, 9 + i] = e[i]
         _nb_to_object(e, Rt, pt, x_obj)
-        lgt = _nb_logsumexp(lg, _nb_log_dens(x_obj, mu_g, P_g, c_g, lg))
-        lrt = _nb_logsumexp(lr, _nb_log_dens(e, mu_r, P_r, c_r, lr))
+        lgt = _nb_logsumexp(lg, _nb_log_dens(x_obj, mu_g, P_g, c_g, lg, gsc))
+        lrt = _nb_logsumexp(lr, _nb_log_dens(e, mu_r, P_r, c_r, lr, gsc))
         out[t, 18], out[t, 19] = lgt, lrt
         if moving[t]:
             if col == 0:
@@ -1574,25 +1601,23 @@ class CatchPlanner:
         if not valid:
             self._inputs(*inputs)  # raises the error that names the bad input
             raise DataError("obj_R must be rotation matrices and all inputs finite")
-        o = torch.from_numpy(out)
-        kept, feasible = o[:, 21].to(torch.int64), o[:, 22] > 0.5
-        o = o.to(self.dtype)
-        eta, log_g, log_r = o[:, :9], o[:, 18], o[:, 19]
-        joint = log_g + log_r
+        # The result from NumPy views of one cast table: a few microseconds, against ~100 for torch indexing.
+        table = out if self.dtype == torch.float64 else out.astype(np.float32)
+        joint = table[:, 18] + table[:, 19]
         return PlanResult(
-            eta=eta[index],
+            eta=torch.from_numpy(table[index, :9]),
             t=float(arrays[0][index]),
             log_likelihood=float(joint[index]),
             index=int(index),
             feasible=bool(any_feasible),
-            slice_eta=eta,
-            slice_start=o[:, 9:18],
-            slice_log_likelihood=joint,
-            slice_grasp_log_prob=log_g,
-            slice_reach_log_prob=log_r,
-            slice_palm_cos=o[:, 20],
-            slice_feasible=feasible,
-            slice_kept=kept,
+            slice_eta=torch.from_numpy(table[:, :9]),
+            slice_start=torch.from_numpy(table[:, 9:18]),
+            slice_log_likelihood=torch.from_numpy(joint),
+            slice_grasp_log_prob=torch.from_numpy(table[:, 18]),
+            slice_reach_log_prob=torch.from_numpy(table[:, 19]),
+            slice_palm_cos=torch.from_numpy(table[:, 20]),
+            slice_feasible=torch.from_numpy(out[:, 22] > 0.5),
+            slice_kept=torch.from_numpy(out[:, 21].astype(np.int64)),
         )
 
     def _search_options(self) -> dict[str, Any]:
@@ -1803,7 +1828,7 @@ class CatchPlanner:
 
 def _as_float64(x: Any) -> np.ndarray:
     if isinstance(x, Tensor):
-        x = x.detach().cpu().numpy()
+        x = x.numpy(force=x.requires_grad or x.device.type != "cpu")
     return np.ascontiguousarray(x, dtype=np.float64)
 
 
@@ -1828,15 +1853,33 @@ def _numba_terms(grasp: RawMixture, reach: RawMixture, n_grid: int = 32) -> tupl
     grid = torch.linspace(0.0, float((radius + 10.0 / a_g.sqrt()).max()), n_grid, dtype=torch.float64)
     gap = (grid.unsqueeze(-1) - radius).clamp_min(0.0)
     bound_g = torch.logsumexp(g[2] - 0.5 * a_g * gap * gap, dim=-1)
-    # bounds of the eq. 10 weights: lambda_min(Sigma'_k) I <= Sigma'_k <= lambda_max(Sigma'_k) I
-    # (rotation-invariant), so S = Sigma'_k + Sigma_l lies between Sigma_l + lambda_min I and Sigma_l + lambda_max I
+    # Bounds of the eq. 10 weights, rotation-invariant so precomputed: lower and upper bounds of
+    # Sigma'_k = Omega Sigma_k Omega^T that commute with every Omega = diag(R, R, R) are block-scalar,
+    # D = diag(d_p I3, d_1 I3, d_2 I3). With d_i the extreme eigenvalues of Sigma_k's diagonal blocks
+    # and c the extreme eigenvalue of D^-1/2 Sigma_k D^-1/2 (at most 3 for the largest ones),
+    # c_lo D_lo <= Sigma'_k <= c_hi D_hi; so S = Sigma'_k + Sigma_l >= Sigma_l + c_lo D_lo (the
+    # determinant's bound, or lambda_min(Sigma_k) I if larger) and S <= Sigma_l + c_hi D_hi (the
+    # quadratic's). Block-wise, position variances are not inflated to the orientation ones.
+    eye = torch.eye(9, dtype=torch.float64)
     lam_k = torch.linalg.eigvalsh(grasp.covariances)  # (K, 9)
     sig_l = torch.linalg.eigvalsh(reach.covariances)  # (L, 9)
-    eye = torch.eye(9, dtype=torch.float64)
-    upper = reach.covariances.unsqueeze(0) + lam_k[:, -1, None, None, None] * eye  # (K, L, 9, 9)
+    blocks = torch.stack([grasp.covariances[:, 3 * i : 3 * i + 3, 3 * i : 3 * i + 3] for i in range(3)], 1)
+    block_eig = torch.linalg.eigvalsh(blocks)  # (K, 3, 3)
+
+    def block_scalar(d: Tensor, extreme: int) -> Tensor:
+        d = d.repeat_interleave(3, dim=-1)  # (K, 9)
+        scaled = grasp.covariances / torch.sqrt(d.unsqueeze(-1) * d.unsqueeze(-2))
+        return torch.linalg.eigvalsh(scaled)[:, extreme, None].clamp_min(0.0) * d
+
+    d_hi = block_scalar(block_eig[..., -1], -1)
+    d_lo = block_scalar(block_eig[..., 0].clamp_min(1e-300), 0)
+    upper = reach.covariances.unsqueeze(0) + torch.diag_embed(d_hi).unsqueeze(1)  # (K, L, 9, 9)
     chol = torch.linalg.cholesky(upper)
     P_kl = torch.linalg.solve_triangular(chol, eye.expand_as(chol), upper=False).mT
-    log_det_low = torch.log(sig_l.unsqueeze(0) + lam_k[:, :1, None]).sum(-1)  # (K, L)
+    lower = reach.covariances.unsqueeze(0) + torch.diag_embed(d_lo).unsqueeze(1)
+    log_det_low = torch.maximum(
+        torch.linalg.slogdet(lower)[1], torch.log(sig_l.unsqueeze(0) + lam_k[:, :1, None]).sum(-1)
+    )  # (K, L)
     c_kl = (
         torch.log(grasp.weights).unsqueeze(-1) + torch.log(reach.weights) - 0.5 * (9 * _LOG_2PI + log_det_low)
     )
