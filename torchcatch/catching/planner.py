@@ -1020,7 +1020,7 @@ def _nb_search(
     ts, p, R, v, hand,
     mu_g, P_g, c_g, lam_g, h_g, cov_g,
     mu_r, P_r, c_r, lam_r, h_r, cov_r,
-    log_wk, log_wl, bound_grid, bound_g, rad_g, a_r, P_kl, c_kl,
+    log_wk, log_wl, bound_grid, bound_g, rad_g, a_r, P_kl, c_kl, e_kl,
     n_cand, n_keep, steps, step_size, log_ratio, position_only, col, sign, palm_d, tol,
     thr_g, thr_r, prune_slices, best_only, newton, shell, out,
 ):  # fmt: skip
@@ -1091,6 +1091,7 @@ def _nb_search(
     keep_i = np.empty(n_keep, dtype=np.int64)
     keep_x = np.empty((n_keep, 9))
     listed = np.zeros(K * L, dtype=np.bool_)
+    pair_b = np.empty(K * L)
     S = np.empty((9, 9))
     tmp3 = np.empty((3, 3))
     delta = np.empty(9)
@@ -1127,12 +1128,8 @@ def _nb_search(
             (best_only and bound[t] < best_feasible - 1e-6)
             or (bound[t] < thr_sum - 1e-6 and bound[t] < best_joint - 1e-6)
         )
-        if skip:
-            for i in range(9):
-                e[i] = hand[i]
-            _nb_retract(e, u[t], moving[t], col, sign, cos_t, sin_t)
-            out[t, 21] = 0.0
-        else:
+        count = 0
+        if not skip:
             # moved grasp means (eq. 5)
             for k in range(K):
                 have_cov[k] = False
@@ -1145,9 +1142,9 @@ def _nb_search(
                         )
                     mu_m[k, a] += pt[a]
             # short list: the n_cand highest upper bounds of the eq. 10 weights (position part first),
-            # log pi_k pi_l N-bound(mu'_k - mu_l) with Sigma'_k + Sigma_l replaced by Sigma_l + lambda I:
-            # lambda_max of Sigma_k in the quadratic form, lambda_min in the determinant.
-            count = 0
+            # log pi_k pi_l N-bound(mu'_k - mu_l) with Sigma'_k + Sigma_l replaced by its block-scalar
+            # bounds (see _numba_terms); each pair's bound on its product's maximum (pair_b) on the way.
+            pair_top = -np.inf
             for k in range(K):
                 for l_ in range(L):
                     d0, d1, d2 = (
@@ -1161,6 +1158,8 @@ def _nb_search(
                     q = z0 * z0 + z1 * z1 + z2 * z2
                     base = c_kl[k, l_]
                     if count == n_cand and not base - 0.5 * q > cand_v[n_cand - 1]:
+                        pair_b[k * L + l_] = base + e_kl[k, l_] - 0.5 * q  # q: its position part
+                        pair_top = max(pair_top, pair_b[k * L + l_])
                         continue
                     for i in range(9):
                         delta[i] = mu_m[k, i] - mu_r[l_, i]
@@ -1169,7 +1168,21 @@ def _nb_search(
                         for i in range(j + 1):
                             z += delta[i] * P_kl[k, l_, i, j]
                         q += z * z
+                    pair_b[k * L + l_] = base + e_kl[k, l_] - 0.5 * q
+                    pair_top = max(pair_top, pair_b[k * L + l_])
                     count = _nb_insert(cand_v, cand_i, count, base - 0.5 * q, k * L + l_)
+            # the slice's own bound (the sum over pairs of their maxima): no ascent if it cannot be chosen
+            tight = _nb_logsumexp(pair_b, pair_top)
+            skip = prune_slices and (
+                (best_only and tight < best_feasible - 1e-6)
+                or (tight < thr_sum - 1e-6 and tight < best_joint - 1e-6)
+            )
+        if skip:
+            for i in range(9):
+                e[i] = hand[i]
+            _nb_retract(e, u[t], moving[t], col, sign, cos_t, sin_t)
+            out[t, 21] = 0.0
+        else:
             # exact eq. 10 weights down the short list, the n_keep heaviest; done when no remaining
             # bound can beat the lightest of them (then they are the n_keep heaviest of all K x L)
             n_kept = 0
@@ -1883,7 +1896,19 @@ def _numba_terms(grasp: RawMixture, reach: RawMixture, n_grid: int = 32) -> tupl
     c_kl = (
         torch.log(grasp.weights).unsqueeze(-1) + torch.log(reach.weights) - 0.5 * (9 * _LOG_2PI + log_det_low)
     )
-    extra = [torch.log(grasp.weights), torch.log(reach.weights), grid, bound_g, radius, a_r, P_kl, c_kl]
+    # The slice bound: max over eta of pi_k N(eta | mu'_k, Sigma'_k) pi_l N(eta | mu_l, Sigma_l) is
+    # pi_k pi_l (2 pi)^-9 exp(-q_kl / 2) / sqrt(det Sigma_k det Sigma_l), q_kl = (mu'_k - mu_l)^T S^-1 (...):
+    # the weight bound's constant c_kl plus e_kl (det S cancels).
+    log_det_k = torch.linalg.slogdet(grasp.covariances)[1]
+    log_det_l = torch.linalg.slogdet(reach.covariances)[1]
+    e_kl = (
+        torch.log(grasp.weights).unsqueeze(-1)
+        + torch.log(reach.weights)
+        - 9 * _LOG_2PI
+        - 0.5 * (log_det_k.unsqueeze(-1) + log_det_l)
+        - c_kl
+    )
+    extra = [torch.log(grasp.weights), torch.log(reach.weights), grid, bound_g, radius, a_r, P_kl, c_kl, e_kl]
     return tuple(np.ascontiguousarray(x.numpy(), dtype=np.float64) for x in g + r + extra)
 
 
