@@ -1092,6 +1092,8 @@ def _nb_search(
     keep_x = np.empty((n_keep, 9))
     listed = np.zeros(K * L, dtype=np.bool_)
     pair_b = np.empty(K * L)
+    w_b = np.empty(K * L)
+    full_q = np.zeros(K * L, dtype=np.bool_)
     S = np.empty((9, 9))
     tmp3 = np.empty((3, 3))
     delta = np.empty(9)
@@ -1158,7 +1160,9 @@ def _nb_search(
                     q = z0 * z0 + z1 * z1 + z2 * z2
                     base = c_kl[k, l_]
                     if count == n_cand and not base - 0.5 * q > cand_v[n_cand - 1]:
-                        pair_b[k * L + l_] = base + e_kl[k, l_] - 0.5 * q  # q: its position part
+                        w_b[k * L + l_] = base - 0.5 * q  # q: its position part
+                        full_q[k * L + l_] = False
+                        pair_b[k * L + l_] = w_b[k * L + l_] + e_kl[k, l_]
                         pair_top = max(pair_top, pair_b[k * L + l_])
                         continue
                     for i in range(9):
@@ -1168,7 +1172,9 @@ def _nb_search(
                         for i in range(j + 1):
                             z += delta[i] * P_kl[k, l_, i, j]
                         q += z * z
-                    pair_b[k * L + l_] = base + e_kl[k, l_] - 0.5 * q
+                    w_b[k * L + l_] = base - 0.5 * q
+                    full_q[k * L + l_] = True
+                    pair_b[k * L + l_] = w_b[k * L + l_] + e_kl[k, l_]
                     pair_top = max(pair_top, pair_b[k * L + l_])
                     count = _nb_insert(cand_v, cand_i, count, base - 0.5 * q, k * L + l_)
             # the slice's own bound (the sum over pairs of their maxima): no ascent if it cannot be chosen
@@ -1197,23 +1203,27 @@ def _nb_search(
                 if lw == lw:  # not NaN (a singular S)
                     n_kept = _nb_insert_row(keep_v, keep_i, keep_x, n_kept, lw, cand_i[ci], xs)
             if count == n_cand and (n_kept < n_keep or keep_v[n_keep - 1] < cand_v[n_cand - 1]):
-                # not proven within the short list: the other pairs, each skipped by its bound
+                # not proven within the short list: the other pairs, each skipped by its bound (the
+                # one of the first pass, then the full quadratic's where that was the position part)
                 for ci in range(count):
                     listed[cand_i[ci]] = True
                 for k in range(K):
                     for l_ in range(L):
                         if listed[k * L + l_]:
                             continue
+                        if n_kept == n_keep and not w_b[k * L + l_] > keep_v[n_keep - 1]:
+                            continue
                         for i in range(9):
                             delta[i] = mu_m[k, i] - mu_r[l_, i]
-                        q = 0.0
-                        for j in range(9):
-                            z = 0.0
-                            for i in range(j + 1):
-                                z += delta[i] * P_kl[k, l_, i, j]
-                            q += z * z
-                        if n_kept == n_keep and not c_kl[k, l_] - 0.5 * q > keep_v[n_keep - 1]:
-                            continue
+                        if not full_q[k * L + l_]:
+                            q = 0.0
+                            for j in range(9):
+                                z = 0.0
+                                for i in range(j + 1):
+                                    z += delta[i] * P_kl[k, l_, i, j]
+                                q += z * z
+                            if n_kept == n_keep and not c_kl[k, l_] - 0.5 * q > keep_v[n_keep - 1]:
+                                continue
                         lw = _nb_product_weight(
                             k,
                             l_,
