@@ -721,6 +721,7 @@ except ImportError:  # pragma: no cover - numba is a dependency of robosuite
 _SKIP_GAP = 40.0
 # Newton steps longer than this (m, rad, per coordinate) are replaced by the mean-shift step.
 _NEWTON_RADIUS = 0.02
+_LN2 = math.log(2.0)
 
 
 def _nb_retract(e, u, moving, col, sign, cos_t, sin_t):
@@ -885,23 +886,32 @@ def _nb_sandwich(A, Jm, AJ, H, add):
 
 
 def _nb_cholesky(S, n):
-    """In place: the lower Cholesky factor of S[:n, :n]; returns log det, or nan if not positive definite."""
-    log_det = 0.0
+    """In place: the lower Cholesky factor of S[:n, :n]; returns log det, or nan if not positive definite.
+
+    The determinant is accumulated as a product (brought back to [1, 2) when it leaves [2^-64, 2^64]):
+    one logarithm instead of n.
+    """
+    det = 1.0
+    scale = 0.0
     for j in range(n):
         s = S[j, j]
         for k in range(j):
             s -= S[j, k] * S[j, k]
         if not s > 0.0:
             return np.nan
+        det *= s
+        if det > 1.8446744073709552e19 or det < 5.421010862427522e-20:
+            e = math.floor(math.log2(det))
+            det = math.ldexp(det, -e)
+            scale += e
         s = math.sqrt(s)
         S[j, j] = s
-        log_det += 2.0 * math.log(s)
         for i in range(j + 1, n):
             t = S[i, j]
             for k in range(j):
                 t -= S[i, k] * S[j, k]
             S[i, j] = t / s
-    return log_det
+    return math.log(det) + scale * _LN2
 
 
 def _nb_cho_solve(Lf, b, x, n):
