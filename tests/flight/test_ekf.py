@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 from scipy.stats import chi2
@@ -9,6 +10,7 @@ from scipy.stats import chi2
 from torchcatch.config import from_dict
 from torchcatch.exceptions import ConfigError, DataError, NotFittedError, ShapeError
 from torchcatch.flight import BallisticModel, EKFConfig, PoseEKF, forecast, init_from_measurements
+from torchcatch.flight import ekf as ekf_module
 from torchcatch.flight.forecast import rk4_step
 from torchcatch.geometry import quat_angle_between
 
@@ -81,9 +83,9 @@ def test_filter_beats_raw_measurements(drag_model, flight):
     torch.testing.assert_close(est[:, 3:7].norm(dim=1), torch.ones(len(est), dtype=torch.float64))
 
 
-def _started(model, flight) -> tuple[PoseEKF, torch.Tensor]:
-    truth = _truth(model, flight, 8)
-    meas = _measure(truth, torch.Generator().manual_seed(2))
+def _started(model, flight, meas: torch.Tensor | None = None) -> tuple[PoseEKF, torch.Tensor]:
+    if meas is None:
+        meas = _measure(_truth(model, flight, 8), torch.Generator().manual_seed(2))
     ekf = PoseEKF(model, CFG)
     ekf.reset(torch.arange(3, dtype=torch.float64) * DT, meas[:3])
     ekf.update(3 * DT, meas[3])
@@ -157,7 +159,10 @@ def test_initializer_recovers_velocity_exactly_without_noise(flight):
     assert t == 0.0 and bool((x[7:] == 0).all()) and float(P[7, 7]) == CFG.init_vel_std**2
 
 
-def test_errors():
+@pytest.mark.parametrize("path", ["compiled", "torch"])
+def test_errors(path, monkeypatch):
+    if path == "torch":
+        _torch_correction(monkeypatch)
     ekf = PoseEKF(BallisticModel(), CFG)
     with pytest.raises(NotFittedError, match=r"call reset\(t0, meas\) before"):
         ekf.update(0.0, torch.tensor([0, 0, 1, 1, 0, 0, 0.0]))
@@ -178,3 +183,124 @@ def test_errors():
         from_dict(EKFConfig, {"meas_std": 0.1})
     with pytest.raises(ConfigError, match="needs a jacobian"):
         PoseEKF(lambda z: z[:, :7], CFG)
+
+
+def _torch_correction(monkeypatch) -> None:
+    """Filters reset from now on correct in torch ops (the path without numba), not in the compiled kernel."""
+    monkeypatch.setattr(ekf_module, "_correct_kernel", lambda: None)
+
+
+def _sequence(model, flight) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, tuple[int, int, int]]:
+    """States, covariances and NIS after each update of a run with every kind of measurement, and the counts.
+
+    Updates at 100 Hz with a dropped (None), a NaN and a zero-quaternion measurement, two sign-flipped
+    quaternions, a 30 ms gap and a second measurement at the same time (no prediction before it).
+    """
+    truth = _truth(model, flight, 20)
+    meas = _measure(truth, torch.Generator().manual_seed(5))
+    meas[9, 4] = float("nan")
+    meas[12, 3:7] = 0.0
+    meas[[10, 14], 3:7] *= -1.0
+    ekf = PoseEKF(model, CFG)
+    ekf.reset(torch.arange(3, dtype=torch.float64) * DT, meas[:3])
+    steps = [(k, meas[k]) for k in range(3, 16)] + [(14, meas[14] + 0.001), (18, meas[18]), (19, meas[19])]
+    steps[3] = (6, None)
+    steps.sort(key=lambda step: step[0])  # the second measurement at 14 DT right after the first
+    states, covs, nis = [], [], []
+    for k, z in steps:
+        states.append(ekf.update(k * DT, z))
+        covs.append(ekf.covariance)
+        nis.append(ekf.last_nis)
+    return (
+        torch.stack(states),
+        torch.stack(covs),
+        torch.tensor(nis),
+        (ekf.n_updates, ekf.n_dropped, ekf.n_rejected),
+    )
+
+
+def test_compiled_correction_equals_the_torch_one(drag_model, flight, monkeypatch):
+    kernels = pytest.importorskip("torchcatch.flight._forecast_numba")
+    calls = []
+    kernel = kernels.ekf_correct
+    monkeypatch.setattr(kernels, "ekf_correct", lambda *a: calls.append(1) or kernel(*a))
+    x_fast, P_fast, nis_fast, counts_fast = _sequence(drag_model, flight)
+    assert len(calls) == 15  # every measurement but the dropped one, the rejected ones too
+    _torch_correction(monkeypatch)
+    x_ref, P_ref, nis_ref, counts_ref = _sequence(drag_model, flight)
+    assert len(calls) == 15
+    assert counts_fast == counts_ref == (3 + 13, 1, 2)
+    # The two differ in the order of a few sums only (measured: states 1e-14, covariances 3e-15 of their
+    # largest entry, NIS to the last bit).
+    torch.testing.assert_close(x_fast, x_ref, rtol=0, atol=1e-12)
+    scale = P_ref.abs().amax((1, 2), keepdim=True)
+    torch.testing.assert_close(P_fast / scale, P_ref / scale, rtol=0, atol=1e-13)
+    torch.testing.assert_close(nis_fast, nis_ref, rtol=1e-12, atol=0)
+    # A rejected measurement leaves the NIS of the last update; the flipped quaternions were used as such
+    # (a NIS of ~7, not ~1e4 from an innovation of ~2 in q).
+    assert nis_fast[6] == nis_fast[5] and nis_fast[9] == nis_fast[8]
+    assert float(nis_fast[[7, 11, 12]].max()) < 100.0
+    torch.testing.assert_close(x_fast[:, 3:7].norm(dim=1), torch.ones(len(x_fast), dtype=torch.float64))
+
+
+@pytest.mark.parametrize("path", ["compiled", "torch"])
+def test_covariance_that_is_not_positive_definite_raises_and_leaves_the_prediction(
+    path, drag_model, flight, monkeypatch
+):
+    if path == "torch":
+        _torch_correction(monkeypatch)
+    else:
+        pytest.importorskip("numba")
+    ekf, meas = _started(drag_model, flight)
+    ekf._P[2, 2] = -1.0  # corrupt the covariance (S[2, 2] < 0)
+    ekf.update(4 * DT, None)
+    x, P, nis = ekf.state, ekf.covariance, ekf.last_nis
+    with pytest.raises(
+        torch.linalg.LinAlgError,
+        match=r"PoseEKF.update at t=0.04: the innovation covariance S = P\[:7, :7\] \+ R is not positive "
+        r"definite \(its leading minor of order 3 is not positive definite\)",
+    ):
+        ekf.update(4 * DT, meas[4])
+    assert torch.equal(ekf.state, x) and torch.equal(ekf.covariance, P)
+    assert ekf.last_nis == nis and ekf.n_updates == 4
+
+
+@pytest.mark.parametrize("path", ["compiled", "torch"])
+def test_measurement_types_and_shape_errors(path, drag_model, flight, monkeypatch):
+    if path == "torch":
+        _torch_correction(monkeypatch)
+    a, meas = _started(drag_model, flight)
+    z = meas[4]
+    a.update(4 * DT, z)
+    as_rows = torch.stack([z, z], 1)  # z as the non-contiguous column of a (7, 2) tensor
+    z32 = z.float()
+    for same, value in (
+        (z.tolist(), z),
+        (z.numpy(), z),
+        (z.clone().requires_grad_(True), z),
+        (as_rows[:, 1], z),
+        (z32, z32.double()),
+    ):
+        b, _ = _started(drag_model, flight, meas)
+        a_ref, _ = _started(drag_model, flight, meas)
+        # Not bit-exact: TorchScript may fuse differently on later calls (see the NaN test).
+        torch.testing.assert_close(b.update(4 * DT, same), a_ref.update(4 * DT, value), rtol=0, atol=1e-12)
+    for bad in (torch.zeros(3), np.zeros((1, 7)), [0.0] * 8):
+        with pytest.raises(ShapeError, match=r"PoseEKF.update: a pose measurement must have shape \(7,\)"):
+            a.update(5 * DT, bad)
+    assert a.n_updates == 5 and a.t == 5 * DT  # predicted to t before the measurement was read, as ever
+
+
+def test_state_and_covariance_are_copies(drag_model, flight):
+    ekf, meas = _started(drag_model, flight)
+    x, P = ekf.state, ekf.covariance
+    x_kept, P_kept = x.clone(), P.clone()
+    returned = ekf.update(4 * DT, meas[4])
+    # The filter writes its own buffers in place, never a tensor it handed out.
+    assert torch.equal(x, x_kept) and torch.equal(P, P_kept)
+    assert not torch.equal(ekf.state, x) and not torch.equal(ekf.covariance, P)  # it did move on
+    torch.testing.assert_close(returned, ekf.state, rtol=0, atol=0)
+    returned.zero_()
+    ekf.state.zero_()
+    ekf.covariance.zero_()
+    assert float(ekf.state[3:7].norm()) == pytest.approx(1.0) and float(ekf.covariance[0, 0]) > 0

@@ -1,4 +1,4 @@
-"""The compiled (numba) forecast, Jacobian and EKF prediction: equal to the torch paths, fallbacks, errors.
+"""Compiled (numba) forecast, Jacobian, EKF prediction and correction: equal to the torch paths, fallbacks.
 
 The first forecast of a process compiles the kernels (about 15 s with an empty numba cache, ~1 s from
 the cache); the ``compiled`` fixture does it up front so that the cost shows as that fixture's setup.
@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 
-from torchcatch.exceptions import ConfigError
+from torchcatch.exceptions import ConfigError, DataError
 from torchcatch.flight import BallisticModel, EKFConfig, ObjectDynamics, PoseEKF, forecast
 from torchcatch.flight import ekf as ekf_module
 from torchcatch.flight.dynamics import autograd_jacobian
@@ -45,6 +45,7 @@ def compiled(shipped) -> None:
     ekf = PoseEKF(shipped["bottle"], EKFConfig())
     ekf.reset(0.0, _flight_states(1, 0)[0, :7])
     ekf.predict(0.01)
+    ekf.update(0.02, _flight_states(1, 0)[0, :7])  # the correction kernel
     torch.set_num_threads(threads)
 
 
@@ -264,7 +265,7 @@ def test_pose_ekf_predict_kernel_equals_the_torch_loop(which, shipped, state_mod
     x_fast, P_fast = _ekf_run(model, start)
     assert len(calls) == 21  # one kernel call per prediction, sub-steps included
     with monkeypatch.context() as m:  # the torch loop (model.jacobian, F, fast_rk4_step, F P F^T + Q)
-        m.setattr(ekf_module, "_compiled_predict", lambda *a: None)
+        m.setattr(ekf_module, "_predict_kernel", lambda *a: None)
         x_torch, P_torch = _ekf_run(model, start)
         # ... with an exact Jacobian: the same numbers to rounding
         m.setattr(model, "jacobian", lambda z: autograd_jacobian(model, z))
@@ -298,3 +299,47 @@ def test_pose_ekf_of_a_baseline_predicts_in_torch(monkeypatch, compiled):
     P = F @ P0 @ F.T + ekf._process_noise(h)
     torch.testing.assert_close(ekf.state, rk4_step(model, x0[None], h)[0], rtol=0, atol=1e-15)
     torch.testing.assert_close(ekf.covariance, 0.5 * (P + P.T), rtol=0, atol=1e-15)
+
+
+def test_pose_ekf_correction_kernel_equals_torch_on_a_shipped_model(shipped, compiled, monkeypatch):
+    model = shipped["bottle"]
+    start = _flight_states(1, 25)[0]
+    calls = _count_calls(monkeypatch, "ekf_correct")
+    x_fast, P_fast = _ekf_run(model, start)
+    assert len(calls) == 20  # every measurement but the dropped one
+    with monkeypatch.context() as m:  # the same compiled prediction, the torch correction
+        m.setattr(ekf_module, "_correct_kernel", lambda: None)
+        x_torch, P_torch = _ekf_run(model, start)
+    assert len(calls) == 20
+    scale = P_torch.abs().amax((1, 2), keepdim=True)
+    torch.testing.assert_close(x_fast, x_torch, rtol=0, atol=1e-12)  # measured ~1e-14
+    torch.testing.assert_close(P_fast / scale, P_torch / scale, rtol=0, atol=1e-13)  # measured ~3e-15
+
+
+def test_pose_ekf_compiled_prediction_that_fails_leaves_the_filter_as_it_was(shipped, compiled):
+    ekf = PoseEKF(shipped["bottle"], EKFConfig())
+    start = _flight_states(1, 26)[0]
+    ekf.reset(
+        torch.tensor([0.0, 0.01], dtype=torch.float64), torch.stack([start[:7], start[:7] + 0.01 * start[7:]])
+    )
+    ekf._P[8, 8] = float("inf")  # a corrupt covariance: F P F^T + Q is not finite
+    x0, P0 = ekf.state, ekf.covariance
+    with pytest.raises(DataError, match=r"gave NaN or infinite values predicting from t=0.01 to t=0.02"):
+        ekf.update(0.02, start[:7])
+    assert ekf.t == 0.01 and ekf.n_updates == 2
+    assert torch.equal(ekf.state, x0) and torch.equal(ekf.covariance, P0)
+
+
+def test_pose_ekf_without_numba_runs_all_in_torch(shipped, compiled, monkeypatch):
+    model = shipped["bottle"]
+    start = _flight_states(1, 27)[0]
+    x_fast, P_fast = _ekf_run(model, start)
+    calls = _count_calls(monkeypatch, "ekf_predict") + _count_calls(monkeypatch, "ekf_correct")
+    monkeypatch.setattr(forecast_module, "_numba_kernels", lambda: None)
+    monkeypatch.setattr(ekf_module, "_numba_kernels", lambda: None)
+    x_torch, P_torch = _ekf_run(model, start)
+    assert calls == []
+    # The torch loop takes the body model's own Jacobian (central differences, ~1e-6 relative).
+    scale = P_torch.abs().amax((1, 2), keepdim=True)
+    torch.testing.assert_close(x_fast, x_torch, rtol=0, atol=1e-6)
+    torch.testing.assert_close(P_fast / scale, P_torch / scale, rtol=0, atol=1e-6)

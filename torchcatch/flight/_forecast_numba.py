@@ -13,7 +13,9 @@ the RBF sums are accumulated in another order than BLAS does, and ``exp`` has a 
 The EKF's prediction step is here too: :func:`rbf_jacobian`, the analytic ``d xi_ddot / d zeta`` of the same
 models (the RBF expansion's gradient, then the input scaling and the body maps by the chain rule, written
 out), and :func:`ekf_predict`, whole prediction sub-steps (Jacobian, transition matrix, RK4 step, covariance)
-in one call, so that :meth:`~torchcatch.flight.PoseEKF.predict` runs no torch op per sub-step.
+in one call, so that :meth:`~torchcatch.flight.PoseEKF.predict` runs no torch op per sub-step; and
+:func:`ekf_correct`, the measurement correction of :meth:`~torchcatch.flight.PoseEKF.update` (any model: it
+is linear algebra on the 14-D state only).
 
 Importing this module imports numba (~0.3 s); :mod:`torchcatch.flight.forecast` does it on first use.
 All arrays are float64 and C-contiguous (one compiled specialization, cached on disk by ``cache=True``:
@@ -27,7 +29,7 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["rbf_rk4", "rbf_jacobian", "ekf_predict", "exp_inplace"]
+__all__ = ["rbf_rk4", "rbf_jacobian", "ekf_predict", "ekf_correct", "exp_inplace"]
 
 _GRAVITY = -9.81  # m/s^2 along the base z, as torchcatch.flight.dynamics.GRAVITY
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -514,8 +516,11 @@ def ekf_predict(x, P, h, n, Q, S_t, s_term, A_t, b, scale, shift, gamma, body):
     at ``x`` (:func:`_accel_jacobian`), ``A = [[0, I], [J]]``, ``F = I + h A + h^2 A^2 / 2``, ``x <-`` one
     RK4 step (:func:`_rk4_step`, whose first stage is the ``f(x)`` evaluated with ``J``),
     ``P <- F P F^T + Q`` with ``Q (14, 14)``; then ``P <- (P + P^T) / 2``. The arguments after ``Q`` are
-    :func:`rbf_rk4`'s. Returns whether ``x`` and ``P`` are all finite.
+    :func:`rbf_rk4`'s. Returns whether ``x`` and ``P`` are all finite; if not, they are restored to their
+    values on entry.
     """
+    x_in = x.copy()
+    P_in = P.copy()
     n_in, M = S_t.shape
     n_out = A_t.shape[0]
     u = np.empty(n_in)
@@ -610,4 +615,126 @@ def ekf_predict(x, P, h, n, Q, S_t, s_term, A_t, b, scale, shift, gamma, body):
             P[i, k] = sym
             P[k, i] = sym
             finite = finite and math.isfinite(sym)
+    if not finite:
+        x[:] = x_in
+        P[:, :] = P_in
     return finite
+
+
+@_jit
+def _cholesky_solve(L, b, out):
+    """``out (m,) = S^-1 b`` for ``b (m,)``, given the lower Cholesky factor ``L (m, m)`` of ``S``.
+
+    Forward substitution ``L u = b``, then back substitution ``L^T out = u`` (``out`` may be ``b``).
+    """
+    m = L.shape[0]
+    for i in range(m):
+        s = b[i]
+        for k in range(i):
+            s -= L[i, k] * out[k]
+        out[i] = s / L[i, i]
+    for i in range(m - 1, -1, -1):
+        s = out[i]
+        for k in range(i + 1, m):
+            s -= L[k, i] * out[k]
+        out[i] = s / L[i, i]
+
+
+@_jit
+def ekf_correct(x, P, z, r):
+    """In place: the EKF pose correction of ``x (14,)`` and ``P (14, 14)`` with the measurement ``z (7,)``.
+
+    As the torch path of :meth:`~torchcatch.flight.PoseEKF.update` (``H = [I_7, 0]``, ``R = diag(r)``,
+    ``r (7,)`` the measurement variances): ``z``'s quaternion normalized and flipped to the hemisphere of
+    ``x``'s (``z`` itself is not modified), the innovation ``nu = z - x[:7]``,
+    ``S = P[:7, :7] + R`` (symmetrized) and its Cholesky factor ``L``, the gain ``K = P H^T S^-1 (14, 7)``,
+    ``NIS = nu^T S^-1 nu``, ``x <- x + K nu``, the Joseph form ``P <- (I - K H) P (I - K H)^T + K R K^T``
+    (its products written out for ``I - K H = I - [K, 0]``: ``(I - K H) P = P - K P[:7, :]``), then
+    :func:`~torchcatch.flight.forecast.project_quaternion_` of ``x`` and ``P <- (P + P^T) / 2``.
+
+    Returns:
+        ``(status, nis)``: ``status = 0`` and the NIS when corrected; ``-1`` when ``z`` is not a usable pose
+        (NaN or infinite values, or ``|q| <= 1e-6``); ``k >= 1`` when ``S`` is not positive definite (its
+        leading minor of order ``k`` is not). In the last two cases ``x`` and ``P`` are not modified and
+        ``nis`` is NaN.
+    """
+    for i in range(7):
+        if not math.isfinite(z[i]):
+            return -1, math.nan
+    norm = math.sqrt(z[3] * z[3] + z[4] * z[4] + z[5] * z[5] + z[6] * z[6])
+    if not norm > 1e-6:
+        return -1, math.nan
+    nu = np.empty(7)
+    dot = 0.0
+    for i in range(3, 7):
+        nu[i] = z[i] / norm
+        dot += nu[i] * x[i]
+    sign = -1.0 if dot < 0.0 else 1.0  # q and -q are the same orientation: compare like with like
+    for i in range(7):
+        nu[i] = (z[i] if i < 3 else sign * nu[i]) - x[i]
+    # S = P[:7, :7] + R, symmetrized, and its Cholesky factor (Cholesky-Banachiewicz, row by row)
+    L = np.zeros((7, 7))
+    for i in range(7):
+        for j in range(i + 1):
+            s = P[i, i] + r[i] if i == j else 0.5 * (P[i, j] + P[j, i])  # (S + S^T) / 2, exactly
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            if i == j:
+                if not s > 0.0:  # NaN too
+                    return i + 1, math.nan
+                L[i, i] = math.sqrt(s)
+            else:
+                L[i, j] = s / L[j, j]
+    w = np.empty(7)
+    _cholesky_solve(L, nu, w)
+    nis = 0.0
+    for i in range(7):
+        nis += nu[i] * w[i]
+    # K^T = S^-1 P[:7, :], column by column; then x += K nu
+    K = np.empty((14, 7))
+    col = np.empty(7)
+    for c in range(14):
+        for i in range(7):
+            col[i] = P[i, c]
+        _cholesky_solve(L, col, col)
+        for i in range(7):
+            K[c, i] = col[i]
+    for i in range(14):
+        s = 0.0
+        for j in range(7):
+            s += K[i, j] * nu[j]
+        x[i] += s
+    # Joseph form with H = [I_7, 0], so I - K H = I - [K, 0]: T = (I - K H) P, then T (I - K H)^T + K R K^T
+    T = np.empty((14, 14))
+    for i in range(14):
+        for k in range(14):
+            s = 0.0
+            for j in range(7):
+                s += K[i, j] * P[j, k]
+            T[i, k] = P[i, k] - s
+    KR = np.empty((14, 7))
+    for i in range(14):
+        for j in range(7):
+            KR[i, j] = K[i, j] * r[j]
+    for i in range(14):
+        for k in range(14):
+            s = 0.0
+            c = 0.0
+            for j in range(7):
+                s += T[i, j] * K[k, j]
+                c += KR[i, j] * K[k, j]
+            P[i, k] = (T[i, k] - s) + c
+    # project_quaternion_: q <- q / |q|, q_dot <- (q_dot - q (q . q_dot)) / |q|
+    norm = math.sqrt(x[3] * x[3] + x[4] * x[4] + x[5] * x[5] + x[6] * x[6])
+    dot = 0.0
+    for i in range(3, 7):
+        x[i] /= norm
+        dot += x[i] * x[7 + i]
+    for i in range(3, 7):
+        x[7 + i] = (x[7 + i] - x[i] * dot) / norm
+    for i in range(14):
+        for k in range(i):
+            sym = 0.5 * (P[i, k] + P[k, i])
+            P[i, k] = sym
+            P[k, i] = sym
+    return 0, nis

@@ -10,9 +10,12 @@ state quaternion is renormalized (its rate projected onto the tangent space) aft
 from __future__ import annotations
 
 import math
+import re
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -86,6 +89,38 @@ def _as_pose(meas: Any, name: str) -> Tensor:
     return z
 
 
+def _pose_array(meas: Any, name: str) -> np.ndarray:
+    """``meas`` as a C-contiguous, writeable float64 ``(7,)`` array, not copied if it is one or a CPU tensor.
+
+    The same conversion and shape check as :func:`_as_pose` (which it falls back to), for the compiled
+    correction, which reads the array and does not modify it (writeable: numba compiles read-only arrays
+    separately). A float64 numpy array is the fastest input (no torch call).
+    """
+    z = None
+    if isinstance(meas, np.ndarray):
+        if meas.dtype == np.float64:
+            z = meas if meas.flags.writeable else meas.copy()
+    elif isinstance(meas, Tensor) and meas.dtype is torch.float64:
+        try:
+            z = meas.numpy()  # refuses a tensor on another device or one that requires grad
+        except (RuntimeError, TypeError):
+            z = None
+    if z is None:
+        z = _as_pose(meas, name).detach().cpu().numpy()
+    elif z.shape != (MEAS_DIM,):
+        _as_pose(meas, name)  # raises the ShapeError
+    return z if z.flags.c_contiguous else np.ascontiguousarray(z)
+
+
+def _not_positive_definite(t: float, detail: str) -> torch.linalg.LinAlgError:
+    """The error of a correction whose innovation covariance has no Cholesky factor (both paths raise it)."""
+    return torch.linalg.LinAlgError(
+        f"PoseEKF.update at t={t}: the innovation covariance S = P[:7, :7] + R is not positive definite "
+        f"({detail}), so the state covariance P is not a valid covariance; state and covariance are left "
+        "at the prediction"
+    )
+
+
 def init_from_measurements(times: Any, meas: Any, cfg: EKFConfig) -> tuple[float, Tensor, Tensor]:
     """Initial state and covariance from the first few pose measurements (least-squares differences).
 
@@ -148,26 +183,32 @@ def init_from_measurements(times: Any, meas: Any, cfg: EKFConfig) -> tuple[float
     return float(times[-1]), x, P
 
 
-def _compiled_predict(
-    model: AccelerationModel, x: Tensor, P: Tensor, h: float, n: int, Q: Tensor
-) -> tuple[Tensor, Tensor, bool] | None:
-    """``n`` prediction sub-steps of ``h`` (s) in one compiled kernel call, or ``None`` if the model has none.
+def _predict_kernel(model: AccelerationModel, x: Tensor) -> tuple[Callable[..., bool], tuple] | None:
+    """The compiled prediction ``(ekf_predict, its model arguments)`` for ``model``, or ``None`` (none).
 
     For the models :func:`~torchcatch.flight.forecast.fast_rk4_step` compiles (SVR-based
-    :class:`~torchcatch.flight.ObjectDynamics`, numba available): the analytic Jacobian, ``F``, the RK4 step
-    and ``F P F^T + Q`` per sub-step, then ``(P + P^T) / 2`` (``_forecast_numba.ekf_predict``), the same
-    method as the torch loop of :meth:`PoseEKF.predict`. ``x (14,)``, ``P (14, 14)``, ``Q (14, 14)``
-    (float64) are not modified. Returns the new ``(x, P)`` and whether both are finite.
+    :class:`~torchcatch.flight.ObjectDynamics`, float64 CPU state ``x``, numba available):
+    ``_forecast_numba.ekf_predict(x, P, h, n, Q, *args)`` takes ``n`` sub-steps of ``h`` (s) in place on
+    ``x (14,)`` and ``P (14, 14)`` (the analytic Jacobian, ``F``, the RK4 step and ``F P F^T + Q`` per
+    sub-step, then ``(P + P^T) / 2``: the same method as the torch loop of :meth:`PoseEKF.predict`) and
+    returns whether both are finite (if not, it leaves them as they were).
     """
     args = _numba_args(model, rbf_expansion(model, x.dtype), x)
     if not isinstance(args, tuple):
         return None
-    x = x.clone(memory_format=torch.contiguous_format)
-    P = P.clone(memory_format=torch.contiguous_format)
-    finite = _numba_kernels().ekf_predict(
-        x.numpy(), P.numpy(), float(h), int(n), Q.contiguous().numpy(), *args
-    )
-    return x, P, bool(finite)
+    return _numba_kernels().ekf_predict, args
+
+
+def _correct_kernel() -> Callable[..., tuple[int, float]] | None:
+    """The compiled correction ``_forecast_numba.ekf_correct`` (for any model), or ``None`` without numba.
+
+    ``ekf_correct(x, P, z, r)`` corrects ``x (14,)`` and ``P (14, 14)`` in place with the pose ``z (7,)`` and
+    the measurement variances ``r (7,)``, as the torch path of :meth:`PoseEKF.update`, and returns
+    ``(status, nis)``: ``0`` corrected, ``-1`` unusable measurement, ``k > 0`` ``S`` not positive definite
+    at its leading minor of order ``k`` (nothing modified in the last two cases).
+    """
+    kernels = _numba_kernels()
+    return None if kernels is None else kernels.ekf_correct
 
 
 class PoseEKF:
@@ -181,10 +222,14 @@ class PoseEKF:
     process noise ``Q = s^2 [[h^3/3, h^2/2], [h^2/2, h]]`` per coordinate.
     Measurement ``z = H x + v``, ``H = [I_7, 0]``, updated in Joseph form.
 
-    For an SVR-based :class:`~torchcatch.flight.ObjectDynamics` (numba available) a prediction is one
-    compiled kernel call (analytic Jacobian, ``F``, RK4 step and ``F P F^T + Q`` per sub-step; the same
-    numbers as the torch loop with an exact Jacobian, to rounding); other models (the baselines) run the
-    torch loop with their ``jacobian``.
+    With numba available the work is done by compiled kernels on the filter's own float64 buffers (the
+    tensors behind :attr:`state` and :attr:`covariance`, written in place): the measurement correction
+    for any model (``_forecast_numba.ekf_correct``), and for an SVR-based
+    :class:`~torchcatch.flight.ObjectDynamics` the whole prediction (analytic Jacobian, ``F``, RK4 step and
+    ``F P F^T + Q`` per sub-step; ``_forecast_numba.ekf_predict``). Both give the numbers of the torch code
+    (with an exact Jacobian) to rounding; other models predict with the torch loop and their ``jacobian``,
+    and without numba everything runs in torch. Which kernels apply is decided at :meth:`reset` (and again
+    if :attr:`model` is replaced).
 
     Args:
         model: acceleration model with ``jacobian``.
@@ -207,15 +252,30 @@ class PoseEKF:
         self.cfg = EKFConfig() if cfg is None else cfg
         if not isinstance(self.cfg, EKFConfig):
             raise ConfigError(f"PoseEKF: cfg must be an EKFConfig, got {type(self.cfg).__name__}")
-        self._R = torch.diag(self.cfg.meas_var())
+        var = self.cfg.meas_var()
+        self._R = torch.diag(var)
+        self._r = var.numpy()  # (7,) the measurement variances, for the compiled correction
         s2 = torch.tensor(
             [self.cfg.accel_noise_std**2] * 3 + [self.cfg.quat_accel_noise_std**2] * 4, dtype=torch.float64
         )
-        self._S2 = torch.diag(s2)
+        # Q(h) = h^3 / 3 B3 + h^2 / 2 B2 + h B1 with B_k the blocks of diag(s2): one (3,) @ (3, 196) product
+        # (each entry one nonzero term, so exactly S2 * (h^3 / 3) etc.) into a buffer, Q shares its memory
+        eye7 = np.eye(7)
+        blocks = np.zeros((3, STATE_DIM, STATE_DIM))
+        blocks[0, :7, :7] = blocks[1, :7, 7:] = blocks[1, 7:, :7] = blocks[2, 7:, 7:] = eye7 * s2.numpy()
+        self._q_blocks = blocks.reshape(3, -1)
+        self._Q = torch.zeros(STATE_DIM, STATE_DIM, dtype=torch.float64)
+        self._Qn = self._Q.numpy()
+        self._q_h: float | None = None  # the h that _Q is for
         self._eye = torch.eye(STATE_DIM, dtype=torch.float64)
-        self._x: Tensor | None = None
-        self._q_cache: tuple[float, Tensor] | None = None
-        self._P: Tensor | None = None
+        # State and covariance live in these buffers for the filter's life, written in place; the numpy
+        # views share their memory and are what the compiled kernels write. Valid once t is set (reset).
+        self._x = torch.zeros(STATE_DIM, dtype=torch.float64)
+        self._P = torch.zeros(STATE_DIM, STATE_DIM, dtype=torch.float64)
+        self._xn, self._Pn = self._x.numpy(), self._P.numpy()
+        self._kernels_for: AccelerationModel | None = None  # the model the two below were resolved for
+        self._predict_fn: tuple[Callable[..., bool], tuple] | None = None
+        self._correct_fn: Callable[..., tuple[int, float]] | None = None
         self.t: float | None = None
         self.n_updates = 0  # measurements used
         self.n_dropped = 0  # None measurements (predict only)
@@ -237,23 +297,35 @@ class PoseEKF:
         if meas_t.ndim == 1:
             _as_pose(meas_t, "PoseEKF.reset")
             meas_t, times = meas_t[None], times.reshape(1)
-        self.t, self._x, self._P = init_from_measurements(times, meas_t, self.cfg)
+        t, x, P = init_from_measurements(times, meas_t, self.cfg)
+        self._x.copy_(x)
+        self._P.copy_(P)
+        self.t = t
+        self._resolve_kernels()
         self.n_updates, self.n_dropped, self.n_rejected = meas_t.shape[0], 0, 0
         self.last_nis = None
         return self.state
 
+    def _resolve_kernels(self) -> None:
+        """Which compiled kernels the filter uses with :attr:`model` (none without numba)."""
+        self._predict_fn = _predict_kernel(self.model, self._x)
+        self._correct_fn = _correct_kernel()
+        self._kernels_for = self.model
+
     @property
     def state(self) -> Tensor:
         """``(14,)`` current state estimate ``[p, q, p_dot, q_dot]`` (a copy)."""
-        return self._need()[0].clone()
+        self._need()
+        return torch.from_numpy(self._xn.copy())
 
     @property
     def covariance(self) -> Tensor:
         """``(14, 14)`` current state covariance (a copy)."""
-        return self._need()[1].clone()
+        self._need()
+        return torch.from_numpy(self._Pn.copy())
 
     def _need(self) -> tuple[Tensor, Tensor]:
-        if self._x is None or self._P is None:
+        if self.t is None:
             raise NotFittedError("PoseEKF: call reset(t0, meas) before update or reading the state")
         return self._x, self._P
 
@@ -263,53 +335,68 @@ class PoseEKF:
 
         Returns:
             ``(14,)`` predicted state.
+
+        Raises:
+            DataError: ``t`` not finite or before the filter's time; the process model gave NaN or
+                infinite values (the filter is then left as it was).
         """
-        x, P = self._need()
+        self._predict(t)
+        return self.state
+
+    def _predict(self, t: float) -> None:
+        """:meth:`predict` in place, without the copy of the state."""
+        self._need()
         t = float(t)
         if not math.isfinite(t):
             raise DataError(f"PoseEKF: time must be finite, got {t!r}")
         dt = t - self.t
         if dt < 0:
             raise DataError(f"PoseEKF: time went backwards: filter at t={self.t}, measurement at t={t}")
-        if dt > 0:
-            n = max(1, math.ceil(dt / self.cfg.max_step - 1e-9))
-            h = dt / n
-            Q = self._process_noise(h)
-            compiled = _compiled_predict(self.model, x, P, h, n, Q)
-            if compiled is not None:
-                x, P, finite = compiled
-            else:
-                A = torch.zeros(STATE_DIM, STATE_DIM, dtype=torch.float64)
-                A[:7, 7:] = self._eye[:7, :7]
-                for _ in range(n):
-                    with torch.no_grad():
-                        A[7:] = self.model.jacobian(x[None])[0].to(torch.float64)
-                        F = self._eye + h * A + (0.5 * h * h) * (A @ A)
-                        x = fast_rk4_step(self.model, x[None], h)[0]
-                    P = F @ P @ F.T + Q
-                finite = bool(torch.isfinite(x).all()) and bool(torch.isfinite(P).all())
-                P = 0.5 * (P + P.T)
+        if dt == 0:
+            return
+        n = max(1, math.ceil(dt / self.cfg.max_step - 1e-9))
+        h = dt / n
+        Q = self._process_noise(h)
+        if self._kernels_for is not self.model:
+            self._resolve_kernels()
+        if self._predict_fn is not None:
+            kernel, args = self._predict_fn
+            if not kernel(self._xn, self._Pn, h, n, self._Qn, *args):  # then x, P are left as they were
+                raise self._not_finite(t)
+        else:
+            x, P = self._x, self._P
+            A = torch.zeros(STATE_DIM, STATE_DIM, dtype=torch.float64)
+            A[:7, 7:] = self._eye[:7, :7]
+            for _ in range(n):
+                with torch.no_grad():
+                    A[7:] = self.model.jacobian(x[None])[0].to(torch.float64)
+                    F = self._eye + h * A + (0.5 * h * h) * (A @ A)
+                    x = fast_rk4_step(self.model, x[None], h)[0]
+                P = F @ P @ F.T + Q
+            finite = bool(torch.isfinite(x).all()) and bool(torch.isfinite(P).all())
+            P = 0.5 * (P + P.T)
             if not finite:
-                raise DataError(
-                    f"PoseEKF: the process model gave NaN or infinite values predicting from t={self.t} to "
-                    f"t={t}; state before: {self._x.tolist()}"
-                )
-            self._x, self._P = x, P
-            self.t = t
-        return self.state
+                raise self._not_finite(t)
+            self._x.copy_(x)
+            self._P.copy_(P)
+        self.t = t
+
+    def _not_finite(self, t: float) -> DataError:
+        return DataError(
+            f"PoseEKF: the process model gave NaN or infinite values predicting from t={self.t} to "
+            f"t={t}; state before: {self._xn.tolist()}"
+        )
 
     def _process_noise(self, h: float) -> Tensor:
-        """``(14, 14)`` continuous white-noise Q over ``h`` seconds; cached, as ``h`` rarely changes."""
-        if self._q_cache is None or self._q_cache[0] != h:
-            S2 = self._S2
-            Q = torch.cat(
-                [
-                    torch.cat([S2 * (h**3 / 3.0), S2 * (h**2 / 2.0)], 1),
-                    torch.cat([S2 * (h**2 / 2.0), S2 * h], 1),
-                ]
-            )
-            self._q_cache = (h, Q)
-        return self._q_cache[1]
+        """``(14, 14)`` continuous white-noise ``Q = s^2 [[h^3/3, h^2/2], [h^2/2, h]]`` over ``h`` seconds.
+
+        Written into the filter's buffer (the same tensor every call: use it before the next call). ``h``
+        differs from step to step by rounding even at a fixed rate, so it is rebuilt unless ``h`` is equal.
+        """
+        if self._q_h != h:
+            np.dot(np.array([h**3 / 3.0, h**2 / 2.0, h]), self._q_blocks, out=self._Qn.reshape(-1))
+            self._q_h = h
+        return self._Q
 
     def update(self, t: float, meas: Any | None) -> Tensor:
         """Predict to ``t`` and, if the measurement is usable, correct with it.
@@ -318,36 +405,68 @@ class PoseEKF:
             t: measurement time (s), not before the last one; any spacing is allowed.
             meas: ``(7,)`` pose ``[p, q]``; ``None`` for a dropped measurement (predict only). A
                 measurement with NaN or infinite values, or a zero quaternion, is rejected: counted in
-                ``n_rejected`` and treated as dropped, never propagated into the state.
+                ``n_rejected`` and treated as dropped, never propagated into the state. Anything
+                ``torch.as_tensor`` takes; a float64 numpy array is read fastest (no torch call), then a
+                float64 CPU tensor.
 
         Returns:
-            ``(14,)`` state estimate at ``t``.
+            ``(14,)`` state estimate at ``t`` (a copy).
+
+        Raises:
+            ShapeError: ``meas`` is not ``(7,)`` (after the prediction to ``t``).
+            DataError: as :meth:`predict`.
+            torch.linalg.LinAlgError: ``S = P[:7, :7] + R`` is not positive definite (only if the covariance
+                was corrupted); the filter is left at the prediction.
         """
-        self.predict(t)
+        self._predict(t)
         if meas is None:
             self.n_dropped += 1
             return self.state
-        z = _as_pose(meas, "PoseEKF.update").clone()
-        if not _valid_pose(z):
+        if self._correct_fn is not None:
+            status, nis = self._correct_fn(self._xn, self._Pn, _pose_array(meas, "PoseEKF.update"), self._r)
+            if status > 0:
+                raise _not_positive_definite(
+                    self.t, f"its leading minor of order {status} is not positive definite"
+                )
+        else:
+            nis = self._correct_torch(_as_pose(meas, "PoseEKF.update").detach())
+            status = 0 if nis is not None else -1
+        if status < 0:
             self.n_rejected += 1
             return self.state
+        self.last_nis = nis
+        self.n_updates += 1
+        return self.state
+
+    def _correct_torch(self, z: Tensor) -> float | None:
+        """The correction in torch ops (the path without numba; the kernel's reference): its NIS, or ``None``.
+
+        ``None`` (nothing changed) for an unusable measurement ``z (7,)``. Writes the filter's buffers.
+        """
+        if not _valid_pose(z):
+            return None
+        z = z.clone()
         x, P = self._x, self._P
         z[3:7] /= z[3:7].norm()
         if float(z[3:7] @ x[3:7]) < 0:  # q and -q are the same orientation: compare like with like
             z[3:7] = -z[3:7]
         innovation = z - x[:7]
         S = P[:7, :7] + self._R
-        L = torch.linalg.cholesky(0.5 * (S + S.T))
+        try:
+            L = torch.linalg.cholesky(0.5 * (S + S.T))
+        except torch.linalg.LinAlgError as err:
+            order = re.search(r"leading minor of order (\d+)", str(err))
+            detail = f"its leading minor of order {order[1]} is not positive definite" if order else str(err)
+            raise _not_positive_definite(self.t, detail) from err
         K = torch.cholesky_solve(P[:7, :].contiguous(), L).T  # P H^T S^-1, (14, 7)
-        self.last_nis = float(innovation @ torch.cholesky_solve(innovation[:, None], L)[:, 0])
+        nis = float(innovation @ torch.cholesky_solve(innovation[:, None], L)[:, 0])
         x = x + K @ innovation
         IKH = self._eye.clone()
         IKH[:, :7] -= K
         P = IKH @ P @ IKH.T + K @ self._R @ K.T
-        self._x = project_quaternion_(x[None])[0]
-        self._P = 0.5 * (P + P.T)
-        self.n_updates += 1
-        return self.state
+        self._x.copy_(project_quaternion_(x[None])[0])
+        self._P.copy_(0.5 * (P + P.T))
+        return nis
 
     def forecast(self, horizon: float, dt: float = 0.01) -> Forecast:
         """Forecast the flight from the current estimate (see :func:`~torchcatch.flight.forecast`)."""
