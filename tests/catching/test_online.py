@@ -9,17 +9,46 @@ import pytest
 import torch
 
 from torchcatch.catching.online import (
+    CatcherConfig,
     ClassifyConfig,
     FrozenGMR,
     Mocap,
     MotionConfig,
+    _quat_matrices,
     classify,
+    plannable_slices,
 )
 from torchcatch.data.recording import RecordingConfig
 from torchcatch.exceptions import ConfigError
+from torchcatch.geometry import quat_to_matrix
 from torchcatch.robot import IIWA_HOME
 
 Q_ID = np.array([1.0, 0.0, 0.0, 0.0])
+
+
+# ---------------------------------------------------------------------- slices
+def test_plannable_slices_end_at_the_floor_and_keep_range_and_height():
+    cfg = CatcherConfig(floor_z=0.05, max_slice_distance=1.5, min_catch_height=0.25)
+    pos = torch.tensor(
+        [
+            [-2.0, 0.0, 1.0],  # too far
+            [-1.0, 0.0, 1.0],  # in
+            [-1.0, 0.0, 0.2],  # too low to catch at, flight goes on
+            [-0.5, 0.0, 0.6],  # in
+            [-0.4, 0.0, 0.04],  # the floor: the flight ends here
+            [-0.3, 0.0, 0.6],  # after the end (a bounce): never planned on
+        ],
+        dtype=torch.float64,
+    )
+    assert plannable_slices(pos, cfg).tolist() == [False, True, False, True, False, False]
+    assert plannable_slices(pos[:2], CatcherConfig(min_catch_height=None)).tolist() == [False, True]
+
+
+def test_numpy_quaternion_matrices_equal_quat_to_matrix():
+    q = torch.randn(50, 4, generator=torch.Generator().manual_seed(0), dtype=torch.float64) * 2.0
+    torch.testing.assert_close(
+        torch.from_numpy(_quat_matrices(q.numpy())), quat_to_matrix(q), rtol=0, atol=1e-14
+    )
 
 
 # ---------------------------------------------------------------------- mocap

@@ -302,13 +302,36 @@ def plannable_slices(pos: torch.Tensor, cfg: CatcherConfig) -> torch.Tensor:
     Those before the flight first reaches ``floor_z`` (where it ends), within ``max_slice_distance`` of
     the base (farther, no hand pose of the arm gets there) and not below ``min_catch_height``.
     """
-    below = (pos[:, 2] < cfg.floor_z).nonzero()
-    end = int(below[0, 0]) if below.numel() else pos.shape[0]
-    ok = pos.norm(dim=-1) <= cfg.max_slice_distance
+    return torch.from_numpy(_plannable(pos.detach().cpu().numpy(), cfg))
+
+
+def _plannable(pos: np.ndarray, cfg: CatcherConfig) -> np.ndarray:
+    """:func:`plannable_slices` on a NumPy ``(T, 3)`` array (the online loop's path: no torch calls)."""
+    below = np.flatnonzero(pos[:, 2] < cfg.floor_z)
+    ok = np.einsum("ij,ij->i", pos, pos) <= cfg.max_slice_distance**2
     if cfg.min_catch_height is not None:
         ok &= pos[:, 2] >= cfg.min_catch_height
-    ok[end:] = False
+    if below.size:
+        ok[below[0] :] = False
     return ok
+
+
+def _quat_matrices(q: np.ndarray) -> np.ndarray:
+    """``(T, 3, 3)`` rotation matrices of the quaternions ``q (T, 4)`` (w, x, y, z), as
+    :func:`~torchcatch.geometry.quat_to_matrix` (a non-unit ``q`` gives the matrix of ``q / |q|``)."""
+    w, x, y, z = q.T
+    s = 2.0 / np.einsum("ij,ij->i", q, q)
+    R = np.empty((q.shape[0], 3, 3))
+    R[:, 0, 0] = 1.0 - s * (y * y + z * z)
+    R[:, 0, 1] = s * (x * y - z * w)
+    R[:, 0, 2] = s * (x * z + y * w)
+    R[:, 1, 0] = s * (x * y + z * w)
+    R[:, 1, 1] = 1.0 - s * (x * x + z * z)
+    R[:, 1, 2] = s * (y * z - x * w)
+    R[:, 2, 0] = s * (x * z - y * w)
+    R[:, 2, 1] = s * (y * z + x * w)
+    R[:, 2, 2] = 1.0 - s * (x * x + y * y)
+    return R
 
 
 def plan_true_flight(
@@ -855,31 +878,41 @@ class Catcher:
             fc = self._true_forecast(float(t))
         else:
             fc = self.ekf.forecast(self._catch_window(), dt=self.cfg.forecast_dt)
-        pos, vel = fc.position[0], fc.velocity[0]
-        near = plannable_slices(pos, self.cfg)
+        # The slices in NumPy (a few microseconds; the same steps in torch ops took ~0.25 ms a plan).
+        zeta = fc.zeta[0].detach().cpu().numpy().astype(np.float64, copy=False)
+        times = fc.t.detach().cpu().numpy().astype(np.float64, copy=False)
+        pos, vel = zeta[:, :3], zeta[:, 7:10]
+        near = _plannable(pos, self.cfg)
         # A slice closer in time than the replanning cut-off cannot be reached any more: planning on it
         # would switch the arm to a target it has no time to get to, and then freeze there.
         # Distances and the ascent's start are the commanded arm's palm (where the arm is), not the
         # desired pose (which leads it).
         p_arm, R_arm, _ = self.kin.fk_jacobian(self.q_cmd)
-        p_arm_t = torch.from_numpy(p_arm)
-        lead = torch.full_like(fc.t, self.cfg.replan.stop_before_contact)
+        lead = self.cfg.replan.stop_before_contact
         if self.cfg.palm_speed is not None:
-            lead = lead + (pos - p_arm_t.to(pos.dtype)).norm(dim=-1) / self.cfg.palm_speed
-        timely = near & (fc.t - t >= lead)
+            d = pos - p_arm
+            lead = lead + np.sqrt(np.einsum("ij,ij->i", d, d)) / self.cfg.palm_speed
+        timely = near & (times - t >= lead)
         # Without a target yet, a throw that is in reach but too fast is still planned on (with
         # ``classify.unreachable_from: loop`` it then counts as late, not unreachable; ``joint_reach``
         # drops its slices that have no time left); with one, only slices the palm can get to in time.
-        idx = (timely if self.target is not None or bool(timely.any()) else near).nonzero()[:, 0]
+        idx = np.flatnonzero(timely if self.target is not None or timely.any() else near)
         t_fc = time.perf_counter()
         self.timings["ekf_ms"].append((t_ekf - t_start) * 1e3)
         self.timings["forecast_ms"].append((t_fc - t_ekf) * 1e3)
-        if idx.numel() == 0:
+        if idx.size == 0:
             self.n_empty_forecasts += 1
             self.timings["plan_ms"].append((t_fc - t_start) * 1e3)
             return False
-        hand_eta = pose9_from_pR(p_arm_t, torch.from_numpy(R_arm))
-        plan = self.planner.plan(fc.t[idx], pos[idx], fc.rotation[0][idx], vel[idx], hand_eta)
+        hand_eta = pose9_from_pR(torch.from_numpy(p_arm), torch.from_numpy(R_arm))
+        slice_t = torch.from_numpy(times[idx])
+        plan = self.planner.plan(
+            slice_t,
+            torch.from_numpy(pos[idx]),
+            torch.from_numpy(_quat_matrices(zeta[idx, 3:7])),
+            torch.from_numpy(vel[idx]),
+            hand_eta,
+        )
         t_plan = time.perf_counter()
         self.n_plans += 1
         self.last_plan = plan
@@ -888,7 +921,7 @@ class Catcher:
         if plan.feasible and self._within_reach(plan.eta):
             self.n_feasible += 1
             self.ever_feasible = True
-            chosen = self._reachable_slice(plan, fc.t[idx], float(t))
+            chosen = self._reachable_slice(plan, slice_t, float(t))
             if chosen is not None:
                 t_star, eta = chosen
                 R = gram_schmidt(eta[3:6], eta[6:9])
