@@ -44,6 +44,13 @@ def test_plannable_slices_end_at_the_floor_and_keep_range_and_height():
     assert plannable_slices(pos[:2], CatcherConfig(min_catch_height=None)).tolist() == [False, True]
 
 
+@pytest.mark.parametrize("step", [0.015, 0.005, 0.0, float("nan")])
+def test_forecast_step_must_be_a_whole_multiple_of_the_slice_spacing(step):
+    assert CatcherConfig(forecast_dt=0.01, forecast_step=0.03).forecast_step == 0.03
+    with pytest.raises(ConfigError, match=r"key 'forecast_step': expected null or a whole multiple"):
+        CatcherConfig(forecast_dt=0.01, forecast_step=step)
+
+
 def test_numpy_quaternion_matrices_equal_quat_to_matrix():
     q = torch.randn(50, 4, generator=torch.Generator().manual_seed(0), dtype=torch.float64) * 2.0
     torch.testing.assert_close(

@@ -46,6 +46,7 @@ def compiled(shipped) -> None:
     ekf.reset(0.0, _flight_states(1, 0)[0, :7])
     ekf.predict(0.01)
     ekf.update(0.02, _flight_states(1, 0)[0, :7])  # the correction kernel
+    forecast(shipped["bottle"], _flight_states(1, 0), 0.04, step=0.02)  # the interpolation kernel
     torch.set_num_threads(threads)
 
 
@@ -343,3 +344,55 @@ def test_pose_ekf_without_numba_runs_all_in_torch(shipped, compiled, monkeypatch
     scale = P_torch.abs().amax((1, 2), keepdim=True)
     torch.testing.assert_close(x_fast, x_torch, rtol=0, atol=1e-6)
     torch.testing.assert_close(P_fast / scale, P_torch / scale, rtol=0, atol=1e-6)
+
+
+# ---------------------------------------------------------------- forecast(step=...): interpolated slices
+@pytest.mark.parametrize("horizon", [0.6, 0.63])  # a whole number of 20 ms steps, and one shorter last step
+def test_interpolated_forecast_keeps_the_rk4_states_and_stays_close_to_fine_steps(horizon, shipped, compiled):
+    model = shipped["bottle"]
+    start = _flight_states(6, 31)
+    fast = forecast(model, start, horizon, dt=0.01, step=0.02, t0=0.5)
+    nodes = forecast(model, start, horizon, dt=0.02, t0=0.5)
+    plain = forecast(model, start, horizon, dt=0.01, t0=0.5)
+    assert fast.zeta.shape == plain.zeta.shape
+    torch.testing.assert_close(fast.t, plain.t, rtol=0, atol=1e-12)
+    at_steps = torch.isin(
+        torch.arange(fast.t.shape[0]), torch.tensor([2 * k for k in range(nodes.t.shape[0])])
+    )
+    at_steps[-1] = True  # the end of the flight is a step time too
+    torch.testing.assert_close(fast.zeta[:, at_steps], nodes.zeta, rtol=0, atol=1e-13)  # re-projected q
+    # Between steps: Hermite error ~h^4, far below the model's own error (cm at 0.1 s)
+    fine = forecast(model, start, horizon, dt=0.0025, t0=0.5).zeta[:, ::4]  # 10 ms apart, the end included
+    err = fast.zeta - fine
+    assert float(err[..., :3].norm(dim=-1).max()) < 2e-4  # m
+    assert float(err[..., 3:7].norm(dim=-1).max()) < 1e-3
+    assert float(err[..., 7:10].norm(dim=-1).max()) < 5e-3  # m/s
+    torch.testing.assert_close(
+        fast.quaternion.norm(dim=-1), torch.ones(fast.t.shape[0], dtype=torch.float64).expand(6, -1)
+    )
+    torch.testing.assert_close(
+        (fast.quaternion * fast.quat_rate).sum(-1),
+        torch.zeros(6, fast.t.shape[0], dtype=torch.float64),
+        rtol=0,
+        atol=1e-12,
+    )
+
+
+def test_interpolation_kernel_equals_the_torch_path(shipped, compiled, monkeypatch):
+    model = shipped["bottle"]
+    start = _flight_states(3, 32)
+    calls = _count_calls(monkeypatch, "hermite_slices")
+    fast = forecast(model, start, 0.45, dt=0.01, step=0.03)
+    assert len(calls) == 1
+    torch_path = forecast(model, start, 0.45, dt=0.01, step=0.03, backend="torch")
+    assert len(calls) == 1
+    _assert_same(fast, torch_path)
+    assert forecast(model, start, 0.45, dt=0.01, step=0.01).zeta.equal(
+        forecast(model, start, 0.45, dt=0.01).zeta
+    )
+
+
+@pytest.mark.parametrize("step", [0.015, 0.005, 0.0, -0.02, float("nan")])
+def test_interpolated_forecast_needs_a_whole_multiple_of_dt(step, shipped):
+    with pytest.raises(ConfigError, match="step"):
+        forecast(shipped["bottle"], _flight_states(1, 0), 0.3, dt=0.01, step=step)

@@ -203,7 +203,10 @@ class CatcherConfig:
         measurement: the mocap model (rate, noise, dropouts, visibility range, robot base).
         ekf: EKF noise levels.
         ekf_init_frames: measurements used to start the EKF (least-squares velocity).
-        forecast_dt: RK4 step of the forecast and spacing of the planner's slices, s.
+        forecast_dt: spacing of the planner's slices, s.
+        forecast_step: RK4 step of the forecast, s, a whole multiple of ``forecast_dt`` (the slices between
+            steps interpolated, :func:`~torchcatch.flight.forecast`); None: ``forecast_dt``. 20 ms (the
+            default) costs ~0.6 of 10 ms steps and moves a 0.6-s forecast by < 0.1 mm.
         forecast_horizon: the forecast runs at most this long past the measurement, s, then is cut where
             the object reaches ``floor_z`` (the end of the flight).
         horizon_margin: with a number (s), the forecast stops this long after the estimated state, flown
@@ -245,6 +248,7 @@ class CatcherConfig:
     ekf: EKFConfig = dataclasses.field(default_factory=EKFConfig)
     ekf_init_frames: int = 3
     forecast_dt: float = 0.01
+    forecast_step: float | None = 0.02
     forecast_horizon: float = 1.0
     horizon_margin: float | None = 0.1
     floor_z: float = 0.05
@@ -272,6 +276,13 @@ class CatcherConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"key '{name}': expected a positive number, got {value!r}")
+        if self.forecast_step is not None:
+            k = round(self.forecast_step / self.forecast_dt) if math.isfinite(self.forecast_step) else 0
+            if k < 1 or abs(self.forecast_step - k * self.forecast_dt) > 1e-9 * self.forecast_step:
+                raise ConfigError(
+                    f"key 'forecast_step': expected null or a whole multiple of forecast_dt "
+                    f"({self.forecast_dt!r} s), got {self.forecast_step!r}"
+                )
         if self.horizon_margin is not None and not (
             math.isfinite(self.horizon_margin) and self.horizon_margin >= 0
         ):
@@ -877,7 +888,7 @@ class Catcher:
         if truth:
             fc = self._true_forecast(float(t))
         else:
-            fc = self.ekf.forecast(self._catch_window(), dt=self.cfg.forecast_dt)
+            fc = self.ekf.forecast(self._catch_window(), dt=self.cfg.forecast_dt, step=self.cfg.forecast_step)
         # The slices in NumPy (a few microseconds; the same steps in torch ops took ~0.25 ms a plan).
         zeta = fc.zeta[0].detach().cpu().numpy().astype(np.float64, copy=False)
         times = fc.t.detach().cpu().numpy().astype(np.float64, copy=False)

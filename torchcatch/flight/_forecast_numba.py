@@ -29,7 +29,7 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["rbf_rk4", "rbf_jacobian", "ekf_predict", "ekf_correct", "exp_inplace"]
+__all__ = ["rbf_rk4", "rbf_jacobian", "ekf_predict", "ekf_correct", "exp_inplace", "hermite_slices"]
 
 _GRAVITY = -9.81  # m/s^2 along the base z, as torchcatch.flight.dynamics.GRAVITY
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -738,3 +738,43 @@ def ekf_correct(x, P, z, r):
             P[i, k] = sym
             P[k, i] = sym
     return 0, nis
+
+
+@_jit
+def hermite_slices(nodes, node_t, out_t, out):
+    """Slices between RK4 steps by cubic Hermite interpolation, as the torch path of ``forecast(step=...)``.
+
+    ``nodes (B, N, 14)`` the states at the step times ``node_t (N,)``, ``N >= 2``, increasing; ``out_t (T,)``
+    the slice times, within them; ``out (B, T, 14)``: ``[x, x_dot]`` at ``out_t``, ``x = [p, q]`` from
+    ``x`` and its rate at both ends of the step interval (the basis ``h00, h10, h01, h11`` and its time
+    derivative), then the quaternion projected as :func:`~torchcatch.flight.forecast.project_quaternion_`.
+    """
+    B = nodes.shape[0]
+    N = node_t.shape[0]
+    T = out_t.shape[0]
+    k = 0
+    for t in range(T):
+        while k < N - 2 and node_t[k + 1] <= out_t[t]:
+            k += 1
+        h = node_t[k + 1] - node_t[k]
+        s = min(max((out_t[t] - node_t[k]) / h, 0.0), 1.0)
+        s2 = s * s
+        s3 = s2 * s
+        w0, w1, w2, w3 = 2 * s3 - 3 * s2 + 1, (s3 - 2 * s2 + s) * h, -2 * s3 + 3 * s2, (s3 - s2) * h
+        d0, d1, d2, d3 = (6 * s2 - 6 * s) / h, 3 * s2 - 4 * s + 1, (6 * s - 6 * s2) / h, 3 * s2 - 2 * s
+        for bi in range(B):
+            for c in range(7):
+                a, ad = nodes[bi, k, c], nodes[bi, k, 7 + c]
+                b, bd = nodes[bi, k + 1, c], nodes[bi, k + 1, 7 + c]
+                out[bi, t, c] = ((w0 * a + w1 * ad) + w2 * b) + w3 * bd
+                out[bi, t, 7 + c] = ((d0 * a + d1 * ad) + d2 * b) + d3 * bd
+            norm = 0.0
+            for c in range(3, 7):
+                norm += out[bi, t, c] * out[bi, t, c]
+            norm = math.sqrt(norm)
+            dot = 0.0
+            for c in range(3, 7):
+                out[bi, t, c] /= norm
+                dot += out[bi, t, c] * out[bi, t, 7 + c]
+            for c in range(3, 7):
+                out[bi, t, 7 + c] = (out[bi, t, 7 + c] - out[bi, t, c] * dot) / norm

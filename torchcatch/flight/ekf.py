@@ -468,7 +468,8 @@ class PoseEKF:
         self._P.copy_(0.5 * (P + P.T))
         return nis
 
-    def forecast(self, horizon: float, dt: float = 0.01) -> Forecast:
-        """Forecast the flight from the current estimate (see :func:`~torchcatch.flight.forecast`)."""
+    def forecast(self, horizon: float, dt: float = 0.01, step: float | None = None) -> Forecast:
+        """Forecast the flight from the current estimate (see :func:`~torchcatch.flight.forecast`: slices
+        every ``dt``, RK4 steps of ``step``, by default ``dt``)."""
         x, _ = self._need()
-        return forecast(self.model, x[None], horizon, dt=dt, t0=self.t)
+        return forecast(self.model, x[None], horizon, dt=dt, t0=self.t, step=step)

@@ -379,6 +379,63 @@ def _steps(horizon: float, dt: float) -> list[float]:
     return [dt] * (n - 1) + [last]
 
 
+def _interpolated_forecast(
+    model: AccelerationModel,
+    zeta0: Tensor,
+    horizon: float,
+    dt: float,
+    t0: float,
+    fused: bool,
+    backend: str,
+    step: float,
+) -> Forecast:
+    """:func:`forecast` with RK4 steps of ``step`` and its slices every ``dt`` by Hermite interpolation."""
+    if not (isinstance(step, (int, float)) and math.isfinite(step) and step > 0):
+        raise ConfigError(f"forecast: step must be a positive finite number of seconds, got {step!r}")
+    if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+        raise ConfigError(f"forecast: dt must be a positive finite number of seconds, got {dt!r}")
+    k = round(step / dt)
+    if k < 1 or abs(step - k * dt) > 1e-9 * step:
+        raise ConfigError(f"forecast: step ({step!r} s) must be a whole multiple of dt ({dt!r} s)")
+    nodes = forecast(model, zeta0, horizon, dt=k * dt, t0=t0, fused=fused, backend=backend)
+    if k == 1 or nodes.t.shape[0] < 2:
+        return nodes
+    out_t = t0 + dt * np.arange(len(_steps(float(horizon), float(dt))) + 1, dtype=np.float64)
+    out_t[-1] = t0 + horizon
+    node_t = nodes.t.detach().cpu().numpy().astype(np.float64)
+    zeta = nodes.zeta  # (B, N, 14)
+    kernels = _numba_kernels() if backend != "torch" else None
+    if (
+        kernels is not None
+        and zeta.dtype is torch.float64
+        and zeta.device.type == "cpu"
+        and not zeta.requires_grad
+    ):
+        out = torch.empty((zeta.shape[0], out_t.shape[0], zeta.shape[2]), dtype=zeta.dtype)
+        kernels.hermite_slices(zeta.contiguous().numpy(), node_t, out_t, out.numpy())
+    else:
+        j = np.clip(np.searchsorted(node_t, out_t, side="right") - 1, 0, node_t.shape[0] - 2)
+        h = node_t[j + 1] - node_t[j]
+        s = np.clip((out_t - node_t[j]) / h, 0.0, 1.0)
+        s2, s3 = s * s, s * s * s
+        # The cubic Hermite basis (h00 x_j + h10 h x_dot_j + h01 x_j+1 + h11 h x_dot_j+1), its time derivative
+        basis = np.stack(
+            [
+                2 * s3 - 3 * s2 + 1, (s3 - 2 * s2 + s) * h, -2 * s3 + 3 * s2, (s3 - s2) * h,
+                (6 * s2 - 6 * s) / h, 3 * s2 - 4 * s + 1, (6 * s - 6 * s2) / h, 3 * s2 - 2 * s,
+            ],
+            axis=1,
+        )  # fmt: skip
+        w = torch.from_numpy(basis).to(zeta)[:, :, None]  # (T, 8, 1)
+        a, b = zeta[:, j], zeta[:, j + 1]  # (B, T, 14)
+        x = w[:, 0] * a[..., :7] + w[:, 1] * a[..., 7:] + w[:, 2] * b[..., :7] + w[:, 3] * b[..., 7:]
+        xd = w[:, 4] * a[..., :7] + w[:, 5] * a[..., 7:] + w[:, 6] * b[..., :7] + w[:, 7] * b[..., 7:]
+        out = torch.cat([x, xd], -1)  # at a step time the basis is (1, 0, 0, 0): the RK4 state exactly
+        project_quaternion_(out.view(-1, out.shape[-1]))
+    times = torch.from_numpy(out_t).to(nodes.t)
+    return Forecast(t=times, zeta=out)
+
+
 @functools.cache
 def _numba_kernels():
     """The compiled forecast module, or ``None`` if numba does not import (imported on first use, ~0.3 s)."""
@@ -460,6 +517,7 @@ def forecast(
     t0: float = 0.0,
     fused: bool = True,
     backend: str = "auto",
+    step: float | None = None,
 ) -> Forecast:
     """Integrate the flight from each starting state for ``horizon`` seconds with RK4.
 
@@ -468,7 +526,7 @@ def forecast(
         zeta0: ``(B, 14)`` (or ``(14,)``) starting states; the quaternion need not be unit, it is
             normalized (and its rate projected) first.
         horizon: how far ahead (s), >= 0. If it is not a multiple of ``dt`` the last step is shorter.
-        dt: RK4 step (s), > 0; 10 ms by default.
+        dt: spacing of the returned slices and RK4 step (s), > 0; 10 ms by default.
         t0: time of the starting states (s); ``Forecast.t`` starts there.
         fused: when the model is an SVR-based :class:`~torchcatch.flight.ObjectDynamics`, integrate it as one
             RBF expansion (same method and numbers as the generic path, to rounding); ``False``: the generic
@@ -478,6 +536,13 @@ def forecast(
             TorchScript loop; ``"auto"``: numba when it imports and the states are float64 on the CPU, else
             TorchScript. The first numba forecast of a process compiles the kernel (~6 s, once per install:
             numba caches it on disk; ~1 s to load it from there).
+        step: RK4 step (s) when it should be longer than ``dt``: a whole multiple of it. The slices
+            between steps are filled by cubic Hermite interpolation of ``[p, q]`` with their rates
+            ``[p_dot, q_dot]`` (the rates from its derivative; the quaternion then renormalized and its
+            rate projected); slices at step times are the RK4 states. ``None`` (default): ``dt``. At 20 ms
+            for 10 ms slices this halves the cost; against 2.5 ms RK4 steps the shipped bottle model's
+            0.6-s forecasts differ by 0.06 mm (position) and 2e-4 (quaternion), against 4e-3 mm and
+            1e-5 at 10 ms steps.
 
     Returns:
         :class:`Forecast` with ``t: (T,)`` and ``zeta: (B, T, 14)``, ``T = ceil(horizon / dt) + 1``.
@@ -485,8 +550,10 @@ def forecast(
     Raises:
         ShapeError, DataError: bad ``zeta0``.  ConfigError: ``horizon < 0`` or ``dt <= 0`` or not finite; an
         unknown ``backend``; ``backend="numba"`` when it cannot run (no numba, no RBF expansion, not float64
-        CPU states, ``fused=False``).
+        CPU states, ``fused=False``); ``step`` not a whole multiple of ``dt``.
     """
+    if step is not None:
+        return _interpolated_forecast(model, zeta0, horizon, dt, t0, fused, backend, step)
     if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
         raise ConfigError(f"forecast: dt must be a positive finite number of seconds, got {dt!r}")
     if not (isinstance(horizon, (int, float)) and math.isfinite(horizon) and horizon >= 0):
