@@ -406,6 +406,19 @@ def rbf_jacobian(zeta, out, S_t, s_term, A_t, b, scale, shift, gamma, body):
 
 
 @_jit
+def _project_quaternion(z):
+    """In place on one state ``z (14,)``: :func:`~torchcatch.flight.forecast.project_quaternion_`,
+    ``q <- q / |q|``, ``q_dot <- (q_dot - q (q . q_dot)) / |q|`` (with the normalized ``q``)."""
+    norm = math.sqrt(z[3] * z[3] + z[4] * z[4] + z[5] * z[5] + z[6] * z[6])
+    dot = 0.0
+    for i in range(3, 7):
+        z[i] /= norm
+        dot += z[i] * z[7 + i]
+    for i in range(3, 7):
+        z[7 + i] = (z[7 + i] - z[i] * dot) / norm
+
+
+@_jit
 def _rk4_step(
     z, h, a1, S_t, s_term, A_t, b, scale, shift, gamma, body, feat, u, arg, scratch, y, stage, a2, a3, a4, out
 ):
@@ -430,13 +443,7 @@ def _rk4_step(
         a23 = a2[i] + a3[i]
         out[i] = z[i] + h * z[7 + i] + (h * h / 6.0) * (a1[i] + a23)
         out[7 + i] = z[7 + i] + (h / 6.0) * (a1[i] + a4[i]) + (h / 3.0) * a23
-    norm = math.sqrt(out[3] * out[3] + out[4] * out[4] + out[5] * out[5] + out[6] * out[6])
-    dot = 0.0
-    for i in range(3, 7):
-        out[i] /= norm
-        dot += out[i] * out[7 + i]
-    for i in range(3, 7):
-        out[7 + i] = (out[7 + i] - out[i] * dot) / norm
+    _project_quaternion(out)
 
 
 @_jit
@@ -724,14 +731,7 @@ def ekf_correct(x, P, z, r):
                 s += T[i, j] * K[k, j]
                 c += KR[i, j] * K[k, j]
             P[i, k] = (T[i, k] - s) + c
-    # project_quaternion_: q <- q / |q|, q_dot <- (q_dot - q (q . q_dot)) / |q|
-    norm = math.sqrt(x[3] * x[3] + x[4] * x[4] + x[5] * x[5] + x[6] * x[6])
-    dot = 0.0
-    for i in range(3, 7):
-        x[i] /= norm
-        dot += x[i] * x[7 + i]
-    for i in range(3, 7):
-        x[7 + i] = (x[7 + i] - x[i] * dot) / norm
+    _project_quaternion(x)
     for i in range(14):
         for k in range(i):
             sym = 0.5 * (P[i, k] + P[k, i])
@@ -768,13 +768,4 @@ def hermite_slices(nodes, node_t, out_t, out):
                 b, bd = nodes[bi, k + 1, c], nodes[bi, k + 1, 7 + c]
                 out[bi, t, c] = ((w0 * a + w1 * ad) + w2 * b) + w3 * bd
                 out[bi, t, 7 + c] = ((d0 * a + d1 * ad) + d2 * b) + d3 * bd
-            norm = 0.0
-            for c in range(3, 7):
-                norm += out[bi, t, c] * out[bi, t, c]
-            norm = math.sqrt(norm)
-            dot = 0.0
-            for c in range(3, 7):
-                out[bi, t, c] /= norm
-                dot += out[bi, t, c] * out[bi, t, 7 + c]
-            for c in range(3, 7):
-                out[bi, t, 7 + c] = (out[bi, t, 7 + c] - out[bi, t, c] * dot) / norm
+            _project_quaternion(out[bi, t])
