@@ -57,7 +57,7 @@ from torchcatch.ds import CDS, TimingController
 from torchcatch.exceptions import ConfigError, DataError, ShapeError
 from torchcatch.flight import EKFConfig, PoseEKF
 from torchcatch.flight.dynamics import GRAVITY
-from torchcatch.flight.forecast import Forecast
+from torchcatch.flight.forecast import Forecast, step_multiple
 from torchcatch.geometry import (
     axis_angle_to_matrix,
     gram_schmidt,
@@ -276,13 +276,11 @@ class CatcherConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"key '{name}': expected a positive number, got {value!r}")
-        if self.forecast_step is not None:
-            k = round(self.forecast_step / self.forecast_dt) if math.isfinite(self.forecast_step) else 0
-            if k < 1 or abs(self.forecast_step - k * self.forecast_dt) > 1e-9 * self.forecast_step:
-                raise ConfigError(
-                    f"key 'forecast_step': expected null or a whole multiple of forecast_dt "
-                    f"({self.forecast_dt!r} s), got {self.forecast_step!r}"
-                )
+        if self.forecast_step is not None and step_multiple(self.forecast_step, self.forecast_dt) == 0:
+            raise ConfigError(
+                f"key 'forecast_step': expected null or a whole multiple of forecast_dt "
+                f"({self.forecast_dt!r} s), got {self.forecast_step!r}"
+            )
         if self.horizon_margin is not None and not (
             math.isfinite(self.horizon_margin) and self.horizon_margin >= 0
         ):

@@ -379,6 +379,15 @@ def _steps(horizon: float, dt: float) -> list[float]:
     return [dt] * (n - 1) + [last]
 
 
+def step_multiple(step: float, dt: float) -> int:
+    """How many ``dt`` make ``step`` (both s, ``dt > 0``): ``k >= 1`` when ``step`` is a whole multiple of
+    ``dt`` (to 1e-9 relative), else 0 (not a multiple, not positive or not finite)."""
+    if not (math.isfinite(step) and step > 0):
+        return 0
+    k = round(step / dt)
+    return k if k >= 1 and abs(step - k * dt) <= 1e-9 * step else 0
+
+
 def _interpolated_forecast(
     model: AccelerationModel,
     zeta0: Tensor,
@@ -389,13 +398,14 @@ def _interpolated_forecast(
     backend: str,
     step: float,
 ) -> Forecast:
-    """:func:`forecast` with RK4 steps of ``step`` and its slices every ``dt`` by Hermite interpolation."""
+    """:func:`forecast` with RK4 steps of ``step`` and its slices every ``dt`` by Hermite interpolation.
+
+    ``dt``, ``horizon`` and ``backend`` are checked by :func:`forecast` before it calls this.
+    """
     if not (isinstance(step, (int, float)) and math.isfinite(step) and step > 0):
         raise ConfigError(f"forecast: step must be a positive finite number of seconds, got {step!r}")
-    if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
-        raise ConfigError(f"forecast: dt must be a positive finite number of seconds, got {dt!r}")
-    k = round(step / dt)
-    if k < 1 or abs(step - k * dt) > 1e-9 * step:
+    k = step_multiple(step, dt)
+    if k == 0:
         raise ConfigError(f"forecast: step ({step!r} s) must be a whole multiple of dt ({dt!r} s)")
     nodes = forecast(model, zeta0, horizon, dt=k * dt, t0=t0, fused=fused, backend=backend)
     if k == 1 or nodes.t.shape[0] < 2:
@@ -552,8 +562,6 @@ def forecast(
         unknown ``backend``; ``backend="numba"`` when it cannot run (no numba, no RBF expansion, not float64
         CPU states, ``fused=False``); ``step`` not a whole multiple of ``dt``.
     """
-    if step is not None:
-        return _interpolated_forecast(model, zeta0, horizon, dt, t0, fused, backend, step)
     if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
         raise ConfigError(f"forecast: dt must be a positive finite number of seconds, got {dt!r}")
     if not (isinstance(horizon, (int, float)) and math.isfinite(horizon) and horizon >= 0):
@@ -566,6 +574,8 @@ def forecast(
         raise ConfigError(
             "forecast: backend='numba' runs the fused path, but fused=False asks for the generic one"
         )
+    if step is not None:
+        return _interpolated_forecast(model, zeta0, horizon, dt, t0, fused, backend, step)
     zeta0 = check_state(zeta0, "zeta0")
     steps = _steps(float(horizon), float(dt))
     # Time-major buffer: each step reads slice k and writes slice k + 1 with no copies.
