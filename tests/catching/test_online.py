@@ -19,6 +19,7 @@ from torchcatch.catching.online import (
     plannable_slices,
 )
 from torchcatch.data.recording import RecordingConfig
+from torchcatch.ds import TimingController
 from torchcatch.exceptions import ConfigError
 from torchcatch.geometry import quat_to_matrix
 from torchcatch.robot import IIWA_HOME
@@ -147,6 +148,24 @@ def test_frozen_gmr_equals_the_module(seds):
     torch.testing.assert_close(frozen(x), ref, atol=1e-12, rtol=1e-12)
     torch.testing.assert_close(frozen(x[0]), ref[0], atol=1e-12, rtol=1e-12)
     np.testing.assert_allclose(frozen.numpy(np.zeros(3)), 0.0, atol=1e-15)  # the attractor
+
+
+def test_frozen_gmr_compiled_reach_time_equals_the_timing_controllers_integration(seds):
+    frozen = FrozenGMR(seds)
+    compiled = TimingController(frozen, dt=0.01, reach_radius=0.005)
+    reference = TimingController(lambda e: seds(e[None])[0], dt=0.01, reach_radius=0.005)
+    gen = torch.Generator().manual_seed(2)
+    times = []
+    for boost, time_left in ((10.0, 0.5), (30.0, 0.3), (1.0, 0.3), (50.0, 0.1)):
+        x = torch.randn(3, dtype=torch.float64, generator=gen)
+        target = torch.randn(3, dtype=torch.float64, generator=gen)
+        with torch.no_grad():
+            want = reference.predict_reach_time(x, target, boost, time_left)
+        got = compiled.predict_reach_time(x, target, boost, time_left)
+        assert got == pytest.approx(want, rel=1e-9, abs=1e-12)
+        times.append(got)
+    assert any(math.isinf(t) for t in times) and any(math.isfinite(t) and t > 0 for t in times)
+    assert compiled.predict_reach_time(torch.zeros(3), torch.full((3,), 1e-3), 1.0, 0.5) == 0.0
 
 
 # ---------------------------------------------------------------------- outcome classes
@@ -388,6 +407,7 @@ def test_numpy_kinematics_and_dls_step_are_the_chains_and_the_solvers(chain_ik):
 
     chain, ik = chain_ik
     kin = ArmKinematics(ik)
+    assert kin.compiled  # the compiled kernels agreed with MuJoCo, so they are what is checked here
     rng = np.random.default_rng(0)
     for k in range(4):
         # Random postures, the last one with joints pushed onto their limits (the projection path).
@@ -405,6 +425,37 @@ def test_numpy_kinematics_and_dls_step_are_the_chains_and_the_solvers(chain_ik):
         )
         np.testing.assert_allclose(ours, ref[0].numpy(), atol=1e-10)
         assert np.all(ours >= kin.lower) and np.all(ours <= kin.upper)
+
+
+def test_compiled_dls_step_is_the_numpy_one_over_many_updates(chain_ik):
+    from torchcatch.catching.online import ArmKinematics, _exp_rotation
+
+    kin = ArmKinematics(chain_ik[1])
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        q = rng.uniform(kin.lower, kin.upper)
+        p, R, _ = kin.fk_jacobian(q)
+        target_p = p + rng.normal(scale=0.3, size=3)
+        target_R = _exp_rotation(rng.normal(scale=1.0, size=3)) @ R
+        ours = kin.dls_step(q, target_p, target_R, iters=40)
+        np.testing.assert_allclose(ours, kin._dls_step_numpy(q, target_p, target_R, iters=40), atol=1e-9)
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-9, 1e-4, 0.7, 2.0, math.pi - 1e-7, math.pi])
+def test_compiled_rotation_log_is_the_numpy_one(angle):
+    from torchcatch.catching._arm_numba import log_rotation
+    from torchcatch.catching.online import _exp_rotation, _log_rotation
+
+    for axis in ([0.3, -0.5, 0.8], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]):
+        r = np.asarray(axis) / np.linalg.norm(axis) * angle
+        R = _exp_rotation(r)
+        out = np.empty(3)
+        log_rotation(R, out)
+        ref = _log_rotation(R)
+        if angle > math.pi - 1e-6:  # at pi, r and -r are the same rotation
+            assert min(np.abs(out - ref).max(), np.abs(out + ref).max()) < 1e-9
+        else:
+            np.testing.assert_allclose(out, ref, atol=1e-12)
 
 
 @pytest.mark.parametrize("angle", [0.0, 1e-9, 1e-4, 0.7, 2.0, math.pi - 1e-7, math.pi])

@@ -524,6 +524,24 @@ class FrozenGMR:
             self.in_scale = float(model.in_scale)
             self.out_scale = float(model.out_scale)
         self.d_in, self.d_out = d, model.d_out
+        self._kernel_args = tuple(
+            np.ascontiguousarray(a, dtype=np.float64)
+            for a in (self.mu, self.inv_l11, self.log_const, self.gains)
+        )
+
+    def reach_time(self, e: np.ndarray, boost: float, h: float, t_end: float, radius: float) -> float:
+        """The reach-time integration of :meth:`~torchcatch.ds.TimingController.predict_reach_time` on this
+        DS, compiled (:func:`torchcatch.ds._gmr_numba.reach_time`): midpoint steps of ``h`` of
+        ``e_dot = boost f(e)`` from ``e (d_in,)`` until within ``radius`` of 0 (inf if not by ``t_end``)."""
+        from torchcatch.ds import _gmr_numba
+
+        origin = np.ascontiguousarray(np.broadcast_to(self.origin, (self.d_in,)), dtype=np.float64)
+        return float(
+            _gmr_numba.reach_time(
+                np.ascontiguousarray(e, dtype=np.float64), float(boost), float(h), float(t_end), float(radius),
+                origin, self.in_scale, self.out_scale, *self._kernel_args,
+            )
+        )  # fmt: skip
 
     def numpy(self, x: np.ndarray) -> np.ndarray:
         """``x: (..., d_in) -> (..., d_out)`` in numpy float64."""
@@ -640,9 +658,67 @@ class ArmKinematics:
         self.w = np.array([1.0, 1.0, 1.0, cfg.rot_weight, cfg.rot_weight, cfg.rot_weight])
         self._jacp = np.zeros((3, m.nv))
         self._jacr = np.zeros((3, m.nv))
+        self._poe = self._product_of_exponentials()
+
+    # ------------------------------------------------------------------ compiled path
+    def _product_of_exponentials(self) -> tuple[np.ndarray, ...] | None:
+        """The chain as hinge axes and points at the reference configuration and the palm pose there, for the
+        compiled kernels (:mod:`torchcatch.catching._arm_numba`); None (MuJoCo and NumPy are used) without
+        numba, for a joint that is not a hinge, or if the kernels disagree with MuJoCo by over 1e-9."""
+        m = self.model
+        joints = [int(m.jnt_qposadr.tolist().index(a)) for a in self.qpos_adr]
+        if any(int(m.jnt_type[j]) != mujoco.mjtJoint.mjJNT_HINGE for j in joints):
+            return None
+        try:
+            from torchcatch.catching import _arm_numba
+        except ImportError:  # pragma: no cover - numba is a dependency
+            return None
+        q0 = m.qpos0[self.qpos_adr].astype(np.float64)
+        p0, R0, _ = self._fk_jacobian_mj(q0)
+        d = self.data
+        poe = (
+            q0, np.ascontiguousarray(d.xaxis[joints], dtype=np.float64),
+            np.ascontiguousarray(d.xanchor[joints], dtype=np.float64), p0, np.ascontiguousarray(R0),
+        )  # fmt: skip
+        rng = np.random.default_rng(0)
+        p, R, J = np.empty(3), np.empty((3, 3)), np.empty((6, q0.shape[0]))
+        for _ in range(5):
+            q = rng.uniform(self.lower, self.upper)
+            _arm_numba.fk_jacobian(q, *poe, p, R, J)
+            p_m, R_m, J_m = self._fk_jacobian_mj(q)
+            if max(np.abs(p - p_m).max(), np.abs(R - R_m).max(), np.abs(J - J_m).max()) > 1e-9:
+                return None
+        self._nb = _arm_numba
+        return poe
+
+    @property
+    def compiled(self) -> bool:
+        """Whether :meth:`fk_jacobian` and :meth:`dls_step` run the compiled kernels."""
+        return self._poe is not None
 
     def fk_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``p (3,), R (3, 3), J (6, 7)`` of the palm at joint angles ``q (7,)`` (base frame)."""
+        if self._poe is None:
+            return self._fk_jacobian_mj(q)
+        p, R, J = np.empty(3), np.empty((3, 3)), np.empty((6, len(self.qpos_adr)))
+        self._nb.fk_jacobian(np.ascontiguousarray(q, dtype=np.float64), *self._poe, p, R, J)
+        return p, R, J
+
+    def dls_step(
+        self, q: np.ndarray, target_p: np.ndarray, target_R: np.ndarray, iters: int = 1
+    ) -> np.ndarray:
+        """``iters`` DLS updates of ``q (7,)`` toward the palm pose ``(target_p (3,), target_R (3, 3))``."""
+        if self._poe is None:
+            return self._dls_step_numpy(q, target_p, target_R, iters)
+        cfg = self.cfg
+        return self._nb.dls_step(
+            np.ascontiguousarray(q, dtype=np.float64), np.ascontiguousarray(target_p, dtype=np.float64),
+            np.ascontiguousarray(target_R, dtype=np.float64), int(iters), *self._poe, self.lower, self.upper,
+            self.rest, self.w, float(cfg.damping), float(cfg.null_gain), float(cfg.max_step),
+        )  # fmt: skip
+
+    # ------------------------------------------------------------------ MuJoCo + NumPy path (the reference)
+    def _fk_jacobian_mj(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         m, d = self.model, self.data
         d.qpos[self.qpos_adr] = q
         mujoco.mj_kinematics(m, d)
@@ -656,16 +732,15 @@ class ArmKinematics:
         J = np.concatenate([self._jacp[:, self.dof_adr], self._jacr[:, self.dof_adr]])
         return p, R, J
 
-    def dls_step(
+    def _dls_step_numpy(
         self, q: np.ndarray, target_p: np.ndarray, target_R: np.ndarray, iters: int = 1
     ) -> np.ndarray:
-        """``iters`` DLS updates of ``q (7,)`` toward the palm pose ``(target_p (3,), target_R (3, 3))``."""
         cfg = self.cfg
         lower, upper = self.lower, self.upper
         q = np.minimum(np.maximum(q, lower), upper)
         lam2 = cfg.damping**2
         for _ in range(iters):
-            p, R, J = self.fk_jacobian(q)
+            p, R, J = self._fk_jacobian_mj(q)
             e = np.concatenate([target_p - p, cfg.rot_weight * _log_rotation(target_R @ R.T)])
             Jw = J * self.w[:, None]
             free = np.ones(7)
@@ -691,6 +766,14 @@ def _numpy_ds(ds: Any) -> Callable[[np.ndarray], np.ndarray]:
     if isinstance(ds, FrozenGMR):
         return ds.numpy
     return lambda x: ds(torch.from_numpy(np.asarray(x, dtype=np.float64))).detach().numpy()
+
+
+def _single_state(ds: Any) -> Callable[[torch.Tensor], torch.Tensor]:
+    """``(d,) -> (d,)`` for the timing controller: a :class:`FrozenGMR` itself (it takes any leading shape and
+    has the compiled ``reach_time``), another DS through a batch of one."""
+    if isinstance(ds, FrozenGMR):
+        return ds
+    return lambda e: ds(e[None])[0]
 
 
 def _frozen(ds: Any) -> Any:
@@ -775,12 +858,14 @@ class Catcher:
         self.mocap = Mocap(cfg.measurement, np.random.default_rng(seed))
         m = cfg.motion
         dt = cfg.control_dt
+        # A FrozenGMR goes to the controllers itself: its compiled reach_time does their forward integration
+        # (~0.1 ms, against 5-25 ms per prediction through torch).
         self.position_timing = TimingController(
-            lambda e: self.position_ds(e[None])[0], dt=dt * m.timing_period, reach_radius=m.reach_radius,
+            _single_state(self.position_ds), dt=dt * m.timing_period, reach_radius=m.reach_radius,
             gain=m.timing_gain, boost_max=m.boost_max,
         )  # fmt: skip
         self.orientation_timing = TimingController(
-            lambda e: self.orientation_ds(e[None])[0], dt=dt * m.timing_period,
+            _single_state(self.orientation_ds), dt=dt * m.timing_period,
             reach_radius=m.orientation_radius, gain=m.timing_gain, boost_max=m.boost_max,
         )  # fmt: skip
         self._reach_center = torch.tensor(cfg.reach_center, dtype=torch.float64)

@@ -53,7 +53,10 @@ class TimingController:
     divides the reaching time, ``gain = 1`` is the Newton step for a static target.
 
     Args:
-        ds: the master DS in the target frame, ``f: (..., d) -> (..., d)`` with its attractor at 0.
+        ds: the master DS in the target frame, ``f: (..., d) -> (..., d)`` with its attractor at 0. A DS
+            with a method ``reach_time(e (d,) ndarray, boost, h, t_end, radius) -> float`` (the online
+            loop's compiled :class:`~torchcatch.catching.online.FrozenGMR`) does the forward integration
+            of :meth:`predict_reach_time` itself, with the same steps.
         dt: control period, s.
         reach_radius: the hand has arrived when closer than this to the target, m.
         gain: proportional gain of the boost update (dimensionless, see above).
@@ -145,6 +148,9 @@ class TimingController:
             return 0.0
         h = min(max(time_left / self.prediction_steps, self.dt), self.max_prediction_dt)
         t, t_end = 0.0, self.horizon * max(time_left, self.dt)
+        compiled = getattr(self.ds, "reach_time", None)
+        if compiled is not None:  # the same integration in one compiled call (a FrozenGMR of the online loop)
+            return float(compiled(e.numpy(), float(boost), h, t_end, self.reach_radius))
         while t < t_end:
             mid = e + 0.5 * h * boost * self.ds(e)
             e_next = e + h * boost * self.ds(mid)
