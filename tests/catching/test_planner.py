@@ -318,6 +318,28 @@ def test_skipped_slices_change_no_choice() -> None:
     assert n_skipped > 100 and n_infeasible > 0
 
 
+def test_with_search_options_is_a_planner_built_with_them() -> None:
+    grasp, reach, thr, pr = _problem(5, T=30)
+    base = _planner(grasp, reach, thr, dtype="float64")
+    built = _planner(grasp, reach, thr, dtype="float64", prune_slices=False, steps=4, palm_d=0.7)
+    copy = base.with_search_options(prune_slices=False, steps=4, palm_d=0.7)
+    a, b = _plan(copy, pr), _plan(built, pr)
+    assert a.index == b.index and a.feasible == b.feasible
+    torch.testing.assert_close(a.slice_eta, b.slice_eta, atol=0, rtol=0)
+    assert (
+        base.cfg.prune_slices and base.cfg.steps == 12 and base.cfg.palm_d == 0.5
+    )  # the original is unchanged
+    torch.testing.assert_close(
+        _plan(base, pr).slice_eta, _plan(_planner(grasp, reach, thr, dtype="float64"), pr).slice_eta
+    )
+    with pytest.raises(
+        ConfigError, match="'candidates' cannot be changed on a built planner; allowed: steps"
+    ):
+        base.with_search_options(candidates=3)
+    with pytest.raises(ConfigError, match="key 'steps'"):
+        base.with_search_options(steps=0)
+
+
 def test_newton_steps_converge_faster_to_the_same_maximum() -> None:
     grasp, reach, thr, pr = _problem(43, K=6, L=8, T=30)
     kw = {"dtype": "float64", "prune_slices": False, "tol": 0.0}

@@ -1107,24 +1107,31 @@ class Catcher:
     def catchable(self, flight: Any) -> bool:
         """Whether the true flight ever enters the catchable space: the paper's test for excluding a throw.
 
-        The planner is run once on the whole flight (every ``forecast_dt`` from release to the floor,
-        the slices the loop would plan on: within ``max_slice_distance``, above ``min_catch_height``),
-        from the ready posture's palm; the throw is catchable if a slice is feasible (both thresholds,
-        the palm cone, the wrist shell) with its palm within ``max_palm_reach``. Neither the forecast nor
-        the arm's speed enter: a throw that passes through the space counts, whether or not the loop
-        gets there. Call after :meth:`reset`.
+        The planner is run on the whole flight (every ``forecast_dt`` from release to the floor, the
+        slices the loop would plan on: within ``max_slice_distance``, above ``min_catch_height``); the
+        throw is catchable if a slice is feasible (both thresholds, the palm cone, the wrist shell) with
+        its palm within ``max_palm_reach``. Neither the forecast nor the arm's speed enter: a throw that
+        passes through the space counts, whether or not the loop gets there. The ascent is local (it starts
+        from the product component nearest the hand), so it is started from the ready posture's palm and
+        from each reach component's mean (every hand pose the arm can be in), on every slice (no slice
+        pruning), until one finds a feasible slice: from the ready palm alone, 2 of 23 throws judged
+        unreachable in 50 had feasible slices. Call after :meth:`reset`.
 
         Args:
             flight: the throw's :class:`~torchcatch.sim.throws.Flight` without the robot.
         """
         p_home, R_home, _ = self.kin.fk_jacobian(self.home)
-        hand = pose9_from_pR(torch.from_numpy(p_home), torch.from_numpy(R_home))
-        plan = plan_true_flight(self.planner, self.cfg, flight, hand)
-        if plan is None:
-            return False
-        return any(
-            self._within_reach(plan.slice_eta[k]) for k in plan.slice_feasible.nonzero()[:, 0].tolist()
-        )
+        planner = self.planner.with_search_options(prune_slices=False)
+        starts = [pose9_from_pR(torch.from_numpy(p_home), torch.from_numpy(R_home))]
+        starts += list(planner.reach.means.to(torch.float64))
+        for hand in starts:
+            plan = plan_true_flight(planner, self.cfg, flight, hand)
+            if plan is None:  # no slice in range: the same from any start
+                return False
+            feasible = plan.slice_feasible.nonzero()[:, 0].tolist()
+            if any(self._within_reach(plan.slice_eta[k]) for k in feasible):
+                return True
+        return False
 
     def _true_forecast(self, t: float) -> Forecast:
         """The true flight from ``t`` on, every ``forecast_dt`` for ``forecast_horizon`` (to its end)."""

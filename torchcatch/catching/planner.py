@@ -70,6 +70,7 @@ is a projected fixed-point iteration and every returned pose satisfies the const
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any, Literal, NamedTuple
@@ -1545,6 +1546,30 @@ class CatchPlanner:
         )
         self._nb = _numba_terms(self.grasp, self.reach) if self.backend == "numba" else None
         self._log_ratio = math.log(cfg.prune_ratio)
+
+    # Options that only steer the search (read at each call): a copy with other values shares every model term.
+    _SEARCH_OPTIONS = ("steps", "step_size", "palm_d", "selection", "prune_slices", "ascent")
+
+    def with_search_options(self, **changes: Any) -> CatchPlanner:
+        """A planner on the same models (sharing their precomputed terms) with other search options.
+
+        Args:
+            changes: values of ``steps``, ``step_size``, ``palm_d``, ``selection``, ``prune_slices`` or
+                ``ascent`` (checked as in :class:`PlannerConfig`).
+
+        Raises:
+            ConfigError: another option (those change the precomputed terms: build a new planner), or a bad value.
+        """
+        other = sorted(set(changes) - set(self._SEARCH_OPTIONS))
+        if other:
+            raise ConfigError(
+                f"with_search_options: {', '.join(map(repr, other))} cannot be changed on a built planner; "
+                f"allowed: {', '.join(self._SEARCH_OPTIONS)}"
+            )
+        copy = object.__new__(CatchPlanner)
+        copy.__dict__.update(self.__dict__)
+        copy.cfg = dataclasses.replace(self.cfg, **changes)
+        return copy
 
     @property
     def n_grasp(self) -> int:
