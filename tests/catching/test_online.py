@@ -441,6 +441,18 @@ def test_compiled_dls_step_is_the_numpy_one_over_many_updates(chain_ik):
         np.testing.assert_allclose(ours, kin._dls_step_numpy(q, target_p, target_R, iters=40), atol=1e-9)
 
 
+def test_numpy_gram_schmidt_is_the_geometry_modules():
+    from torchcatch.catching.online import _gram_schmidt
+    from torchcatch.geometry import gram_schmidt
+
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        x, y = rng.normal(size=3), rng.normal(size=3)
+        R = _gram_schmidt(x, y)
+        np.testing.assert_allclose(R, gram_schmidt(torch.tensor(x), torch.tensor(y)).numpy(), atol=1e-14)
+        np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-14)
+
+
 @pytest.mark.parametrize("angle", [0.0, 1e-9, 1e-4, 0.7, 2.0, math.pi - 1e-7, math.pi])
 def test_compiled_rotation_log_is_the_numpy_one(angle):
     from torchcatch.catching._arm_numba import log_rotation

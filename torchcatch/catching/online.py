@@ -596,6 +596,19 @@ def _log_rotation(R: np.ndarray) -> np.ndarray:
     return v * (2.0 * math.atan2(sin_half, quat[0]) / sin_half)
 
 
+def _gram_schmidt(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """:func:`torchcatch.geometry.gram_schmidt` of one pair of 3-vectors, in numpy (a test checks they agree)."""
+    R = np.empty((3, 3))
+    e1 = x / max(math.sqrt(float(x @ x)), 1e-12)
+    u2 = y - float(e1 @ y) * e1
+    e2 = u2 / max(math.sqrt(float(u2 @ u2)), 1e-12)
+    R[:, 0], R[:, 1] = e1, e2
+    R[0, 2] = e1[1] * e2[2] - e1[2] * e2[1]  # e1 x e2 written out: np.cross costs ~50 us
+    R[1, 2] = e1[2] * e2[0] - e1[0] * e2[2]
+    R[2, 2] = e1[0] * e2[1] - e1[1] * e2[0]
+    return R
+
+
 def _exp_rotation(r: np.ndarray) -> np.ndarray:
     """Rotation matrix ``(3, 3)`` of a rotation vector ``r (3,)`` (Rodrigues), in numpy."""
     angle = math.sqrt(float(r @ r))
@@ -868,7 +881,7 @@ class Catcher:
             _single_state(self.orientation_ds), dt=dt * m.timing_period,
             reach_radius=m.orientation_radius, gain=m.timing_gain, boost_max=m.boost_max,
         )  # fmt: skip
-        self._reach_center = torch.tensor(cfg.reach_center, dtype=torch.float64)
+        self._reach_center = np.asarray(cfg.reach_center, dtype=np.float64)
         self.timings: dict[str, list[float]] = {}
         self.reset(self.home)
 
@@ -1044,24 +1057,27 @@ class Catcher:
         jr = self.cfg.joint_reach
         if jr is None:
             return float(plan.t), plan.eta.to(torch.float64)
-        feasible = plan.slice_feasible.nonzero()[:, 0]
-        order = feasible[plan.slice_log_likelihood[feasible].argsort(descending=True)].tolist()
-        order = [plan.index] + [k for k in order if k != plan.index]
+        # In NumPy on views of the plan's tensors: torch's per-call overhead was ~80% of this check.
+        feasible = np.flatnonzero(plan.slice_feasible.numpy())
+        ranked = feasible[np.argsort(-plan.slice_log_likelihood.numpy()[feasible], kind="stable")].tolist()
+        order = [plan.index] + [k for k in ranked if k != plan.index]
+        ts = times.numpy()
         lead = t + self.cfg.motion.arrival_lead
-        order = [k for k in order if float(times[k]) > lead]  # no time left at all: not worth an IK
+        order = [k for k in order if ts[k] > lead]  # no time left at all: not worth an IK
+        etas = plan.slice_eta.numpy().astype(np.float64)
         q0 = self.q_cmd
         for k in order[: jr.candidates]:
-            eta = plan.slice_eta[k].to(torch.float64)
+            eta = etas[k]
             if not self._within_reach(eta):
                 continue
-            budget = float(times[k]) - lead
-            p, R = eta[:3].numpy(), gram_schmidt(eta[3:6], eta[6:9]).numpy()
-            q = self.kin.dls_step(q0.copy(), p, R, iters=jr.iters)
+            budget = float(ts[k]) - lead
+            p, R = eta[:3], _gram_schmidt(eta[3:6], eta[6:9])
+            q = self.kin.dls_step(q0, p, R, iters=jr.iters)
             p_q, R_q, _ = self.kin.fk_jacobian(q)
             if np.linalg.norm(p_q - p) > jr.pos_tol or np.linalg.norm(_log_rotation(R @ R_q.T)) > jr.rot_tol:
                 continue
             if float(np.max(np.abs(q - q0) / self.vel_limits)) <= jr.speed_fraction * budget:
-                return float(times[k]), eta
+                return float(ts[k]), torch.from_numpy(eta)
         return None
 
     def _catch_window(self) -> float:
@@ -1146,7 +1162,7 @@ class Catcher:
         idx = torch.from_numpy(idx[keep])
         return Forecast(torch.as_tensor(t0 + step * idx.to(torch.float64)), zeta[idx][None])
 
-    def _within_reach(self, eta: torch.Tensor) -> bool:
+    def _within_reach(self, eta: torch.Tensor | np.ndarray) -> bool:
         """Whether the planned palm position (``eta[:3]``) lies within ``max_palm_reach`` of the shoulder
         and above ``min_catch_height``.
 
@@ -1154,12 +1170,12 @@ class Catcher:
         target beyond the stretched arm would leave the IK stuck short of it (the elbow straight), and
         one near the floor puts the hand on it.
         """
-        p = eta[:3].to(torch.float64)
+        p = np.asarray(eta[:3], dtype=np.float64)
         if self.cfg.min_catch_height is not None and float(p[2]) < self.cfg.min_catch_height:
             return False
         if self.cfg.max_palm_reach is None:
             return True
-        return float(torch.linalg.vector_norm(p - self._reach_center)) <= self.cfg.max_palm_reach
+        return float(np.linalg.norm(p - self._reach_center)) <= self.cfg.max_palm_reach
 
     # ------------------------------------------------------------------ desired palm pose and IK state
     @property
