@@ -7,7 +7,8 @@ and catches them with :class:`~torchcatch.catching.online.Catcher`. It writes to
 * ``metrics.json`` (also printed as the last stdout line): ``success_rate`` per object and
   ``success_rate_overall`` (unreachable throws excluded, as in the paper), ``failures`` (counts per class,
   per object and overall), ``excluded_unreachable``, ``plan_ms_median`` / ``plan_ms_p99`` (one
-  measurement: EKF + forecast + planner) and ``tick_ms_median`` / ``tick_ms_p99`` (one 500 Hz control
+  measurement: EKF + forecast + planner + joint-reach check; ``plan_ms_median_counted`` /
+  ``plan_ms_p99_counted`` over the counted throws only) and ``tick_ms_median`` / ``tick_ms_p99`` (one 500 Hz control
   tick: the wall-clock time of :meth:`~torchcatch.catching.online.Catcher.control`, i.e. DS, timing
   boost, CDS, IK, filter and clip; neither the measurement path nor robosuite's physics step),
   ``forecast_source``, the number of throws, the wall-clock time and which model files were used;
@@ -460,6 +461,11 @@ def _metrics(cfg: CatchingEvalConfig, records: list[dict[str, Any]], wall: float
     ticks = [x for r in records for x in r["tick_ms_sample"]]
     out["plan_ms_median"] = _safe_median(plan)
     out["plan_ms_p99"] = _quantile(plan, 0.99)
+    # The same over the counted throws only: the excluded ones are mostly cheap plans with nothing feasible
+    # (no joint-reach check), so the figure over all throws understates the cost of a throw being caught.
+    counted = [x for r in records if r["outcome"] != "unreachable" for x in r["plan_ms"]]
+    out["plan_ms_median_counted"] = _safe_median(counted)
+    out["plan_ms_p99_counted"] = _quantile(counted, 0.99)
     stages = sorted({k for r in records for k in r.get("stage_ms", {})})
     out["stage_ms_median"] = {k: _safe_median([r["stage_ms"][k] for r in records if k in r.get("stage_ms", {})])
                               for k in stages}  # fmt: skip  # medians over throws of each throw's median

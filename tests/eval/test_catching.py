@@ -114,7 +114,13 @@ def test_metrics_say_which_forecast_source_and_count_by_class(source):
     )
     outcomes = {"bottle": ["success", "unreachable", "limits"], "box": ["success", "success", "bounced"]}
     records = [
-        {"object": name, "index": i, "outcome": o, "plan_ms": [1.0, 3.0], "tick_ms_sample": [0.2, 0.4]}
+        {
+            "object": name,
+            "index": i,
+            "outcome": o,
+            "tick_ms_sample": [0.2, 0.4],
+            "plan_ms": [0.1, 0.2, 0.3] if o == "unreachable" else [1.0, 3.0],
+        }  # fmt: skip
         for name, outs in outcomes.items()
         for i, o in enumerate(outs)
     ]
@@ -124,4 +130,5 @@ def test_metrics_say_which_forecast_source_and_count_by_class(source):
     assert m["success_rate"] == {"bottle": 0.5, "box": 2 / 3}  # unreachable throws are excluded
     assert m["success_rate_overall"] == 3 / 5 and m["excluded_unreachable"] == 1
     assert m["failures"] == {"unreachable": 1, "late": 0, "bounced": 1, "limits": 1, "other": 0}
-    assert m["plan_ms_median"] == 2.0 and m["tick_ms_median"] == pytest.approx(0.3)
+    assert m["plan_ms_median"] == 1.0 and m["tick_ms_median"] == pytest.approx(0.3)
+    assert m["plan_ms_median_counted"] == 2.0  # the excluded throw's cheap plans left out
