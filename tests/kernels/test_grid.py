@@ -48,7 +48,11 @@ def test_per_sample_bounds_equal_separate_fits():
     Cs, eps = [1.0, 4.0, 2.0], [0.2, 0.1, 0.3]
     upper = torch.as_tensor(np.stack(keep), dtype=torch.float64) * 1e9  # only C binds inside
     targets = torch.as_tensor(np.stack([Y[:, 0], Y[:, 1], Y[:, 0]]))
-    solver = SVRSolver(K, targets, torch.tensor(Cs), torch.tensor(eps), 1e-3, 10**6, upper=upper)
+    C64, eps64 = (
+        torch.tensor(Cs, dtype=torch.float64),
+        torch.tensor(eps, dtype=torch.float64),
+    )  # 0.1, not float32 0.1
+    solver = SVRSolver(K, targets, C64, eps64, 1e-3, 10**6, upper=upper)
     info = solver.step(10**6)
     assert info.converged and info.n_running == 0
     pred = solver.predictions()

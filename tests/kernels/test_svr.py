@@ -232,3 +232,40 @@ def test_predict_before_fit_and_wrong_width():
     model = KernelSVR(C=1.0, gamma=0.5, epsilon=0.2).fit(X, Y[:, 0])
     with pytest.raises(ShapeError, match=r"X must be \(\.\.\., 3\), got shape \(2, 4\)"):
         model.predict(np.zeros((2, 4)))
+
+
+@pytest.mark.parametrize("with_upper", [False, True])
+def test_compiled_solver_takes_the_torch_solvers_steps(with_upper):
+    from torchcatch.kernels.solver import SVRSolver, rbf_kernel
+
+    X, Y = make_data(5, 150, 4, 3)
+    X, Y = torch.as_tensor(X, dtype=torch.float64), torch.as_tensor(Y, dtype=torch.float64)
+    K = rbf_kernel(X, X, 0.3)
+    upper = None
+    if with_upper:  # a cross-validation fold: samples with bound 0 are out of the problem
+        upper = torch.full((3, 150), 10.0, dtype=torch.float64)
+        upper[:, ::4] = 0.0
+    args = (
+        K,
+        Y.T.contiguous(),
+        torch.tensor([1.0, 3.0, 10.0]),
+        torch.tensor([0.05, 0.1, 0.2]),
+        1e-3,
+        100_000,
+    )
+    ref = SVRSolver(*args, upper=upper, backend="torch")
+    fast = SVRSolver(*args, upper=upper, backend="numba")
+    assert ref.backend == "torch" and fast.backend == "numba"
+    partial = fast.step(25)  # the same iteration budget semantics: 25 steps per problem at most
+    assert partial.iterations == 25 and partial.status == "running"
+    a, b = ref.step(100_000), fast.step(100_000)
+    assert a.converged and b.converged
+    # The same steps up to rounding (TorchScript's fused ops round differently), which shifts the late
+    # iterates a little: both end within the KKT tolerance of the optimum, at the same objective.
+    assert bool(((fast.steps - ref.steps).abs() <= 0.05 * ref.steps).all())
+    torch.testing.assert_close(b.objective, a.objective, atol=0, rtol=1e-6)
+    torch.testing.assert_close(fast.predictions(), ref.predictions(), atol=2e-3, rtol=0)
+    assert bool(((b.n_support - a.n_support).abs() <= 0.02 * a.n_support + 1).all())
+    assert bool((b.kkt_violation < 1e-3).all())
+    with pytest.raises(ValueError, match="unknown backend 'jax'; known: auto, numba, torch"):
+        SVRSolver(*args, backend="jax")
