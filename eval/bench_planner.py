@@ -7,13 +7,12 @@ eq. 8-10, fixed-point ascent on all J components, float64) timed in the same run
 ``n_problems`` random throws both are run and compared: they agree when they pick the same slice
 and poses within ``agree_cm`` and ``agree_deg``.
 
-Until trained models exist, the mixtures are built here: the grasp mixture from poses around a
-cylindrical handle (palm facing the handle axis), the reach mixture from arm-like poses in a shell
-in front of the base, each component fitted to local samples (sample mean and covariance), so the
-covariances have the near-singular orientation structure of real 9-D pose data. Set
-``grasp_model`` / ``reach_model`` to model files (graspable or reachable spaces, e.g.
-``models/grasp/bottle.safetensors`` and ``models/reach/iiwa.safetensors``, or GaussianMixture
-files) to use trained models instead.
+The shipped config uses the trained models (``grasp_model`` / ``reach_model``: graspable or reachable
+space files, or GaussianMixture files; the bottle's K = 4 and the IIWA's L = 48). With them set to null
+the mixtures are built here, of the paper's sizes (``n_grasp`` ~ 15, ``n_reach`` ~ 22): the grasp mixture
+from poses around a cylindrical handle (palm facing the handle axis), the reach mixture from arm-like
+poses in a shell in front of the base, each component fitted to local samples (sample mean and
+covariance), so the covariances have the near-singular orientation structure of real 9-D pose data.
 
 ``metrics.json``: ``planner_ms_median``, ``planner_ms_p99``, ``numpy_ms_median``, ``speedup``,
 ``agree_rate``, ``feasible_rate``, the CPU-time medians ``planner_cpu_ms_median`` and

@@ -1,9 +1,11 @@
 # Catch-planner latency and agreement with the NumPy reference (issue 7):
 #   python -m eval.bench_planner --config configs/eval/bench_planner.yaml
 seed: 0
-# Trained models (graspable / reachable space files, or GaussianMixture files); null builds a handle grasp mixture and an arm-like reach mixture.
-grasp_model: null
-reach_model: null
+# The trained models (issue 7): the bottle's graspable space (K = 4 by BIC) and the IIWA's reachable space (L = 48).
+# null builds a handle grasp mixture of n_grasp and an arm-like reach mixture of n_reach components instead (the
+# paper's K ~ 15, L ~ 22; that synthetic reach mixture's palm axis is -x: --planner.palm_axis "-x").
+grasp_model: models/grasp/bottle.safetensors
+reach_model: models/reach/iiwa.safetensors
 n_grasp: 15
 n_reach: 22
 n_slices: 50
@@ -21,7 +23,7 @@ planner:
   keep_top: 6
   prune_ratio: 0.001
   palm_d: 0.5
-  palm_axis: "-x"
+  palm_axis: "+x"         # the torchcatch hand's palm normal (the trained models' frame)
   selection: max_likelihood
   init_distance: pose9
   dtype: float32
