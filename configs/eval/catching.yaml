@@ -68,8 +68,9 @@ catcher:
     timing_gain: 1.0
     boost_max: 50.0
     timing_period: 5         # boost update every 5 ticks (100 Hz)
-    arrival_lead: 0.15       # s; aim the DS this much before t*: the filter (2/omega = 33 ms) and the servo
-                             # (2/sqrt(kp) = 63 ms) lag a joint ramp by ~0.1 s (0.05 left the palm 0.1-0.3 m short)
+    arrival_lead: 0.10       # s; aim the DS this much before t*: the filter (2/omega = 33 ms) and the servo
+                             # (2/sqrt(kp) = 37 ms) lag a joint ramp by ~0.07 s (at kp 1000, 63 ms: lead 0.15;
+                             # 0.05 left the palm 0.1-0.3 m short)
     close_lead: 0.03         # s; fingers commanded closed from t* - 0.03 on (the hand closes in ~76 ms) ...
     preshape: 0.0            # ... and held open before: CDS alone closed them as the desired palm (which
                              # arrives arrival_lead early) neared the target, so objects bounced off closed fingers
@@ -141,7 +142,10 @@ stand_ins:
 # limits (mean slowest-joint time 0.50 s, all reached; from IIWA_HOME 0.72 s, 93% reached). IIWA_HOME holds
 # joint 6 0.5 rad from its limit, and palms tilted up toward a falling object need more.
 home_qpos: [-0.907, -1.422, -0.905, -1.617, 1.255, 0.959, -0.555]
-servo_kp: 1000.0             # robosuite joint-position servo stiffness (1/s^2; sqrt(kp) = 31.6 rad/s)
+servo_kp: 3000.0             # robosuite joint-position servo stiffness (1/s^2; sqrt(kp) = 54.8 rad/s). Against kp 1000
+                             # with lead 0.15: validation seed 2000 (20 per object) 14 vs 12 of 47 caught, seed 1000
+                             # (50 per object) 47 vs 41 of 148 (6 gained, none lost); motors saturate on the approach
+                             # in 117 of 250 throws instead of 32 (the IIWA's torque limits, clipped by MuJoCo)
 servo_damping_ratio: 1.0
 video_throws: 2
 video_fps: 25.0
