@@ -131,6 +131,9 @@ def log_rotation(M, out):
     out[0], out[1], out[2] = k * x, k * y, k * z
 
 
+# The 6 x 6 Cholesky factor and solve are written here again (the planner and the EKF kernels have their own):
+# numba's on-disk cache keys a kernel on its own file only, so calling a jitted helper of another module would
+# keep a stale compiled copy after that module changed.
 @_jit
 def _cholesky_inplace(A):
     """Lower Cholesky factor of a small SPD ``A`` in place (upper triangle left as is)."""
