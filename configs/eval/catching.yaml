@@ -45,6 +45,7 @@ catcher:
   ekf_init_frames: 3
   forecast_dt: 0.01          # s; slice spacing of the planner
   forecast_step: 0.02        # s; RK4 step (slices between steps interpolated): ~0.6 of the cost of 10 ms steps
+  forecast_kernel_dtype: float32  # the RBF loops over the support vectors in float32: ~0.7 of the cost, <0.05 mm
   forecast_horizon: 1.0      # s past the measurement, cut where the object reaches floor_z
   floor_z: 0.05
   max_slice_distance: 1.5    # m from the base; farther slices cannot be reached

@@ -52,6 +52,15 @@ def test_forecast_step_must_be_a_whole_multiple_of_the_slice_spacing(step):
         CatcherConfig(forecast_dt=0.01, forecast_step=step)
 
 
+def test_forecast_kernel_dtype_is_float32_or_float64():
+    assert CatcherConfig().forecast_kernel_dtype == "float32"
+    assert CatcherConfig(forecast_kernel_dtype="float64").forecast_kernel_dtype == "float64"
+    with pytest.raises(
+        ConfigError, match="key 'forecast_kernel_dtype': unknown choice 'half'; valid choices"
+    ):
+        CatcherConfig(forecast_kernel_dtype="half")
+
+
 def test_numpy_quaternion_matrices_equal_quat_to_matrix():
     q = torch.randn(50, 4, generator=torch.Generator().manual_seed(0), dtype=torch.float64) * 2.0
     torch.testing.assert_close(

@@ -91,6 +91,35 @@ def test_exp_is_within_2_5_eps_of_the_reference_and_handles_the_ends(compiled):
     assert ends[:3].tolist() == [0.0, 0.0, 0.0] and np.isnan(ends[3])  # below -708: 0 (true value < 3e-308)
 
 
+def test_float32_exp_is_within_a_few_float32_eps_and_handles_the_ends(compiled):
+    rng = np.random.default_rng(1)
+    x = np.concatenate([rng.uniform(-87, 88, 50_000), rng.uniform(-1, 0, 50_000), [0.0, -87.0]]).astype(
+        np.float32
+    )
+    y = x.copy()
+    _forecast_numba.exp_inplace32(y, np.empty_like(y))
+    ref = np.exp(x.astype(np.float64))
+    assert float((np.abs(y - ref) / ref).max()) < 4 * np.finfo(np.float32).eps
+    assert y[-2] == 1.0
+    ends = np.array([-87.5, -1000.0, -np.inf, np.nan], dtype=np.float32)
+    _forecast_numba.exp_inplace32(ends, np.empty(4, np.float32))
+    assert ends[:3].tolist() == [0.0, 0.0, 0.0] and np.isnan(ends[3])
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_float32_kernels_move_a_forecast_by_micrometres(name, shipped, compiled):
+    model = shipped[name]
+    z0 = _flight_states(5, 21)
+    ref = forecast(model, z0, 0.6, step=0.02)
+    f32 = forecast(model, z0, 0.6, step=0.02, kernel_dtype="float32")
+    assert f32.zeta.dtype == torch.float64 and f32.zeta.shape == ref.zeta.shape
+    d = (f32.zeta - ref.zeta)[..., :7]
+    assert 0 < float(d[..., :3].norm(dim=-1).max()) < 1e-4  # float32 did run, and moved it < 0.1 mm
+    assert float(d[..., 3:7].norm(dim=-1).max()) < 1e-3
+    with pytest.raises(ConfigError, match="kernel_dtype must be 'float64' or 'float32', got 'float16'"):
+        forecast(model, z0, 0.6, kernel_dtype="float16")
+
+
 @pytest.mark.parametrize("name", SHIPPED)
 @pytest.mark.parametrize("batch", [1, 5])
 def test_shipped_body_model_numba_equals_torchscript(name, batch, shipped, compiled):

@@ -207,6 +207,8 @@ class CatcherConfig:
         forecast_step: RK4 step of the forecast, s, a whole multiple of ``forecast_dt`` (the slices between
             steps interpolated, :func:`~torchcatch.flight.forecast`); None: ``forecast_dt``. 20 ms (the
             default) costs ~0.6 of 10 ms steps and moves a 0.6-s forecast by < 0.1 mm.
+        forecast_kernel_dtype: ``"float32"``: the forecast's RBF loops in float32 (~1.5x faster forecasts;
+            :func:`~torchcatch.flight.forecast`'s ``kernel_dtype``), ``"float64"``: all float64.
         forecast_horizon: the forecast runs at most this long past the measurement, s, then is cut where
             the object reaches ``floor_z`` (the end of the flight).
         horizon_margin: with a number (s), the forecast stops this long after the estimated state, flown
@@ -249,6 +251,7 @@ class CatcherConfig:
     ekf_init_frames: int = 3
     forecast_dt: float = 0.01
     forecast_step: float | None = 0.02
+    forecast_kernel_dtype: Literal["float64", "float32"] = "float32"
     forecast_horizon: float = 1.0
     horizon_margin: float | None = 0.1
     floor_z: float = 0.05
@@ -276,6 +279,11 @@ class CatcherConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"key '{name}': expected a positive number, got {value!r}")
+        if self.forecast_kernel_dtype not in ("float64", "float32"):
+            raise ConfigError(
+                f"key 'forecast_kernel_dtype': unknown choice {self.forecast_kernel_dtype!r}; "
+                "valid choices: 'float64', 'float32'"
+            )
         if self.forecast_step is not None and step_multiple(self.forecast_step, self.forecast_dt) == 0:
             raise ConfigError(
                 f"key 'forecast_step': expected null or a whole multiple of forecast_dt "
@@ -984,7 +992,10 @@ class Catcher:
         if truth:
             fc = self._true_forecast(float(t))
         else:
-            fc = self.ekf.forecast(self._catch_window(), dt=self.cfg.forecast_dt, step=self.cfg.forecast_step)
+            fc = self.ekf.forecast(
+                self._catch_window(), dt=self.cfg.forecast_dt, step=self.cfg.forecast_step,
+                kernel_dtype=self.cfg.forecast_kernel_dtype,
+            )  # fmt: skip
         # The slices in NumPy (a few microseconds; the same steps in torch ops took ~0.25 ms a plan).
         zeta = fc.zeta[0].detach().cpu().numpy().astype(np.float64, copy=False)
         times = fc.t.detach().cpu().numpy().astype(np.float64, copy=False)

@@ -28,8 +28,17 @@ import math
 
 import numba
 import numpy as np
+from numba.extending import overload
 
-__all__ = ["rbf_rk4", "rbf_jacobian", "ekf_predict", "ekf_correct", "exp_inplace", "hermite_slices"]
+__all__ = [
+    "rbf_rk4",
+    "rbf_jacobian",
+    "ekf_predict",
+    "ekf_correct",
+    "exp_inplace",
+    "exp_inplace32",
+    "hermite_slices",
+]
 
 _GRAVITY = -9.81  # m/s^2 along the base z, as torchcatch.flight.dynamics.GRAVITY
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -85,6 +94,54 @@ def exp_inplace(x, scratch):
         x[m] *= scratch[m]
 
 
+# exp in float32 for the float32 kernels (forecast(kernel_dtype="float32")): the same range reduction with
+# 2^k = (k + 127) << 23, exp(r) by its Taylor polynomial of degree 7 (truncation < 3e-9 on |r| <= ln2 / 2);
+# relative error ~1e-7 (a few float32 eps), 0 below -87.
+_SHIFTER32 = 12582912.0  # 1.5 * 2^23
+_SHIFTER32_BITS = 0x4B400000
+_LN2_HI32 = 0.693145751953125  # 9 trailing zero bits: k * _LN2_HI32 is exact for |k| < 2^9
+_LN2_LO32 = 1.428606765330187e-06
+
+
+@_jit_contract
+def exp_inplace32(x, scratch):
+    """In place: ``x <- exp(x)`` for ``x, scratch: (M,)`` float32 (``scratch`` is overwritten)."""
+    M = x.shape[0]
+    lo, hi = np.float32(-87.0), np.float32(88.0)
+    log2e, shifter = np.float32(_LOG2E), np.float32(_SHIFTER32)
+    ln2_hi, ln2_lo = np.float32(_LN2_HI32), np.float32(_LN2_LO32)
+    one, c2, c3, c4 = np.float32(1.0), np.float32(0.5), np.float32(1.0 / 6.0), np.float32(1.0 / 24.0)
+    c5, c6, c7 = np.float32(1.0 / 120.0), np.float32(1.0 / 720.0), np.float32(1.0 / 5040.0)
+    for m in range(M):
+        xm = x[m]
+        tiny = xm < lo
+        xm = lo if tiny else (hi if xm > hi else xm)
+        t = xm * log2e + shifter
+        kf = t - shifter
+        r = (xm - kf * ln2_hi) - kf * ln2_lo
+        r2 = r * r
+        p = (one + r) + r2 * ((c2 + r * c3) + r2 * ((c4 + r * c5) + r2 * (c6 + r * c7)))
+        x[m] = np.float32(0.0) if tiny else p
+        scratch[m] = t
+    bits = scratch.view(np.int32)
+    for m in range(M):
+        bits[m] = (bits[m] - np.int32(_SHIFTER32_BITS) + np.int32(127)) << np.int32(23)
+    for m in range(M):
+        x[m] *= scratch[m]
+
+
+def _exp_any(x, scratch):  # pragma: no cover - replaced by its numba overload
+    raise NotImplementedError
+
+
+@overload(_exp_any, jit_options={"cache": True})
+def _exp_any_overload(x, scratch):
+    """:func:`exp_inplace` for float64 arrays, :func:`exp_inplace32` for float32 ones (chosen when compiled)."""
+    if x.dtype == numba.types.float32:
+        return lambda x, scratch: exp_inplace32(x, scratch)
+    return lambda x, scratch: exp_inplace(x, scratch)
+
+
 @_jit_contract
 def _rbf_args(u, S_t, s_term, guu, arg):
     """``arg (M,) = s_term + u S_t - guu`` for ``u: (n_in,)``, ``S_t: (n_in, M)``, row by row (vectorized)."""
@@ -103,7 +160,7 @@ def _rbf_sums(e, A_t, b, y):
     """``y (n_out,) = b + A_t e`` for ``e: (M,)``, ``A_t: (n_out, M)``."""
     n_out, M = A_t.shape
     for j in range(n_out):
-        s = 0.0
+        s = e[0] - e[0]  # a zero of the kernel's dtype (float32 sums vectorize twice as wide)
         for m in range(M):
             s += e[m] * A_t[j, m]
         y[j] = b[j] + s
@@ -115,14 +172,17 @@ def _rbf(feat, S_t, s_term, A_t, b, scale, shift, gamma, u, arg, scratch, y):
 
     ``feat, scale, shift, u: (n_in,)``; ``S_t: (n_in, M)``; ``s_term, arg, scratch: (M,)``; ``A_t = A^T:
     (n_out, M)``. ``u``, ``arg``, ``scratch`` are work buffers and ``y`` the output, written in place.
+    ``S_t, s_term, A_t, u, arg, scratch`` float32 make the expansion's three loops float32 (the features,
+    scaling and outputs stay float64).
     """
     uu = 0.0
     for i in range(u.shape[0]):
         ui = feat[i] * scale[i] + shift[i]
         u[i] = ui
         uu += ui * ui
-    _rbf_args(u, S_t, s_term, gamma * uu, arg)
-    exp_inplace(arg, scratch)
+    arg[0] = gamma * uu  # gamma |u|^2 in the kernel's dtype (arg is overwritten next)
+    _rbf_args(u, S_t, s_term, arg[0], arg)
+    _exp_any(arg, scratch)
     _rbf_sums(arg, A_t, b, y)
 
 
@@ -455,7 +515,8 @@ def rbf_rk4(traj, hs, S_t, s_term, A_t, b, scale, shift, gamma, body):
         hs: ``(n,)`` step sizes (s).
         S_t, s_term, A_t, b, scale, shift, gamma: the RBF expansion of
             :func:`~torchcatch.flight.forecast.rbf_expansion` (``S_t: (n_in, M)``), with
-            ``A_t = A^T: (n_out, M)``.
+            ``A_t = A^T: (n_out, M)``; ``S_t, s_term, A_t`` all float64, or all float32 (the expansion's
+            loops in float32, everything else float64).
         body: the expansion's inputs are the 9 body features and outputs the 6 body accelerations
             (``n_in, n_out = 9, 6``); else the 14-D state and the 7-D ``xi_ddot``.
 
@@ -463,10 +524,10 @@ def rbf_rk4(traj, hs, S_t, s_term, A_t, b, scale, shift, gamma, body):
     (:func:`_rk4_step`).
     """
     n_in, M = S_t.shape
-    u = np.empty(n_in)
+    u = np.empty(n_in, S_t.dtype)  # the expansion's dtype: float64, or float32 (kernel_dtype)
     feat = np.empty(n_in)
-    arg = np.empty(M)
-    scratch = np.empty(M)
+    arg = np.empty(M, S_t.dtype)
+    scratch = np.empty(M, S_t.dtype)
     y = np.empty(A_t.shape[0])
     stage = np.empty(14)
     a1 = np.empty(7)

@@ -468,8 +468,10 @@ class PoseEKF:
         self._P.copy_(0.5 * (P + P.T))
         return nis
 
-    def forecast(self, horizon: float, dt: float = 0.01, step: float | None = None) -> Forecast:
+    def forecast(
+        self, horizon: float, dt: float = 0.01, step: float | None = None, kernel_dtype: str = "float64"
+    ) -> Forecast:
         """Forecast the flight from the current estimate (see :func:`~torchcatch.flight.forecast`: slices
-        every ``dt``, RK4 steps of ``step``, by default ``dt``)."""
+        every ``dt``, RK4 steps of ``step``, by default ``dt``, the RBF loops in ``kernel_dtype``)."""
         x, _ = self._need()
-        return forecast(self.model, x[None], horizon, dt=dt, t0=self.t, step=step)
+        return forecast(self.model, x[None], horizon, dt=dt, t0=self.t, step=step, kernel_dtype=kernel_dtype)

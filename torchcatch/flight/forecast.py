@@ -397,17 +397,20 @@ def _interpolated_forecast(
     fused: bool,
     backend: str,
     step: float,
+    kernel_dtype: str = "float64",
 ) -> Forecast:
     """:func:`forecast` with RK4 steps of ``step`` and its slices every ``dt`` by Hermite interpolation.
 
-    ``dt``, ``horizon`` and ``backend`` are checked by :func:`forecast` before it calls this.
+    ``dt``, ``horizon``, ``backend`` and ``kernel_dtype`` are checked by :func:`forecast` before it calls this.
     """
     if not (isinstance(step, (int, float)) and math.isfinite(step) and step > 0):
         raise ConfigError(f"forecast: step must be a positive finite number of seconds, got {step!r}")
     k = step_multiple(step, dt)
     if k == 0:
         raise ConfigError(f"forecast: step ({step!r} s) must be a whole multiple of dt ({dt!r} s)")
-    nodes = forecast(model, zeta0, horizon, dt=k * dt, t0=t0, fused=fused, backend=backend)
+    nodes = forecast(
+        model, zeta0, horizon, dt=k * dt, t0=t0, fused=fused, backend=backend, kernel_dtype=kernel_dtype
+    )
     if k == 1 or nodes.t.shape[0] < 2:
         return nodes
     out_t = t0 + dt * np.arange(len(_steps(float(horizon), float(dt))) + 1, dtype=np.float64)
@@ -456,8 +459,23 @@ def _numba_kernels():
     return _forecast_numba
 
 
-def _numba_args(model: object, expansion: tuple[Tensor, ...] | None, zeta0: Tensor) -> tuple | str:
-    """The numba kernel's arguments after ``traj, hs`` (cached on the model), or why it cannot run."""
+def _numba_args(
+    model: object, expansion: tuple[Tensor, ...] | None, zeta0: Tensor, kernel_dtype: str = "float64"
+) -> tuple | str:
+    """The numba kernel's arguments after ``traj, hs`` (cached on the model), or why it cannot run.
+
+    ``kernel_dtype="float32"``: the support vectors, their norms and the coefficients in float32 (for
+    :func:`forecast`'s ``kernel_dtype``; the EKF's Jacobian kernels take float64 only)."""
+    if kernel_dtype == "float32":
+        args = _numba_args(model, expansion, zeta0)
+        if isinstance(args, str):
+            return args
+        cache = getattr(model, "_rbf_numba_cache32", None)
+        if cache is None or cache[0] is not args:
+            f32 = tuple(np.ascontiguousarray(a, dtype=np.float32) for a in args[:3])
+            cache = (args, (*f32, *args[3:]))
+            object.__setattr__(model, "_rbf_numba_cache32", cache)
+        return cache[1]
     if expansion is None:
         return f"an SVR-based ObjectDynamics (one RBF expansion), got a {type(model).__name__}"
     if zeta0.dtype != torch.float64 or zeta0.device.type != "cpu":
@@ -528,6 +546,7 @@ def forecast(
     fused: bool = True,
     backend: str = "auto",
     step: float | None = None,
+    kernel_dtype: str = "float64",
 ) -> Forecast:
     """Integrate the flight from each starting state for ``horizon`` seconds with RK4.
 
@@ -553,6 +572,13 @@ def forecast(
             for 10 ms slices this halves the cost; against 2.5 ms RK4 steps the shipped bottle model's
             0.6-s forecasts differ by 0.06 mm (position) and 2e-4 (quaternion), against 4e-3 mm and
             1e-5 at 10 ms steps.
+        kernel_dtype: ``"float32"``: on the numba path the RBF expansion's three loops over the support
+            vectors (distances, exp, sums) run in float32, twice as wide in SIMD (the states, features,
+            scaling and integration stay float64): the expansion ~2x faster, a 0.6-s forecast of a shipped
+            model at 20 ms steps ~1.45x (0.65 -> 0.45 ms); 1e-7 relative in the acceleration, and the forecasts
+            move by 2-10 um (racket 44 um, 1.4e-4 in the quaternion), below the 20-ms step's own error.
+            Other paths ignore it.
+            ``"float64"`` (default): all float64.
 
     Returns:
         :class:`Forecast` with ``t: (T,)`` and ``zeta: (B, T, 14)``, ``T = ceil(horizon / dt) + 1``.
@@ -574,15 +600,17 @@ def forecast(
         raise ConfigError(
             "forecast: backend='numba' runs the fused path, but fused=False asks for the generic one"
         )
+    if kernel_dtype not in ("float64", "float32"):
+        raise ConfigError(f"forecast: kernel_dtype must be 'float64' or 'float32', got {kernel_dtype!r}")
     if step is not None:
-        return _interpolated_forecast(model, zeta0, horizon, dt, t0, fused, backend, step)
+        return _interpolated_forecast(model, zeta0, horizon, dt, t0, fused, backend, step, kernel_dtype)
     zeta0 = check_state(zeta0, "zeta0")
     steps = _steps(float(horizon), float(dt))
     # Time-major buffer: each step reads slice k and writes slice k + 1 with no copies.
     traj = torch.empty((len(steps) + 1, *zeta0.shape), dtype=zeta0.dtype, device=zeta0.device)
     project_quaternion_(traj[0].copy_(zeta0))
     expansion = rbf_expansion(model, zeta0.dtype) if fused else None
-    nb_args = _numba_args(model, expansion, zeta0) if backend != "torch" and fused else None
+    nb_args = _numba_args(model, expansion, zeta0, kernel_dtype) if backend != "torch" and fused else None
     if backend == "numba" and isinstance(nb_args, str):
         raise ConfigError(f"forecast: backend='numba' needs {nb_args}; use backend='torch' or 'auto'")
     if isinstance(nb_args, tuple):
