@@ -106,6 +106,27 @@ def test_float32_exp_is_within_a_few_float32_eps_and_handles_the_ends(compiled):
     assert ends[:3].tolist() == [0.0, 0.0, 0.0] and np.isnan(ends[3])
 
 
+@pytest.mark.parametrize("kernel_dtype", ["float64", "float32"])
+@pytest.mark.parametrize(("horizon", "step"), [(0.6, 0.02), (0.237, 0.02), (0.237, None), (0.0, 0.02)])
+def test_numpy_forecast_is_forecast(horizon, step, kernel_dtype, shipped, compiled):
+    from torchcatch.flight.forecast import forecast_arrays
+
+    model = shipped["racket"]
+    z0 = _flight_states(1, 31)
+    z0[0, 3:7] *= 1.3  # a non-unit start quaternion is projected first on both paths
+    ref = forecast(model, z0, horizon, dt=0.01, t0=0.4, step=step, kernel_dtype=kernel_dtype)
+    t, zeta = forecast_arrays(model, z0[0].numpy().copy(), horizon, 0.01, 0.4, step, kernel_dtype)
+    np.testing.assert_array_equal(t, ref.t.numpy())
+    np.testing.assert_allclose(zeta, ref.zeta[0].numpy(), rtol=0, atol=1e-12)
+    assert forecast_arrays(BallisticModel(), z0[0].numpy(), 0.3, 0.01, 0.0) is None  # not an RBF expansion
+    ekf = PoseEKF(model, EKFConfig())
+    ekf.reset(0.4, torch.cat([z0[0, :3], z0[0, 3:7] / z0[0, 3:7].norm()]))
+    t_e, zeta_e = ekf.forecast_numpy(horizon, 0.01, step, kernel_dtype)
+    fc = ekf.forecast(horizon, 0.01, step, kernel_dtype)
+    np.testing.assert_array_equal(t_e, fc.t.numpy())
+    np.testing.assert_allclose(zeta_e, fc.zeta[0].numpy(), rtol=0, atol=1e-12)
+
+
 @pytest.mark.parametrize("name", SHIPPED)
 def test_float32_kernels_move_a_forecast_by_micrometres(name, shipped, compiled):
     model = shipped[name]

@@ -991,14 +991,14 @@ class Catcher:
             return False
         if truth:
             fc = self._true_forecast(float(t))
-        else:
-            fc = self.ekf.forecast(
+            zeta = fc.zeta[0].detach().cpu().numpy().astype(np.float64, copy=False)
+            times = fc.t.detach().cpu().numpy().astype(np.float64, copy=False)
+        else:  # NumPy in and out: torch's checks and tensors were ~0.2 ms of a ~0.5 ms forecast
+            times, zeta = self.ekf.forecast_numpy(
                 self._catch_window(), dt=self.cfg.forecast_dt, step=self.cfg.forecast_step,
                 kernel_dtype=self.cfg.forecast_kernel_dtype,
             )  # fmt: skip
         # The slices in NumPy (a few microseconds; the same steps in torch ops took ~0.25 ms a plan).
-        zeta = fc.zeta[0].detach().cpu().numpy().astype(np.float64, copy=False)
-        times = fc.t.detach().cpu().numpy().astype(np.float64, copy=False)
         pos, vel = zeta[:, :3], zeta[:, 7:10]
         near = _plannable(pos, self.cfg)
         # A slice closer in time than the replanning cut-off cannot be reached any more: planning on it

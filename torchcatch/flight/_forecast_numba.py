@@ -466,6 +466,12 @@ def rbf_jacobian(zeta, out, S_t, s_term, A_t, b, scale, shift, gamma, body):
 
 
 @_jit
+def project_quaternion(z):
+    """:func:`_project_quaternion` of one state ``z (14,)`` in place (callable from Python)."""
+    _project_quaternion(z)
+
+
+@_jit
 def _project_quaternion(z):
     """In place on one state ``z (14,)``: :func:`~torchcatch.flight.forecast.project_quaternion_`,
     ``q <- q / |q|``, ``q_dot <- (q_dot - q (q . q_dot)) / |q|`` (with the normalized ``q``)."""

@@ -27,6 +27,7 @@ from torchcatch.flight.forecast import (
     _numba_kernels,
     fast_rk4_step,
     forecast,
+    forecast_arrays,
     project_quaternion_,
     rbf_expansion,
 )
@@ -475,3 +476,17 @@ class PoseEKF:
         every ``dt``, RK4 steps of ``step``, by default ``dt``, the RBF loops in ``kernel_dtype``)."""
         x, _ = self._need()
         return forecast(self.model, x[None], horizon, dt=dt, t0=self.t, step=step, kernel_dtype=kernel_dtype)
+
+    def forecast_numpy(
+        self, horizon: float, dt: float = 0.01, step: float | None = None, kernel_dtype: str = "float64"
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`forecast` as NumPy arrays ``(t (T,), zeta (T, 14))``: the same numbers, on the compiled
+        path without tensors when it can run (:func:`~torchcatch.flight.forecast.forecast_arrays`)."""
+        self._need()
+        out = forecast_arrays(self.model, self._xn, horizon, dt, float(self.t), step, kernel_dtype)
+        if out is not None:
+            return out
+        fc = self.forecast(horizon, dt, step, kernel_dtype)
+        return fc.t.detach().cpu().numpy().astype(np.float64), fc.zeta[0].detach().cpu().numpy().astype(
+            np.float64
+        )

@@ -460,7 +460,7 @@ def _numba_kernels():
 
 
 def _numba_args(
-    model: object, expansion: tuple[Tensor, ...] | None, zeta0: Tensor, kernel_dtype: str = "float64"
+    model: object, expansion: tuple[Tensor, ...] | None, zeta0: Tensor | None, kernel_dtype: str = "float64"
 ) -> tuple | str:
     """The numba kernel's arguments after ``traj, hs`` (cached on the model), or why it cannot run.
 
@@ -478,7 +478,7 @@ def _numba_args(
         return cache[1]
     if expansion is None:
         return f"an SVR-based ObjectDynamics (one RBF expansion), got a {type(model).__name__}"
-    if zeta0.dtype != torch.float64 or zeta0.device.type != "cpu":
+    if zeta0 is not None and (zeta0.dtype != torch.float64 or zeta0.device.type != "cpu"):
         return f"float64 CPU states, got {zeta0.dtype} on {zeta0.device}"
     if _numba_kernels() is None:  # imported only when it can be used
         return "the numba package (pip install numba)"
@@ -496,6 +496,54 @@ def _numba_args(
     args = (*arrays, float(gamma), body)
     object.__setattr__(model, "_rbf_numba_cache", (expansion, args))
     return args
+
+
+def forecast_arrays(
+    model: AccelerationModel,
+    x0: np.ndarray,
+    horizon: float,
+    dt: float,
+    t0: float,
+    step: float | None = None,
+    kernel_dtype: str = "float64",
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """:func:`forecast` of one float64 state on the compiled path, in and out as NumPy: ``(t (T,), zeta (T, 14))``.
+
+    The same steps, slices and numbers as ``forecast(model, x0[None], horizon, dt, t0, step=step,
+    kernel_dtype=kernel_dtype)`` (a test checks them), without its input checks and tensors: for the online
+    loop, which forecasts from the EKF's own (checked) state at every measurement, where they were ~0.2 ms of
+    a ~0.5 ms forecast. ``step`` must be None or a whole multiple of ``dt`` (:func:`step_multiple`), as the
+    caller's config checks.
+
+    Returns:
+        The arrays, or None when the compiled path cannot run (not an SVR-based model, no numba): then call
+        :func:`forecast`.
+    """
+    kernels = _numba_kernels()
+    if kernels is None:
+        return None
+    args = _numba_args(model, rbf_expansion(model, torch.float64), None, kernel_dtype)
+    if isinstance(args, str):
+        return None
+    k = 1 if step is None else step_multiple(step, dt)
+    if k == 0:
+        raise ConfigError(f"forecast: step ({step!r} s) must be a whole multiple of dt ({dt!r} s)")
+    steps = _steps(float(horizon), float(k * dt))
+    traj = np.empty((len(steps) + 1, 1, 14))
+    traj[0, 0] = x0
+    kernels.project_quaternion(traj[0, 0])
+    if steps:
+        kernels.rbf_rk4(traj, np.array(steps, dtype=np.float64), *args)
+    node_t = np.concatenate([[0.0], np.cumsum(steps)]) + t0
+    if steps:
+        node_t[-1] = t0 + horizon
+    if k == 1 or len(steps) == 0:
+        return node_t, traj[:, 0]
+    out_t = t0 + dt * np.arange(len(_steps(float(horizon), float(dt))) + 1, dtype=np.float64)
+    out_t[-1] = t0 + horizon
+    out = np.empty((1, out_t.shape[0], 14))
+    kernels.hermite_slices(np.ascontiguousarray(traj.transpose(1, 0, 2)), node_t, out_t, out)
+    return out_t, out[0]
 
 
 @torch.no_grad()
