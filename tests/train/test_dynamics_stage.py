@@ -96,7 +96,9 @@ def test_stage_writes_model_and_logs(stage):
     events.Reload()
     tags = set(events.Tags()["scalars"])
     assert {"grid/val_rmse", "grid/best_C", "grid/best_gamma", "grid/best_epsilon"} <= tags
-    assert {f"svr/{k}/{d}" for k in ("objective", "kkt_violation", "n_support") for d in range(7)} <= tags
+    n_out = model.regressor.n_outputs  # 6 body accelerations (inputs: body, the default), 7 for inputs: state
+    assert n_out == (6 if model.inputs == "body" else 7)
+    assert {f"svr/{k}/{d}" for k in ("objective", "kkt_violation", "n_support") for d in range(n_out)} <= tags
     assert len(events.Scalars("grid/val_rmse")) == 4
     assert events.Scalars("grid/best_C")[0].value == pytest.approx(summary["best"]["C"])
     kkt = [e.value for e in events.Scalars("svr/kkt_violation/0")]
