@@ -379,6 +379,21 @@ def _steps(horizon: float, dt: float) -> list[float]:
     return [dt] * (n - 1) + [last]
 
 
+def _slice_times(horizon: float, dt: float, t0: float) -> np.ndarray:
+    """``(T,)`` slice times ``t0 + k dt`` of a forecast, the last one exactly ``t0 + horizon``."""
+    out_t = t0 + dt * np.arange(len(_steps(float(horizon), float(dt))) + 1, dtype=np.float64)
+    out_t[-1] = t0 + horizon
+    return out_t
+
+
+def _step_count(step: float, dt: float) -> int:
+    """:func:`step_multiple`, raising the ConfigError of ``forecast(step=...)`` when it is 0."""
+    k = step_multiple(step, dt)
+    if k == 0:
+        raise ConfigError(f"forecast: step ({step!r} s) must be a whole multiple of dt ({dt!r} s)")
+    return k
+
+
 def step_multiple(step: float, dt: float) -> int:
     """How many ``dt`` make ``step`` (both s, ``dt > 0``): ``k >= 1`` when ``step`` is a whole multiple of
     ``dt`` (to 1e-9 relative), else 0 (not a multiple, not positive or not finite)."""
@@ -405,16 +420,13 @@ def _interpolated_forecast(
     """
     if not (isinstance(step, (int, float)) and math.isfinite(step) and step > 0):
         raise ConfigError(f"forecast: step must be a positive finite number of seconds, got {step!r}")
-    k = step_multiple(step, dt)
-    if k == 0:
-        raise ConfigError(f"forecast: step ({step!r} s) must be a whole multiple of dt ({dt!r} s)")
+    k = _step_count(step, dt)
     nodes = forecast(
         model, zeta0, horizon, dt=k * dt, t0=t0, fused=fused, backend=backend, kernel_dtype=kernel_dtype
     )
     if k == 1 or nodes.t.shape[0] < 2:
         return nodes
-    out_t = t0 + dt * np.arange(len(_steps(float(horizon), float(dt))) + 1, dtype=np.float64)
-    out_t[-1] = t0 + horizon
+    out_t = _slice_times(horizon, dt, t0)
     node_t = nodes.t.detach().cpu().numpy().astype(np.float64)
     zeta = nodes.zeta  # (B, N, 14)
     kernels = _numba_kernels() if backend != "torch" else None
@@ -525,9 +537,7 @@ def forecast_arrays(
     args = _numba_args(model, rbf_expansion(model, torch.float64), None, kernel_dtype)
     if isinstance(args, str):
         return None
-    k = 1 if step is None else step_multiple(step, dt)
-    if k == 0:
-        raise ConfigError(f"forecast: step ({step!r} s) must be a whole multiple of dt ({dt!r} s)")
+    k = 1 if step is None else _step_count(step, dt)
     steps = _steps(float(horizon), float(k * dt))
     traj = np.empty((len(steps) + 1, 1, 14))
     traj[0, 0] = x0
@@ -539,8 +549,7 @@ def forecast_arrays(
         node_t[-1] = t0 + horizon
     if k == 1 or len(steps) == 0:
         return node_t, traj[:, 0]
-    out_t = t0 + dt * np.arange(len(_steps(float(horizon), float(dt))) + 1, dtype=np.float64)
-    out_t[-1] = t0 + horizon
+    out_t = _slice_times(horizon, dt, t0)
     out = np.empty((1, out_t.shape[0], 14))
     kernels.hermite_slices(np.ascontiguousarray(traj.transpose(1, 0, 2)), node_t, out_t, out)
     return out_t, out[0]
