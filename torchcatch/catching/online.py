@@ -532,10 +532,13 @@ class FrozenGMR:
             self.in_scale = float(model.in_scale)
             self.out_scale = float(model.out_scale)
         self.d_in, self.d_out = d, model.d_out
-        self._kernel_args = tuple(
-            np.ascontiguousarray(a, dtype=np.float64)
-            for a in (self.mu, self.inv_l11, self.log_const, self.gains)
-        )
+        # The compiled reach_time's model arguments, after (e, boost, h, t_end, radius): built once, it runs
+        # every few ticks.
+        origin = np.broadcast_to(np.asarray(self.origin, dtype=np.float64), (d,))
+        self._kernel_args = (
+            np.ascontiguousarray(origin), self.in_scale, self.out_scale,
+            *(np.ascontiguousarray(a, dtype=np.float64) for a in (self.mu, self.inv_l11, self.log_const, self.gains)),
+        )  # fmt: skip
 
     def reach_time(self, e: np.ndarray, boost: float, h: float, t_end: float, radius: float) -> float:
         """The reach-time integration of :meth:`~torchcatch.ds.TimingController.predict_reach_time` on this
@@ -543,11 +546,10 @@ class FrozenGMR:
         ``e_dot = boost f(e)`` from ``e (d_in,)`` until within ``radius`` of 0 (inf if not by ``t_end``)."""
         from torchcatch.ds import _gmr_numba
 
-        origin = np.ascontiguousarray(np.broadcast_to(self.origin, (self.d_in,)), dtype=np.float64)
         return float(
             _gmr_numba.reach_time(
                 np.ascontiguousarray(e, dtype=np.float64), float(boost), float(h), float(t_end), float(radius),
-                origin, self.in_scale, self.out_scale, *self._kernel_args,
+                *self._kernel_args,
             )
         )  # fmt: skip
 
