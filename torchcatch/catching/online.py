@@ -369,6 +369,16 @@ def plan_true_flight(
     Returns:
         The :class:`PlanResult`, or None when no slice is in range.
     """
+    slices = true_flight_slices(cfg, flight, start)
+    return None if slices is None else planner.plan(*slices, hand_eta)
+
+
+def true_flight_slices(
+    cfg: CatcherConfig, flight: Any, start: float = 0.0
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor] | None:
+    """The planner's inputs ``(t (T,), p (T, 3), R (T, 3, 3), v (T, 3))`` from a true flight, for
+    :func:`plan_true_flight`: every ``cfg.forecast_dt`` from ``start`` on, cut to :func:`plannable_slices`;
+    None when no slice is in range."""
     t = np.asarray(flight.t, dtype=np.float64)
     step = float(t[1] - t[0]) if t.shape[0] > 1 else cfg.forecast_dt
     idx = np.arange(0, t.shape[0], max(1, int(round(cfg.forecast_dt / step))))
@@ -378,10 +388,10 @@ def plan_true_flight(
     idx = idx[keep]
     if idx.size == 0:
         return None
-    return planner.plan(
+    return (
         torch.from_numpy(t[idx]), pos[torch.from_numpy(keep)],
         quat_to_matrix(torch.from_numpy(np.asarray(flight.quat, dtype=np.float64)[idx])),
-        torch.from_numpy(np.asarray(flight.vel, dtype=np.float64)[idx]), hand_eta,
+        torch.from_numpy(np.asarray(flight.vel, dtype=np.float64)[idx]),
     )  # fmt: skip
 
 
@@ -1153,10 +1163,11 @@ class Catcher:
         planner = self.planner.with_search_options(prune_slices=False)
         starts = [pose9_from_pR(torch.from_numpy(p_home), torch.from_numpy(R_home))]
         starts += list(planner.reach.means.to(torch.float64))
+        slices = true_flight_slices(self.cfg, flight)  # the same for every start
+        if slices is None:
+            return False
         for hand in starts:
-            plan = plan_true_flight(planner, self.cfg, flight, hand)
-            if plan is None:  # no slice in range: the same from any start
-                return False
+            plan = planner.plan(*slices, hand)
             feasible = plan.slice_feasible.nonzero()[:, 0].tolist()
             if any(self._within_reach(plan.slice_eta[k]) for k in feasible):
                 return True
