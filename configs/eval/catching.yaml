@@ -107,6 +107,8 @@ planner:
   step_size: 1.0
   candidates: 8
   prune_ratio: 1.0e-3
+  slice_stride: 2            # every 2nd slice, then the neighbours of the choice: planner 0.77 -> 0.62 ms
+                             # (seed 1000, 50 per object: 48 vs 47 of 148 caught; validation seed 2000: 15 vs 15)
   palm_d: 0.5                # eq. 12: at most 60 deg between palm normal and -v
   palm_axis: "+x"            # torchcatch hand: +x of the palm frame is the outward normal
   selection: max_likelihood

@@ -543,3 +543,45 @@ def test_feasible_plans_keep_the_wrist_in_the_shipped_reach_models_shell(backend
         n_outside_without += bool(b.feasible and not reach.shell.contains(b.eta.double()))
     assert n_feasible >= 3  # the shell leaves plans to make
     assert n_outside_without >= 1  # and without it some chosen plans are unreachable
+
+
+def test_slice_stride_searches_coarse_slices_then_the_choice_neighbours() -> None:
+    # stride 2: the even slices and the last are searched exactly as with stride 1, then the two
+    # neighbours of their choice; the choice is the best of those, and every other slice is skipped.
+    rng = np.random.default_rng(11)
+    grasp, reach = handle_mixture(6, rng), reach_mixture(8, rng)
+    thr = (log_threshold(grasp, rng, 1000), log_threshold(reach, rng, 1000))
+    full = _planner(grasp, reach, thr, dtype="float64", prune_slices=False)
+    coarse = full.with_search_options(slice_stride=2)
+    n_same = n_feasible = 0
+    for _ in range(20):
+        pr = throw(41, rng)
+        a, b = _plan(coarse, pr), _plan(full, pr)
+        T = a.slice_kept.shape[0]
+        first = [t for t in range(T) if t % 2 == 0 or t == T - 1]
+        searched = (a.slice_kept > 0).nonzero()[:, 0].tolist()
+        ll = b.slice_log_likelihood
+        fb = b.slice_feasible
+        # the coarse choice, from the stride-1 figures on the coarse slices
+        pool = [t for t in first if fb[t]] or first
+        centre = max(pool, key=lambda t: float(ll[t]))
+        expected = sorted(set(first) | {t for t in (centre - 1, centre + 1) if 0 <= t < T})
+        assert [t for t in searched if b.slice_kept[t] > 0] == [t for t in expected if b.slice_kept[t] > 0]
+        torch.testing.assert_close(a.slice_eta[expected], b.slice_eta[expected], atol=1e-12, rtol=0)
+        assert a.index in expected
+        n_feasible += a.feasible
+        n_same += a.index == b.index
+        if a.feasible:
+            assert a.log_likelihood >= float(ll[[t for t in first if fb[t]]].max()) - 1e-9
+    assert n_feasible >= 10
+    assert n_same >= 15, n_same  # the likelihood along the flight is mostly unimodal at the optimum
+
+
+def test_slice_stride_needs_the_numba_backend() -> None:
+    grasp, reach, thr, _ = _problem(5, T=10)
+    with pytest.raises(ConfigError, match="key 'slice_stride': 2 needs the numba backend"):
+        _planner(grasp, reach, thr, backend="torch", slice_stride=2)
+    with pytest.raises(ConfigError, match="key 'slice_stride'"):
+        _planner(grasp, reach, thr, slice_stride=0)
+    with pytest.raises(ConfigError, match="needs the numba backend"):
+        _planner(grasp, reach, thr, backend="torch").with_search_options(slice_stride=3)

@@ -1160,7 +1160,7 @@ class Catcher:
             flight: the throw's :class:`~torchcatch.sim.throws.Flight` without the robot.
         """
         p_home, R_home, _ = self.kin.fk_jacobian(self.home)
-        planner = self.planner.with_search_options(prune_slices=False)
+        planner = self.planner.with_search_options(prune_slices=False, slice_stride=1)
         starts = [pose9_from_pR(torch.from_numpy(p_home), torch.from_numpy(R_home))]
         starts += list(planner.reach.means.to(torch.float64))
         slices = true_flight_slices(self.cfg, flight)  # the same for every start

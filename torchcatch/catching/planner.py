@@ -135,6 +135,10 @@ class PlannerConfig:
     backend: Literal["auto", "numba", "torch"] = "auto"
     # numba backend: skip slices whose upper bound shows they cannot be chosen (they report the hand pose).
     prune_slices: bool = True
+    # numba backend: coarse to fine over the slices. The search runs on every stride-th slice (and the
+    # last), then on the neighbours of its choice within stride - 1; the other slices are skipped like
+    # pruned ones. 1: every slice (exact). The online loop uses 2 (about half the slices computed).
+    slice_stride: int = 1
     # numba backend: "newton" steps with the exact Hessian of the log-density where it is negative
     # definite (else the mean-shift step), "mean_shift" always the Gauss-Newton mean-shift step (the torch one).
     ascent: Literal["newton", "mean_shift"] = "newton"
@@ -143,7 +147,7 @@ class PlannerConfig:
     use_shell: bool = True
 
     def __post_init__(self) -> None:
-        for key in ("steps", "candidates", "keep_top", "threshold_samples"):
+        for key in ("steps", "candidates", "keep_top", "threshold_samples", "slice_stride"):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ConfigError(f"key '{key}': expected an int >= 1, got {value!r}")
@@ -1033,7 +1037,7 @@ def _nb_search(
     mu_r, P_r, c_r, lam_r, h_r, cov_r,
     log_wk, log_wl, bound_grid, bound_g, rad_g, a_r, P_kl, c_kl, e_kl,
     n_cand, n_keep, steps, step_size, log_ratio, position_only, col, sign, palm_d, tol,
-    thr_g, thr_r, prune_slices, best_only, newton, shell, out,
+    thr_g, thr_r, prune_slices, best_only, newton, shell, stride, out,
 ):  # fmt: skip
     """The search of :meth:`CatchPlanner.plan` (same steps as :func:`_search`), slice by slice.
 
@@ -1041,7 +1045,9 @@ def _nb_search(
     ``prune_slices`` a slice is skipped when its bound shows it cannot be chosen: below the best
     feasible joint found (``best_only``: the highest-likelihood selection), or below both the sum
     of the thresholds (never feasible) and the best joint found (never the infeasible fallback).
-    A skipped slice reports the hand pose (retracted) with its densities and ``kept`` = 0.
+    A skipped slice reports the hand pose (retracted) with its densities and ``kept`` = 0. With
+    ``stride`` > 1 only every stride-th slice (and the last) is searched first, then the neighbours of
+    their choice within stride - 1; the others are skipped.
 
     Writes ``out`` (T, 23): eta, start, log_g, log_r, palm_cos, kept, feasible per slice. Returns
     ``(valid, index, any_feasible)``: ``valid`` is False (nothing computed) when the inputs fail
@@ -1134,12 +1140,43 @@ def _nb_search(
     thr_sum = thr_g + thr_r
     best_feasible = -np.inf
     best_joint = -np.inf
+    # Visiting order: with stride > 1 the coarse slices first (every stride-th and the last), then the
+    # neighbours of the coarse choice within stride - 1, then the rest, skipped (``forced_from`` on).
+    visit = np.empty(T, dtype=np.int64)
+    queued = np.zeros(T, dtype=np.bool_)
+    n_visit = 0
     for oi in range(T):
         t = order[oi]
+        if stride == 1 or t % stride == 0 or t == T - 1:
+            visit[n_visit] = t
+            queued[t] = True
+            n_visit += 1
+    forced_from = T
+    vi = 0
+    while vi < T:
+        if vi == n_visit:  # the coarse pass is done (stride > 1): refine around its choice
+            centre, _ = _nb_choose(out, queued, best_only)
+            for off in range(1, stride):
+                for n in (centre - off, centre + off):
+                    if 0 <= n < T and not queued[n]:
+                        visit[n_visit] = n
+                        queued[n] = True
+                        n_visit += 1
+            forced_from = n_visit
+            for n in range(T):
+                if not queued[n]:
+                    visit[n_visit] = n
+                    queued[n] = True
+                    n_visit += 1
+        t = visit[vi]
+        vi += 1
         Rt, pt = R[t], p[t]
-        skip = prune_slices and (
-            (best_only and bound[t] < best_feasible - 1e-6)
-            or (bound[t] < thr_sum - 1e-6 and bound[t] < best_joint - 1e-6)
+        skip = vi > forced_from or (
+            prune_slices
+            and (
+                (best_only and bound[t] < best_feasible - 1e-6)
+                or (bound[t] < thr_sum - 1e-6 and bound[t] < best_joint - 1e-6)
+            )
         )
         count = 0
         if not skip:
@@ -1410,9 +1447,17 @@ def _nb_search(
             best_joint = max(best_joint, joint)
             if feasible:
                 best_feasible = max(best_feasible, joint)
-    # the choice: highest likelihood among feasible slices (or the earliest feasible), else overall
+    index, any_feasible = _nb_choose(out, queued, best_only)
+    return True, index, any_feasible
+
+
+def _nb_choose(out, mask, best_only):
+    """The choice among the slices in ``mask``: the highest likelihood among feasible ones (or the
+    earliest feasible), else the highest overall. Returns ``(index, any_feasible)``."""
     index, any_feasible, top = 0, False, -np.inf
-    for t in range(T):
+    for t in range(out.shape[0]):
+        if not mask[t]:
+            continue
         if out[t, 22] > 0.0:
             if not any_feasible:
                 any_feasible, top, index = True, -np.inf, t
@@ -1422,7 +1467,7 @@ def _nb_search(
                 top, index = out[t, 18] + out[t, 19], t
         elif not any_feasible and out[t, 18] + out[t, 19] > top:
             top, index = out[t, 18] + out[t, 19], t
-    return True, index, any_feasible
+    return index, any_feasible
 
 
 if _jit is not None:
@@ -1438,6 +1483,7 @@ if _jit is not None:
     _nb_product_weight = _jit(_nb_product_weight)
     _nb_to_object = _jit(_nb_to_object)
     _nb_valid = _jit(_nb_valid)
+    _nb_choose = _jit(_nb_choose)
     _nb_search = _jit(_nb_search)
 
 
@@ -1544,18 +1590,19 @@ class CatchPlanner:
         self.backend = (
             "torch" if cfg.backend == "torch" or (cfg.backend == "auto" and _jit is None) else "numba"
         )
+        _check_stride(cfg, self.backend)
         self._nb = _numba_terms(self.grasp, self.reach) if self.backend == "numba" else None
         self._log_ratio = math.log(cfg.prune_ratio)
 
     # Options that only steer the search (read at each call): a copy with other values shares every model term.
-    _SEARCH_OPTIONS = ("steps", "step_size", "palm_d", "selection", "prune_slices", "ascent")
+    _SEARCH_OPTIONS = ("steps", "step_size", "palm_d", "selection", "prune_slices", "ascent", "slice_stride")
 
     def with_search_options(self, **changes: Any) -> CatchPlanner:
         """A planner on the same models (sharing their precomputed terms) with other search options.
 
         Args:
-            changes: values of ``steps``, ``step_size``, ``palm_d``, ``selection``, ``prune_slices`` or
-                ``ascent`` (checked as in :class:`PlannerConfig`).
+            changes: values of ``steps``, ``step_size``, ``palm_d``, ``selection``, ``prune_slices``,
+                ``ascent`` or ``slice_stride`` (checked as in :class:`PlannerConfig`).
 
         Raises:
             ConfigError: another option (those change the precomputed terms: build a new planner), or a bad value.
@@ -1569,6 +1616,7 @@ class CatchPlanner:
         copy = object.__new__(CatchPlanner)
         copy.__dict__.update(self.__dict__)
         copy.cfg = dataclasses.replace(self.cfg, **changes)
+        _check_stride(copy.cfg, copy.backend)
         return copy
 
     @property
@@ -1654,7 +1702,8 @@ class CatchPlanner:
             self._n_cand, self._n_keep, cfg.steps, float(cfg.step_size), self._log_ratio,
             cfg.init_distance == "position", self._palm_col, float(self._palm_sign), float(cfg.palm_d),
             float(self._tol), float(self.grasp_log_threshold), float(self.reach_log_threshold),
-            bool(cfg.prune_slices), cfg.selection == "max_likelihood", cfg.ascent == "newton", self._shell_arr, out,
+            bool(cfg.prune_slices), cfg.selection == "max_likelihood", cfg.ascent == "newton", self._shell_arr,
+            cfg.slice_stride, out,
         )  # fmt: skip
         if not valid:
             self._inputs(*inputs)  # raises the error that names the bad input
@@ -1955,6 +2004,14 @@ def _numba_terms(grasp: RawMixture, reach: RawMixture, n_grid: int = 32) -> tupl
     )
     extra = [torch.log(grasp.weights), torch.log(reach.weights), grid, bound_g, radius, a_r, P_kl, c_kl, e_kl]
     return tuple(np.ascontiguousarray(x.numpy(), dtype=np.float64) for x in g + r + extra)
+
+
+def _check_stride(cfg: PlannerConfig, backend: str) -> None:
+    if backend == "torch" and cfg.slice_stride != 1:
+        raise ConfigError(
+            f"key 'slice_stride': {cfg.slice_stride} needs the numba backend (the torch search visits "
+            "every slice); use slice_stride 1 or install numba"
+        )
 
 
 def _threshold(from_cfg: float | None, from_model: float | None, name: str) -> float:
