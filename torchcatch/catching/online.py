@@ -336,19 +336,35 @@ def _plannable(pos: np.ndarray, cfg: CatcherConfig) -> np.ndarray:
 def _quat_matrices(q: np.ndarray) -> np.ndarray:
     """``(T, 3, 3)`` rotation matrices of the quaternions ``q (T, 4)`` (w, x, y, z), as
     :func:`~torchcatch.geometry.quat_to_matrix` (a non-unit ``q`` gives the matrix of ``q / |q|``)."""
-    w, x, y, z = q.T
-    s = 2.0 / np.einsum("ij,ij->i", q, q)
-    R = np.empty((q.shape[0], 3, 3))
-    R[:, 0, 0] = 1.0 - s * (y * y + z * z)
-    R[:, 0, 1] = s * (x * y - z * w)
-    R[:, 0, 2] = s * (x * z + y * w)
-    R[:, 1, 0] = s * (x * y + z * w)
-    R[:, 1, 1] = 1.0 - s * (x * x + z * z)
-    R[:, 1, 2] = s * (y * z - x * w)
-    R[:, 2, 0] = s * (x * z - y * w)
-    R[:, 2, 1] = s * (y * z + x * w)
-    R[:, 2, 2] = 1.0 - s * (x * x + y * y)
-    return R
+    # R is the identity plus a fixed linear map of the products O = 2 q q^T / |q|^2: three array ops
+    # (~5 us for 40 slices, against ~40 us for the nine entries written out).
+    n = q * np.sqrt(2.0 / np.einsum("ij,ij->i", q, q))[:, None]
+    O = (n[:, :, None] * n[:, None, :]).reshape(-1, 16)
+    return (O @ _QUAT_TO_MATRIX + _EYE9).reshape(-1, 3, 3)
+
+
+def _quat_to_matrix_map() -> np.ndarray:
+    """(16, 9): row 4a + b holds the coefficients of O_ab = 2 q_a q_b / |q|^2 in R - I, (w, x, y, z)."""
+    M = np.zeros((4, 4, 3, 3))
+    w, x, y, z = range(4)
+    for i, j, terms in (
+        (0, 0, ((y, y, -1), (z, z, -1))),
+        (0, 1, ((x, y, 1), (z, w, -1))),
+        (0, 2, ((x, z, 1), (y, w, 1))),
+        (1, 0, ((x, y, 1), (z, w, 1))),
+        (1, 1, ((x, x, -1), (z, z, -1))),
+        (1, 2, ((y, z, 1), (x, w, -1))),
+        (2, 0, ((x, z, 1), (y, w, -1))),
+        (2, 1, ((y, z, 1), (x, w, 1))),
+        (2, 2, ((x, x, -1), (y, y, -1))),
+    ):
+        for a, b, c in terms:
+            M[a, b, i, j] = c
+    return M.reshape(16, 9)
+
+
+_QUAT_TO_MATRIX = _quat_to_matrix_map()
+_EYE9 = np.eye(3).reshape(9)
 
 
 def plan_true_flight(
@@ -902,6 +918,9 @@ class Catcher:
             reach_radius=m.orientation_radius, gain=m.timing_gain, boost_max=m.boost_max,
         )  # fmt: skip
         self._reach_center = np.asarray(cfg.reach_center, dtype=np.float64)
+        # _catch_window's time grid and the fall under gravity at its times
+        t = np.arange(0.0, cfg.forecast_horizon + 1e-9, 0.02)
+        self._window_grid = (t[:, None], 0.5 * GRAVITY * t**2)
         self.timings: dict[str, list[float]] = {}
         self.reset(self.home)
 
@@ -1034,7 +1053,8 @@ class Catcher:
             self.n_empty_forecasts += 1
             self.timings["plan_ms"].append((t_fc - t_start) * 1e3)
             return False
-        hand_eta = pose9_from_pR(torch.from_numpy(p_arm), torch.from_numpy(R_arm))
+        # eta = [p; R e1; R e2] in NumPy (pose9_from_pR's checks and torch ops took ~30 us)
+        hand_eta = torch.from_numpy(np.concatenate((p_arm, R_arm[:, 0], R_arm[:, 1])))
         slice_t = torch.from_numpy(times[idx])
         plan = self.planner.plan(
             slice_t,
@@ -1110,14 +1130,17 @@ class Catcher:
         if cfg.horizon_margin is None:
             return cfg.forecast_horizon
         x = self.ekf.state.numpy()
-        t = np.arange(0.0, cfg.forecast_horizon + 1e-9, 0.02)
-        p = x[None, :3] + t[:, None] * x[None, 7:10]
-        p[:, 2] += 0.5 * GRAVITY * t**2
-        inside = np.linalg.norm(p, axis=1) <= cfg.max_slice_distance
-        gone = (p[:, 2] < cfg.floor_z) | (~inside & (np.cumsum(inside) > 0))
+        t, fall = self._window_grid
+        p = x[:3] + t * x[7:10]
+        p[:, 2] += fall
+        inside = np.einsum("ij,ij->i", p, p) <= cfg.max_slice_distance**2
+        gone = p[:, 2] < cfg.floor_z
+        if inside.any():  # left the sphere after entering it
+            first = int(inside.argmax())
+            gone[first:] |= ~inside[first:]
         if not gone.any():
             return cfg.forecast_horizon
-        return float(min(cfg.forecast_horizon, t[int(gone.argmax())] + cfg.horizon_margin))
+        return float(min(cfg.forecast_horizon, t[int(gone.argmax()), 0] + cfg.horizon_margin))
 
     def set_true_flight(self, flight: Any) -> None:
         """Give the true free flight of this throw, for ``forecast_source: truth`` (a diagnostic).
