@@ -14,9 +14,11 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from typing import Any
 
 import numpy as np
 import torch
+from torch import Tensor
 
 from eval.common import emit_metrics, median, time_ms
 from torchcatch.config import parse_cli
@@ -30,6 +32,10 @@ class BenchDynamicsConfig:
     gamma: float = 0.1
     epsilon: float = 0.1
     repeats: int = 3
+    tol: float = 1e-3  # KKT tolerance of both solvers for the timed fits (the training's, libsvm's default)
+    # Parity: both solvers fitted again at this tolerance (0 skips it). At 1e-3 each stops at its own
+    # approximate point (their support-vector counts differ by ~3%); near the optimum they are one solution.
+    parity_tol: float = 1e-5
     # grid search: the issue's 12 candidates x 5 folds x 7 outputs on grid_samples samples (0 skips it)
     grid_samples: int = 2000
     grid_Cs: list[float] = dataclasses.field(default_factory=lambda: [1.0, 10.0, 100.0])
@@ -137,18 +143,33 @@ def grid_benchmark(cfg: BenchDynamicsConfig) -> dict:
     }
 
 
-def forecast_benchmark(cfg: BenchDynamicsConfig) -> dict:
-    """Latency of one forecast of the shipped model: numba (the online loop's path), TorchScript, generic.
+def forecast_inputs(cfg: BenchDynamicsConfig) -> tuple[Any, Tensor]:
+    """The shipped model and a state of its object's first recorded test throw (loaded before any fit, so
+    a missing model or dataset stops the benchmark at once)."""
+    from torchcatch.data.dataset import load_recordings
+    from torchcatch.exceptions import DataError
+    from torchcatch.flight import ObjectDynamics
+
+    model = ObjectDynamics.load(cfg.forecast_model)
+    try:
+        rec = load_recordings(cfg.forecast_data, "test")[0]
+    except DataError as err:
+        raise DataError(
+            f"{err}: python -m train.throws --config configs/data/<object>.yaml records it, "
+            "--forecast_model '' skips the forecast part"
+        ) from err
+    return model, torch.as_tensor(np.concatenate([rec.true_xi[:1], rec.true_xi_dot[:1]], 1))
+
+
+def forecast_benchmark(cfg: BenchDynamicsConfig, model: Any, z0: Tensor) -> dict:
+    """Latency of one forecast of ``model`` from ``z0 (1, 14)``: numba (the online loop's path), TorchScript,
+    generic.
 
     All three in the same run, on one thread. The first call compiles the numba kernel (or loads it from
     numba's cache): ``forecast_compile_s`` is how long it took.
     """
-    from torchcatch.data.dataset import load_recordings
-    from torchcatch.flight import ObjectDynamics, forecast
+    from torchcatch.flight import forecast
 
-    model = ObjectDynamics.load(cfg.forecast_model)
-    rec = load_recordings(cfg.forecast_data, "test")[0]
-    z0 = torch.as_tensor(np.concatenate([rec.true_xi[:1], rec.true_xi_dot[:1]], 1))
     kw = {"horizon": cfg.forecast_horizon, "dt": cfg.forecast_dt}
     t0 = time.perf_counter()
     forecast(model, z0, backend="numba", **kw)
@@ -177,6 +198,44 @@ def forecast_benchmark(cfg: BenchDynamicsConfig) -> dict:
     }
 
 
+def _pred_diff(model, refs, X: np.ndarray, Y: np.ndarray) -> float:
+    """Largest |KernelSVR - sklearn| prediction on X over all outputs, relative to each output's std."""
+    ours = model.predict(torch.as_tensor(X)).numpy()
+    return max(float(np.abs(ours[:, k] - r.predict(X)).max() / Y[:, k].std()) for k, r in enumerate(refs))
+
+
+def _sv_diff(model, refs) -> float:
+    """Largest relative difference of the support-vector counts over the outputs (sklearn's as reference)."""
+    sk = np.array([int(r.n_support_[0]) for r in refs])
+    return float(np.max(np.abs(np.asarray(model.n_support_) - sk) / sk))
+
+
+def parity_benchmark(cfg: BenchDynamicsConfig, X: np.ndarray, Y: np.ndarray, hyper: dict) -> dict:
+    """Both solvers at ``cfg.parity_tol``, each fitted ``cfg.repeats`` times: the ``*_parity`` metrics."""
+    from sklearn.svm import SVR
+
+    from torchcatch.kernels import KernelSVR
+
+    fit_s, fit_sk = [], []
+    for _ in range(cfg.repeats):
+        t0 = time.perf_counter()
+        model = KernelSVR(**hyper, tol=cfg.parity_tol).fit(X, Y)
+        fit_s.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        refs = [SVR(kernel="rbf", tol=cfg.parity_tol, **hyper).fit(X, Y[:, k]) for k in range(Y.shape[1])]
+        fit_sk.append(time.perf_counter() - t0)
+    return {
+        "parity_tol": cfg.parity_tol,
+        "n_support_parity": model.n_support_.tolist(),
+        "n_support_sklearn_parity": [int(r.n_support_[0]) for r in refs],
+        "n_support_max_rel_diff_parity": _sv_diff(model, refs),
+        "max_abs_pred_diff_over_std_parity": _pred_diff(model, refs, X[:1000], Y),
+        "fit_time_ratio_parity": median(fit_s) / median(fit_sk),
+        "fit_s_median_parity": median(fit_s),
+        "fit_s_sklearn_median_parity": median(fit_sk),
+    }
+
+
 def run(cfg: BenchDynamicsConfig) -> dict:
     """Measure fit time, support vectors and prediction latency of KernelSVR and sklearn's SVR.
 
@@ -184,7 +243,10 @@ def run(cfg: BenchDynamicsConfig) -> dict:
         The metrics written to ``metrics.json``: ``fit_time_ratio`` (KernelSVR / sklearn, medians),
         ``fit_s_median``, ``fit_s_sklearn_median``, ``n_support``, ``n_support_sklearn``,
         ``predict_single_ms_median``, ``predict_batch_ms_median`` (1000 states), ``predict_single_ms_sklearn``,
-        ``max_abs_pred_diff_over_std`` and the iteration counts; with ``grid_samples > 0`` also
+        ``max_abs_pred_diff_over_std``, ``n_support_max_rel_diff`` and the iteration counts, all at ``tol``;
+        with ``parity_tol > 0`` the same comparison with both solvers at that tolerance (``*_parity``:
+        counts, their largest relative difference, the prediction difference, the fit times and their
+        ratio); with ``grid_samples > 0`` also
         ``grid_time_ratio`` (our grid search / sklearn's loop), both times, the best candidates of both and
         ``grid_max_rel_mse_diff`` (largest relative difference of a candidate's validation MSE); with a
         ``forecast_model``, ``forecast_ms_median`` (one 1-s forecast, the numba path), the TorchScript path's
@@ -196,6 +258,7 @@ def run(cfg: BenchDynamicsConfig) -> dict:
     from torchcatch.kernels import KernelSVR
 
     torch.set_num_threads(1)
+    fc_inputs = forecast_inputs(cfg) if cfg.forecast_model else None
     X, Y = flight_like_data(cfg.n_samples, cfg.seed)
     X = (X - X.mean(0)) / X.std(0)
     hyper = {"C": cfg.C, "gamma": cfg.gamma, "epsilon": cfg.epsilon}
@@ -203,17 +266,14 @@ def run(cfg: BenchDynamicsConfig) -> dict:
     fit_s, fit_sk, model, refs = [], [], None, None
     for _ in range(cfg.repeats):
         t0 = time.perf_counter()
-        model = KernelSVR(**hyper, tol=1e-3).fit(X, Y)
+        model = KernelSVR(**hyper, tol=cfg.tol).fit(X, Y)
         fit_s.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
-        refs = [SVR(kernel="rbf", tol=1e-3, **hyper).fit(X, Y[:, k]) for k in range(Y.shape[1])]
+        refs = [SVR(kernel="rbf", tol=cfg.tol, **hyper).fit(X, Y[:, k]) for k in range(Y.shape[1])]
         fit_sk.append(time.perf_counter() - t0)
 
     Xq = torch.as_tensor(X[:1000])
-    ours = model.predict(Xq).numpy()
-    diff = max(
-        float(np.abs(ours[:, k] - r.predict(X[:1000])).max() / Y[:, k].std()) for k, r in enumerate(refs)
-    )
+    diff = _pred_diff(model, refs, X[:1000], Y)
     x1 = Xq[:1].clone()
     with torch.no_grad():
         single = time_ms(lambda: model.predict(x1), repeats=200, warmup=20)
@@ -226,8 +286,10 @@ def run(cfg: BenchDynamicsConfig) -> dict:
         "fit_time_ratio": median(fit_s) / median(fit_sk),
         "fit_s_median": median(fit_s),
         "fit_s_sklearn_median": median(fit_sk),
+        "tol": cfg.tol,
         "n_support": model.n_support_.tolist(),
         "n_support_sklearn": [int(r.n_support_[0]) for r in refs],
+        "n_support_max_rel_diff": _sv_diff(model, refs),
         "iterations": model.fit_info.iterations,
         "iterations_sklearn": [int(np.ravel(r.n_iter_)[0]) for r in refs],
         "max_abs_pred_diff_over_std": diff,
@@ -235,8 +297,10 @@ def run(cfg: BenchDynamicsConfig) -> dict:
         "predict_batch_ms_median": median(batch),
         "predict_single_ms_sklearn": median(single_sk),
     }
-    if cfg.forecast_model:
-        metrics.update(forecast_benchmark(cfg))
+    if cfg.parity_tol > 0:
+        metrics.update(parity_benchmark(cfg, X, Y, hyper))
+    if fc_inputs is not None:
+        metrics.update(forecast_benchmark(cfg, *fc_inputs))
     if cfg.grid_samples > 0:
         metrics.update(grid_benchmark(cfg))
     emit_metrics(cfg.out_dir, metrics)
