@@ -52,12 +52,15 @@ def test_per_sample_bounds_equal_separate_fits():
         torch.tensor(Cs, dtype=torch.float64),
         torch.tensor(eps, dtype=torch.float64),
     )  # 0.1, not float32 0.1
-    solver = SVRSolver(K, targets, C64, eps64, 1e-3, 10**6, upper=upper)
+    # Solved to 1e-8 (both here and in the separate fits): at 1e-3 each solve stops at its own approximate
+    # point, and a near-tie in the pair selection (the compiled solver's rounding depends on the CPU)
+    # moved the predictions by ~1e-3.
+    solver = SVRSolver(K, targets, C64, eps64, 1e-8, 10**6, upper=upper)
     info = solver.step(10**6)
     assert info.converged and info.n_running == 0
     pred = solver.predictions()
     for b, (tr, C, e, d) in enumerate(zip(keep, Cs, eps, [0, 1, 0], strict=True)):
-        model = KernelSVR(C=C, gamma=0.5, epsilon=e).fit(X[tr], Y[tr, d])
+        model = KernelSVR(C=C, gamma=0.5, epsilon=e, tol=1e-8).fit(X[tr], Y[tr, d])
         assert bool((solver.beta[b, ~torch.as_tensor(tr)] == 0).all())  # held out: never moved
         sv_rows = set(np.flatnonzero(tr)[sorted(support_indices(model, X[tr])[0])].tolist())
         assert set(torch.nonzero(solver.beta[b]).squeeze(1).tolist()) == sv_rows
