@@ -210,20 +210,29 @@ def _sv_diff(model, refs) -> float:
     return float(np.max(np.abs(np.asarray(model.n_support_) - sk) / sk))
 
 
-def parity_benchmark(cfg: BenchDynamicsConfig, X: np.ndarray, Y: np.ndarray, hyper: dict) -> dict:
-    """Both solvers at ``cfg.parity_tol``, each fitted ``cfg.repeats`` times: the ``*_parity`` metrics."""
-    from sklearn.svm import SVR
+def fit_both(
+    X: np.ndarray, Y: np.ndarray, hyper: dict, tol: float, repeats: int
+) -> tuple[Any, list, list, list]:
+    """KernelSVR (all outputs at once) and one sklearn SVR per output, each fitted ``repeats`` times at ``tol``,
+    alternating: ``(model, refs, fit_s, fit_s_sklearn)`` with the last fits and every fit's seconds."""
+    from sklearn.svm import SVR  # a reference for benchmarks only
 
     from torchcatch.kernels import KernelSVR
 
-    fit_s, fit_sk = [], []
-    for _ in range(cfg.repeats):
+    fit_s, fit_sk, model, refs = [], [], None, None
+    for _ in range(repeats):
         t0 = time.perf_counter()
-        model = KernelSVR(**hyper, tol=cfg.parity_tol).fit(X, Y)
+        model = KernelSVR(**hyper, tol=tol).fit(X, Y)
         fit_s.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
-        refs = [SVR(kernel="rbf", tol=cfg.parity_tol, **hyper).fit(X, Y[:, k]) for k in range(Y.shape[1])]
+        refs = [SVR(kernel="rbf", tol=tol, **hyper).fit(X, Y[:, k]) for k in range(Y.shape[1])]
         fit_sk.append(time.perf_counter() - t0)
+    return model, refs, fit_s, fit_sk
+
+
+def parity_benchmark(cfg: BenchDynamicsConfig, X: np.ndarray, Y: np.ndarray, hyper: dict) -> dict:
+    """Both solvers at ``cfg.parity_tol``, each fitted ``cfg.repeats`` times: the ``*_parity`` metrics."""
+    model, refs, fit_s, fit_sk = fit_both(X, Y, hyper, cfg.parity_tol, cfg.repeats)
     return {
         "parity_tol": cfg.parity_tol,
         "n_support_parity": model.n_support_.tolist(),
@@ -253,25 +262,13 @@ def run(cfg: BenchDynamicsConfig) -> dict:
         ``forecast_ms_median_torch`` (and their ratio ``forecast_speedup_vs_torch``), the first numba call's
         ``forecast_compile_s`` and the generic path's ``forecast_ms_generic_median``.
     """
-    from sklearn.svm import SVR  # a reference for benchmarks only
-
-    from torchcatch.kernels import KernelSVR
-
     torch.set_num_threads(1)
     fc_inputs = forecast_inputs(cfg) if cfg.forecast_model else None
     X, Y = flight_like_data(cfg.n_samples, cfg.seed)
     X = (X - X.mean(0)) / X.std(0)
     hyper = {"C": cfg.C, "gamma": cfg.gamma, "epsilon": cfg.epsilon}
 
-    fit_s, fit_sk, model, refs = [], [], None, None
-    for _ in range(cfg.repeats):
-        t0 = time.perf_counter()
-        model = KernelSVR(**hyper, tol=cfg.tol).fit(X, Y)
-        fit_s.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        refs = [SVR(kernel="rbf", tol=cfg.tol, **hyper).fit(X, Y[:, k]) for k in range(Y.shape[1])]
-        fit_sk.append(time.perf_counter() - t0)
-
+    model, refs, fit_s, fit_sk = fit_both(X, Y, hyper, cfg.tol, cfg.repeats)
     Xq = torch.as_tensor(X[:1000])
     diff = _pred_diff(model, refs, X[:1000], Y)
     x1 = Xq[:1].clone()
