@@ -671,3 +671,65 @@ def test_a_flight_through_the_grasp_space_is_catchable_and_one_thrown_away_is_no
                           density=0.0, viscosity=0.0, max_time=0.8)  # fmt: skip
     assert catcher.catchable(toward)
     assert not catcher.catchable(away)
+
+
+def test_follow_object_moves_the_target_with_the_object_and_keeps_the_grasp(parts, seds):
+    from torchcatch.catching.online import Catcher, CatcherConfig, Target, _quat_matrices, true_flight_slices
+    from torchcatch.flight import BallisticModel
+    from torchcatch.geometry import axis_angle_to_matrix, gram_schmidt, matrix_to_quat, quat_to_matrix
+    from torchcatch.sim.throws import simulate_throw
+
+    chain, planner, cds = parts
+    cfg = CatcherConfig(follow_object=True)
+    catcher = Catcher(chain, planner, BallisticModel(), seds, seds, cds, cfg)
+    catcher.reset(catcher.home)
+    flight = simulate_throw("hammer", np.array([-2.0, 0.0, 0.9]), np.array([4.5, 0.0, 2.5]), np.zeros(3),
+                            density=0.0, viscosity=0.0, max_time=0.8)  # fmt: skip
+    ts, ps, Rs, vs = true_flight_slices(cfg, flight)
+    p_arm, R_arm, _ = catcher.kin.fk_jacobian(catcher.home)
+    plan = planner.plan(ts, ps, Rs, vs, torch.from_numpy(np.concatenate((p_arm, R_arm[:, 0], R_arm[:, 1]))))
+    k = int(plan.index)
+    assert plan.feasible
+    eta = plan.eta.to(torch.float64)
+
+    def set_target() -> None:
+        catcher.target = Target(p=eta[:3].clone(), R=gram_schmidt(eta[3:6], eta[6:9]), t=float(ts[k]), plan=plan,
+                                object_p=ps[k].numpy().copy(), object_R=Rs[k].numpy().copy())  # fmt: skip
+
+    # the new forecast: the object 1.5 cm further along y and turned 3 deg about z at every slice
+    D = axis_angle_to_matrix(torch.tensor([0.0, 0.0, math.radians(3.0)], dtype=torch.float64)).numpy()
+    q = np.asarray(flight.quat)
+    zeta = np.concatenate([flight.pos, q, flight.vel, flight.quat_dot], axis=-1)
+    times = np.asarray(flight.t)
+    keep = np.isin(times, ts.numpy())
+    times, zeta = times[keep], zeta[keep]
+    shift = np.array([0.0, 0.015, 0.0])
+    Rq = _quat_matrices(zeta[:, 3:7])
+    moved = zeta.copy()
+    moved[:, :3] += shift
+    moved[:, 3:7] = matrix_to_quat(torch.from_numpy(D @ Rq)).numpy()  # each slice turned by D
+    set_target()
+    # the arm already at the target (its joints from the IK), so a small correction is in time
+    e = eta.numpy()
+    catcher.q_cmd = catcher.kin.dls_step(
+        catcher.home, e[:3], gram_schmidt(eta[3:6], eta[6:9]).numpy(), iters=300
+    )
+    assert catcher._in_time(e, float(ts[k]), 0.0)
+    assert catcher._follow_object(times, moved, 0.0)
+    tgt = catcher.target
+    j = int(np.argmin(np.abs(times - float(ts[k]))))
+    R_new = quat_to_matrix(torch.from_numpy(moved[j, 3:7])).numpy()
+    # the same palm pose relative to the object
+    rel_old = Rs[k].numpy().T @ (eta[:3].numpy() - ps[k].numpy())
+    rel_new = R_new.T @ (tgt.p.numpy() - moved[j, :3])
+    np.testing.assert_allclose(rel_new, rel_old, atol=1e-9)
+    R_old = gram_schmidt(eta[3:6], eta[6:9]).numpy()
+    np.testing.assert_allclose(R_new.T @ tgt.R.numpy(), Rs[k].numpy().T @ R_old, atol=1e-9)
+    assert tgt.t == pytest.approx(float(ts[k]))
+    # an object now predicted 1 m away cannot be followed in time: the target stays
+    set_target()
+    far = zeta.copy()
+    far[:, :3] += np.array([0.0, 1.0, 0.0])
+    before = catcher.target
+    assert not catcher._follow_object(times, far, 0.0)
+    assert catcher.target is before

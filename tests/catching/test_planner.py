@@ -585,3 +585,27 @@ def test_slice_stride_needs_the_numba_backend() -> None:
         _planner(grasp, reach, thr, slice_stride=0)
     with pytest.raises(ConfigError, match="needs the numba backend"):
         _planner(grasp, reach, thr, backend="torch").with_search_options(slice_stride=3)
+
+
+def test_pose_feasible_is_the_search_feasibility_of_a_slice() -> None:
+    # The search's per-slice verdict on its own poses, recomputed for one pose at a time, on both backends.
+    rng = np.random.default_rng(12)
+    grasp, reach = handle_mixture(6, rng), reach_mixture(8, rng)
+    thr = (log_threshold(grasp, rng, 1000), log_threshold(reach, rng, 1000))
+    fast = _planner(grasp, reach, thr, dtype="float64", prune_slices=False)
+    ref = _planner(grasp, reach, thr, dtype="float64", backend="torch")
+    verdicts = []
+    for _ in range(6):
+        pr = throw(20, rng)
+        plan = _plan(fast, pr)
+        for t in range(plan.slice_eta.shape[0]):
+            eta = plan.slice_eta[t]
+            p, R, v = (torch.as_tensor(pr[k][t]) for k in ("p", "R", "v"))
+            verdict = fast.pose_feasible(eta, p, R, v)
+            assert verdict == ref.pose_feasible(eta, p, R, v) == bool(plan.slice_feasible[t])
+            verdicts.append(verdict)
+            if verdict:  # the object moving along the palm normal (away from the palm): outside the cone
+                c1, c2 = eta[3:6], eta[6:9]
+                n = (c1, c2, torch.linalg.cross(c1, c2))[fast._palm_col] * fast._palm_sign
+                assert not fast.pose_feasible(eta, p, R, n * v.norm())
+    assert sum(verdicts) >= 5 and len(verdicts) - sum(verdicts) >= 5

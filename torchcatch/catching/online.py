@@ -235,6 +235,11 @@ class CatcherConfig:
         joint_reach: a feasible plan becomes the arm's target only if the arm can get to it in time
             from its current joints (:class:`JointReachConfig`); else the next most likely feasible
             slice is tried. None: the planner's choice is followed (the paper).
+        follow_object: when a measurement's plan does not replace the target (nothing feasible the arm
+            can get to in time), the target is moved with the object: the same pose relative to the
+            object, at the object's pose the new forecast gives for t*, if that pose is feasible
+            (:meth:`~torchcatch.catching.CatchPlanner.pose_feasible`) and the arm gets there in time
+            (``joint_reach``). Without it an early target whose forecast was off is kept until the freeze.
         motion: DS, IK and filter options.
         control_dt: control period, s (500 Hz).
         limits: joint position and velocity limits of the IK, the filter and the clipping.
@@ -262,6 +267,7 @@ class CatcherConfig:
     palm_speed: float | None = 1.5
     replan: ReplanConfig = dataclasses.field(default_factory=ReplanConfig)
     joint_reach: JointReachConfig | None = dataclasses.field(default_factory=JointReachConfig)
+    follow_object: bool = False
     motion: MotionConfig = dataclasses.field(default_factory=MotionConfig)
     control_dt: float = 0.002
     limits: JointLimits = dataclasses.field(default_factory=JointLimits)
@@ -331,6 +337,11 @@ def _plannable(pos: np.ndarray, cfg: CatcherConfig) -> np.ndarray:
     if below.size:
         ok[below[0] :] = False
     return ok
+
+
+# follow_object skips corrections smaller than 1 mm and 0.01 rad (trace(D) = 1 + 2 cos(angle))
+_FOLLOW_MIN_SHIFT = 1e-3
+_FOLLOW_MIN_TRACE = 1.0 + 2.0 * math.cos(0.01)
 
 
 def _quat_matrices(q: np.ndarray) -> np.ndarray:
@@ -493,12 +504,16 @@ class Target:
     Attributes:
         p: (3,) palm position, m.  R: (3, 3) palm rotation.  t: catching time t* (s).
         plan: the planner's result it came from.
+        object_p: (3,) and object_R: (3, 3) the object's pose at t* in the forecast the target was set
+            on (None when not known).
     """
 
     p: torch.Tensor
     R: torch.Tensor
     t: float
     plan: PlanResult
+    object_p: np.ndarray | None = None
+    object_R: np.ndarray | None = None
 
 
 @dataclasses.dataclass
@@ -962,6 +977,7 @@ class Catcher:
         self.orientation_timing.reset()
         self._tick = 0
         self.n_not_in_time = 0  # feasible plans no slice of which the arm could get to in time
+        self.n_followed = 0  # targets moved with the object (follow_object)
         self.timings = {
             k: [] for k in ("plan_ms", "ekf_ms", "forecast_ms", "planner_ms", "joint_check_ms", "tick_ms")
         }
@@ -1056,10 +1072,11 @@ class Catcher:
         # eta = [p; R e1; R e2] in NumPy (pose9_from_pR's checks and torch ops took ~30 us)
         hand_eta = torch.from_numpy(np.concatenate((p_arm, R_arm[:, 0], R_arm[:, 1])))
         slice_t = torch.from_numpy(times[idx])
+        slice_R = _quat_matrices(zeta[idx, 3:7])
         plan = self.planner.plan(
             slice_t,
             torch.from_numpy(pos[idx]),
-            torch.from_numpy(_quat_matrices(zeta[idx, 3:7])),
+            torch.from_numpy(slice_R),
             torch.from_numpy(vel[idx]),
             hand_eta,
         )
@@ -1075,14 +1092,70 @@ class Catcher:
             if chosen is not None:
                 t_star, eta = chosen
                 R = gram_schmidt(eta[3:6], eta[6:9])
-                self.target = Target(p=eta[:3].clone(), R=R, t=t_star, plan=plan)
+                k = int(np.searchsorted(slice_t.numpy(), t_star))  # the chosen slice (t* is one of its times)
+                self.target = Target(
+                    p=eta[:3].clone(),
+                    R=R,
+                    t=t_star,
+                    plan=plan,
+                    object_p=pos[idx[k]].copy(),
+                    object_R=slice_R[k],
+                )
             else:
                 self.n_not_in_time += 1
+                if self.cfg.follow_object:
+                    self._follow_object(times, zeta, float(t))
+        elif self.cfg.follow_object:
+            self._follow_object(times, zeta, float(t))
         t_end = time.perf_counter()
         self.timings["planner_ms"].append((t_plan - t_fc) * 1e3)
         self.timings["joint_check_ms"].append((t_end - t_plan) * 1e3)
         self.timings["plan_ms"].append((t_end - t_start) * 1e3)
         return True
+
+    def _follow_object(self, times: np.ndarray, zeta: np.ndarray, t: float) -> bool:
+        """``follow_object``: move the target with the object's new forecast pose at t*; whether it moved."""
+        tgt = self.target
+        if tgt is None or tgt.object_p is None:
+            return False
+        k = int(np.argmin(np.abs(times - tgt.t)))
+        if abs(times[k] - tgt.t) > 0.5 * self.cfg.forecast_dt + 1e-9:
+            return False
+        R_obj = _quat_matrices(zeta[k : k + 1, 3:7])[0]
+        D = R_obj @ tgt.object_R.T  # the object's change of pose at t*, applied to the palm
+        shift = zeta[k, :3] - tgt.object_p
+        if float(shift @ shift) < _FOLLOW_MIN_SHIFT**2 and float(np.trace(D)) > _FOLLOW_MIN_TRACE:
+            return False  # the forecast barely moved: no correction worth an IK
+        p = D @ (tgt.p.numpy() - tgt.object_p) + zeta[k, :3]
+        R = D @ tgt.R.numpy()
+        eta = np.concatenate((p, R[:, 0], R[:, 1]))
+        t_star = float(times[k])
+        if not self._within_reach(eta) or not self._in_time(eta, t_star, t):
+            return False
+        ok = self.planner.pose_feasible(
+            torch.from_numpy(eta), torch.from_numpy(zeta[k, :3]), torch.from_numpy(R_obj), torch.from_numpy(zeta[k, 7:10])
+        )  # fmt: skip
+        if ok:
+            self.target = Target(
+                p=torch.from_numpy(p), R=torch.from_numpy(R), t=t_star, plan=tgt.plan,
+                object_p=zeta[k, :3].copy(), object_R=R_obj,
+            )  # fmt: skip
+            self.n_followed += 1
+        return ok
+
+    def _in_time(self, eta: np.ndarray, t_star: float, t: float) -> bool:
+        """Whether the arm gets from its commanded joints to the pose ``eta (9,)`` by ``t*`` (``joint_reach``)."""
+        jr = self.cfg.joint_reach
+        if jr is None:
+            return True
+        q0 = self.q_cmd
+        p, R = eta[:3], _gram_schmidt(eta[3:6], eta[6:9])
+        q = self.kin.dls_step(q0, p, R, iters=jr.iters)
+        p_q, R_q, _ = self.kin.fk_jacobian(q)
+        if np.linalg.norm(p_q - p) > jr.pos_tol or np.linalg.norm(_log_rotation(R @ R_q.T)) > jr.rot_tol:
+            return False
+        budget = t_star - t - self.cfg.motion.arrival_lead
+        return float(np.max(np.abs(q - q0) / self.vel_limits)) <= jr.speed_fraction * budget
 
     def _reachable_slice(
         self, plan: PlanResult, times: torch.Tensor, t: float
@@ -1108,18 +1181,9 @@ class Catcher:
         lead = t + self.cfg.motion.arrival_lead
         order = [k for k in order if ts[k] > lead]  # no time left at all: not worth an IK
         etas = plan.slice_eta.numpy().astype(np.float64)
-        q0 = self.q_cmd
         for k in order[: jr.candidates]:
             eta = etas[k]
-            if not self._within_reach(eta):
-                continue
-            budget = float(ts[k]) - lead
-            p, R = eta[:3], _gram_schmidt(eta[3:6], eta[6:9])
-            q = self.kin.dls_step(q0, p, R, iters=jr.iters)
-            p_q, R_q, _ = self.kin.fk_jacobian(q)
-            if np.linalg.norm(p_q - p) > jr.pos_tol or np.linalg.norm(_log_rotation(R @ R_q.T)) > jr.rot_tol:
-                continue
-            if float(np.max(np.abs(q - q0) / self.vel_limits)) <= jr.speed_fraction * budget:
+            if self._within_reach(eta) and self._in_time(eta, float(ts[k]), t):
                 return float(ts[k]), torch.from_numpy(eta)
         return None
 

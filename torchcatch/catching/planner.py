@@ -1451,6 +1451,19 @@ def _nb_search(
     return True, index, any_feasible
 
 
+def _nb_pose_log_probs(e, Rt, pt, mu_g, P_g, c_g, mu_r, P_r, c_r):
+    """``(log p_grasp, log p_reach)`` of the pose ``e (9,)`` at one slice (object rotation Rt, position pt)."""
+    x = np.empty(9)
+    d = np.empty(9)
+    _nb_to_object(e, Rt, pt, x)
+    lg = np.empty(mu_g.shape[0])
+    lr = np.empty(mu_r.shape[0])
+    return (
+        _nb_logsumexp(lg, _nb_log_dens(x, mu_g, P_g, c_g, lg, d)),
+        _nb_logsumexp(lr, _nb_log_dens(e, mu_r, P_r, c_r, lr, d)),
+    )
+
+
 def _nb_choose(out, mask, best_only):
     """The choice among the slices in ``mask``: the highest likelihood among feasible ones (or the
     earliest feasible), else the highest overall. Returns ``(index, any_feasible)``."""
@@ -1484,6 +1497,7 @@ if _jit is not None:
     _nb_to_object = _jit(_nb_to_object)
     _nb_valid = _jit(_nb_valid)
     _nb_choose = _jit(_nb_choose)
+    _nb_pose_log_probs = _jit(_nb_pose_log_probs)
     _nb_search = _jit(_nb_search)
 
 
@@ -1789,6 +1803,43 @@ class CatchPlanner:
         lg = torch.logsumexp(_component_log_probs(self._g, self._to_object(eta, R, p)), dim=-1)
         lr = torch.logsumexp(_component_log_probs(self._r, eta), dim=-1)
         return lg, lr
+
+    def pose_feasible(self, eta: Tensor, obj_p: Tensor, obj_R: Tensor, obj_v: Tensor) -> bool:
+        """Whether one catching pose is feasible at one slice, by the search's rules: both thresholds,
+        the palm cone of eq. 12 and (with one) the reach model's wrist shell.
+
+        Args:
+            eta: (9,) pose [p; R[:, 0]; R[:, 1]] with orthonormal columns.
+            obj_p: (3,) object position.  obj_R: (3, 3) object rotation.  obj_v: (3,) object velocity.
+        """
+        eta = eta.to(torch.float64).reshape(1, 9)
+        obj_p, obj_R = obj_p.to(torch.float64).reshape(1, 3), obj_R.to(torch.float64).reshape(1, 3, 3)
+        if self._nb is not None:  # compiled: a few microseconds against ~60 for the torch evaluation
+            nb = self._nb
+            lg, lr = _nb_pose_log_probs(
+                eta[0].numpy(), obj_R[0].numpy(), obj_p[0].numpy(), nb[0], nb[1], nb[2], nb[6], nb[7], nb[8]
+            )
+        else:
+            g, r = self._gaussians64()
+            lg = torch.logsumexp(_component_log_probs(g, self._to_object(eta, obj_R, obj_p)), dim=-1)
+            lr = torch.logsumexp(_component_log_probs(r, eta), dim=-1)
+        if not (float(lg) >= self.grasp_log_threshold and float(lr) >= self.reach_log_threshold):
+            return False
+        v = obj_v.to(torch.float64).reshape(3)
+        speed = float(torch.linalg.vector_norm(v))
+        if speed > _TINY_SPEED:
+            c1, c2 = eta[0, 3:6], eta[0, 6:9]
+            n = (c1, c2, torch.linalg.cross(c1, c2))[self._palm_col] * self._palm_sign
+            if float(n @ (-v / speed)) < self.cfg.palm_d:
+                return False
+        return self.shell is None or bool(self.shell.contains(eta)[0])
+
+    def _gaussians64(self) -> tuple[_Gaussians, _Gaussians]:
+        if self.dtype == torch.float64:
+            return self._g, self._r
+        if not hasattr(self, "_g64"):
+            self._g64 = (_gaussians(self.grasp, torch.float64), _gaussians(self.reach, torch.float64))
+        return self._g64
 
     # ------------------------------------------------------------------ conditional queries
     def position_reachability(self, position: Tensor) -> Reachability:
