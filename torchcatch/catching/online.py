@@ -1130,10 +1130,13 @@ class Catcher:
         R = D @ tgt.R.numpy()
         eta = np.concatenate((p, R[:, 0], R[:, 1]))
         t_star = float(times[k])
-        if not self._within_reach(eta) or not self._in_time(eta, t_star, t):
-            return False
-        ok = self.planner.pose_feasible(
-            torch.from_numpy(eta), torch.from_numpy(zeta[k, :3]), torch.from_numpy(R_obj), torch.from_numpy(zeta[k, 7:10])
+        ok = (
+            self._within_reach(eta)
+            and self.planner.pose_feasible(  # a few microseconds: before the IK of the time check
+                torch.from_numpy(eta), torch.from_numpy(zeta[k, :3]), torch.from_numpy(R_obj),
+                torch.from_numpy(zeta[k, 7:10]),
+            )
+            and self._in_time(eta, t_star, t)
         )  # fmt: skip
         if ok:
             self.target = Target(
@@ -1443,6 +1446,7 @@ class ThrowResult:
         catchable: the true flight entered the catchable space (:meth:`Catcher.catchable`); None when
             not checked (``unreachable_from: loop``).
         loop_feasible: a plan of the loop itself was feasible (on its forecasts).
+        targets_followed: targets moved with the object (``follow_object``).
         plans_not_in_time: feasible plans of which no slice could be reached in time from the arm's
             joints (``joint_reach``), so the target was not changed.
         stage_ms: median time of each stage of a measurement (``ekf_ms``, ``forecast_ms``,
@@ -1482,6 +1486,7 @@ class ThrowResult:
     catchable: bool | None = None
     loop_feasible: bool = False
     plans_not_in_time: int = 0
+    targets_followed: int = 0
     stage_ms: dict[str, float] = dataclasses.field(default_factory=dict)
     frames: list[np.ndarray] = dataclasses.field(default_factory=list)
 
@@ -1696,6 +1701,7 @@ def run_throw(
         catchable=catchable,
         loop_feasible=catcher.ever_feasible,
         plans_not_in_time=catcher.n_not_in_time,
+        targets_followed=catcher.n_followed,
         stage_ms={
             k: float(np.median(v))
             for k, v in catcher.timings.items()
