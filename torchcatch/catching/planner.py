@@ -417,6 +417,14 @@ def project_palm(R: Tensor, incoming: Tensor, d: float, axis: str = "-x") -> Ten
     return rotated.mT
 
 
+def _palm_cos(eta: Tensor, u: Tensor, moving: Tensor, palm_col: int, palm_sign: float) -> Tensor:
+    """``(N,)`` dot(palm normal, u) of the poses ``eta (N, 9)`` for incoming directions ``u (N, 3)``; 1 where
+    ``moving (N, 1)`` is False (no direction: eq. 12 is void)."""
+    e1, e2 = eta[:, 3:6], eta[:, 6:9]
+    n = (e1, e2, torch.linalg.cross(e1, e2, dim=-1) if palm_col == 2 else e1)[palm_col] * palm_sign
+    return torch.where(moving.squeeze(-1), (n * u).sum(-1), 1.0)
+
+
 def _incoming(v: Tensor) -> Tensor:
     speed = torch.linalg.vector_norm(v, dim=-1, keepdim=True)
     return torch.where(speed > _TINY_SPEED, -v / speed.clamp_min(_TINY_SPEED), torch.zeros_like(v))
@@ -696,9 +704,7 @@ def _search(
 
     x_obj = torch.bmm(M, eta.unsqueeze(-1))[:, :9, 0]
     lg, lr = _log_terms(x_obj, eta[:, :9], f)
-    e1, e2 = eta[:, 3:6], eta[:, 6:9]
-    n = (e1, e2, torch.linalg.cross(e1, e2, dim=-1) if palm_col == 2 else e1)[palm_col] * palm_sign
-    palm_cos = torch.where(moving.squeeze(-1), (n * u).sum(-1), 1.0)
+    palm_cos = _palm_cos(eta, u, moving, palm_col, palm_sign)
     return (
         eta[:, :9],
         start[:, :9],
@@ -1759,13 +1765,7 @@ class CatchPlanner:
     def _select(self, ts: Tensor, out: tuple[Tensor, ...]) -> PlanResult:
         eta, start, log_g, log_r, palm_cos, kept = out
         joint = log_g + log_r
-        feasible = (
-            (log_g >= self.grasp_log_threshold)
-            & (log_r >= self.reach_log_threshold)
-            & (palm_cos >= self.cfg.palm_d)
-        )
-        if self.shell is not None:
-            feasible = feasible & self.shell.contains(eta.to(torch.float64))
+        feasible = self._feasible(eta, log_g, log_r, palm_cos)
         # The choice itself is a handful of scalar decisions: NumPy on views of the tensors is cheapest.
         f, j = feasible.numpy(), joint.numpy()
         any_feasible = bool(f.any())
@@ -1819,27 +1819,27 @@ class CatchPlanner:
             lg, lr = _nb_pose_log_probs(
                 eta[0].numpy(), obj_R[0].numpy(), obj_p[0].numpy(), nb[0], nb[1], nb[2], nb[6], nb[7], nb[8]
             )
-        else:
-            g, r = self._gaussians64()
-            lg = torch.logsumexp(_component_log_probs(g, self._to_object(eta, obj_R, obj_p)), dim=-1)
-            lr = torch.logsumexp(_component_log_probs(r, eta), dim=-1)
-        if not (float(lg) >= self.grasp_log_threshold and float(lr) >= self.reach_log_threshold):
-            return False
-        v = obj_v.to(torch.float64).reshape(3)
-        speed = float(torch.linalg.vector_norm(v))
-        if speed > _TINY_SPEED:
-            c1, c2 = eta[0, 3:6], eta[0, 6:9]
-            n = (c1, c2, torch.linalg.cross(c1, c2))[self._palm_col] * self._palm_sign
-            if float(n @ (-v / speed)) < self.cfg.palm_d:
-                return False
-        return self.shell is None or bool(self.shell.contains(eta)[0])
+            lg, lr = torch.tensor([lg]), torch.tensor([lr])
+        else:  # as the torch search evaluates them, in its dtype
+            dt = self.dtype
+            lg, lr = self._log_probs(eta.to(dt), obj_R.to(dt), obj_p.to(dt))
+        v = obj_v.to(torch.float64).reshape(1, 3)
+        palm_cos = _palm_cos(
+            eta, _incoming(v), v.norm(dim=-1, keepdim=True) > _TINY_SPEED, self._palm_col, self._palm_sign
+        )
+        return bool(self._feasible(eta, lg, lr, palm_cos)[0])
 
-    def _gaussians64(self) -> tuple[_Gaussians, _Gaussians]:
-        if self.dtype == torch.float64:
-            return self._g, self._r
-        if not hasattr(self, "_g64"):
-            self._g64 = (_gaussians(self.grasp, torch.float64), _gaussians(self.reach, torch.float64))
-        return self._g64
+    def _feasible(self, eta: Tensor, log_g: Tensor, log_r: Tensor, palm_cos: Tensor) -> Tensor:
+        """``(N,)`` the search's feasibility rule for poses ``eta (N, 9)`` with their densities and palm
+        cosines: both thresholds, the palm cone of eq. 12 and (with one) the reach model's wrist shell."""
+        feasible = (
+            (log_g >= self.grasp_log_threshold)
+            & (log_r >= self.reach_log_threshold)
+            & (palm_cos >= self.cfg.palm_d)
+        )
+        if self.shell is not None:
+            feasible = feasible & self.shell.contains(eta.to(torch.float64))
+        return feasible
 
     # ------------------------------------------------------------------ conditional queries
     def position_reachability(self, position: Tensor) -> Reachability:
