@@ -1085,6 +1085,7 @@ class Catcher:
         self.last_plan = plan
         if self.first_plan_time is None:
             self.first_plan_time = float(t)
+        chosen = None
         if plan.feasible and self._within_reach(plan.eta):
             self.n_feasible += 1
             self.ever_feasible = True
@@ -1103,9 +1104,7 @@ class Catcher:
                 )
             else:
                 self.n_not_in_time += 1
-                if self.cfg.follow_object:
-                    self._follow_object(times, zeta, float(t))
-        elif self.cfg.follow_object:
+        if chosen is None and self.cfg.follow_object:  # the plan did not replace the target
             self._follow_object(times, zeta, float(t))
         t_end = time.perf_counter()
         self.timings["planner_ms"].append((t_plan - t_fc) * 1e3)
