@@ -32,7 +32,7 @@ class BenchDynamicsConfig:
     gamma: float = 0.1
     epsilon: float = 0.1
     repeats: int = 3
-    tol: float = 1e-3  # KKT tolerance of both solvers for the timed fits (the training's, libsvm's default)
+    tol: float = 1e-3  # KKT tolerance of both solvers, timed fits and grid search (libsvm's default)
     # Parity: both solvers fitted again at this tolerance (0 skips it). At 1e-3 each stops at its own
     # approximate point (their support-vector counts differ by ~3%); near the optimum they are one solution.
     parity_tol: float = 1e-5
@@ -114,7 +114,7 @@ def grid_benchmark(cfg: BenchDynamicsConfig) -> dict:
     groups = np.arange(len(X)) // 100
     grid = {"Cs": cfg.grid_Cs, "gammas": cfg.grid_gammas, "epsilons": cfg.grid_epsilons}
     t0 = time.perf_counter()
-    res = grid_search_cv(X, Y, groups, n_folds=cfg.grid_folds, tol=1e-3, seed=cfg.seed, **grid)
+    res = grid_search_cv(X, Y, groups, n_folds=cfg.grid_folds, tol=cfg.tol, seed=cfg.seed, **grid)
     ours = time.perf_counter() - t0
     folds = res.folds.numpy()
     sk_mse = np.zeros((len(res.candidates), Y.shape[1]))
@@ -123,7 +123,7 @@ def grid_benchmark(cfg: BenchDynamicsConfig) -> dict:
         for f in range(cfg.grid_folds):
             tr, va = folds != f, folds == f
             for d in range(Y.shape[1]):
-                ref = SVR(kernel="rbf", tol=1e-3, **cand).fit(X[tr], Y[tr, d])
+                ref = SVR(kernel="rbf", tol=cfg.tol, **cand).fit(X[tr], Y[tr, d])
                 sk_mse[k, d] += ((ref.predict(X[va]) - Y[va, d]) ** 2).sum()
     theirs = time.perf_counter() - t0
     sk_mse /= len(X)
