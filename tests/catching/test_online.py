@@ -450,6 +450,37 @@ def test_compiled_dls_step_is_the_numpy_one_over_many_updates(chain_ik):
         np.testing.assert_allclose(ours, kin._dls_step_numpy(q, target_p, target_R, iters=40), atol=1e-9)
 
 
+def test_compiled_first_in_time_is_the_numpy_check(chain_ik):
+    """The joint-reach check in one compiled call picks the same candidate as the NumPy reference: poses
+    near and far (some the DLS does not get to), unnormalized columns, budgets either side of the need."""
+    from torchcatch.catching.online import ArmKinematics, _exp_rotation
+
+    kin = ArmKinematics(chain_ik[1])
+    vel = np.radians([112.5, 112.5, 112.5, 112.5, 180.0, 180.0, 180.0])
+    rng = np.random.default_rng(5)
+    picks = []
+    for _ in range(12):
+        q = rng.uniform(kin.lower, kin.upper) * 0.8
+        p, R, _ = kin.fk_jacobian(q)
+        etas = []
+        for scale in rng.uniform(0.02, 0.6, 6):
+            Rk = _exp_rotation(rng.normal(scale=scale * 2.0, size=3)) @ R
+            etas.append(
+                np.concatenate(
+                    (p + rng.normal(scale=scale, size=3), 1.3 * Rk[:, 0], Rk[:, 1] + 0.1 * Rk[:, 0])
+                )
+            )
+        etas = np.asarray(etas)
+        budgets = rng.uniform(0.0, 0.8, 6)
+        ours = kin.first_in_time(q, etas, budgets, 40, vel, 0.01, 0.1)
+        ref = kin._first_in_time_numpy(q, etas, budgets, 40, vel, 0.01, 0.1)
+        assert ours == ref
+        picks.append(ours)
+        # A budget of zero is met by no pose that needs any motion.
+        assert kin.first_in_time(q, etas, np.zeros(6), 40, vel, 0.01, 0.1) == -1
+    assert -1 in picks and any(k > 0 for k in picks)  # both outcomes and a later candidate were exercised
+
+
 def test_numpy_gram_schmidt_is_the_geometry_modules():
     from torchcatch.catching.online import _gram_schmidt
     from torchcatch.geometry import gram_schmidt

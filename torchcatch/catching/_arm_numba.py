@@ -2,7 +2,7 @@
 compiled numba kernels.
 
 The loop calls the DLS update once per 2 ms tick, and the joint-reach check up to 8 candidates x 40 times
-per plan. Through MuJoCo's Python bindings and NumPy one update took ~0.1 ms (a kinematics pass, a site
+per plan (:func:`first_in_time`, all the candidates of a plan in one call). Through MuJoCo's Python bindings and NumPy one update took ~0.1 ms (a kinematics pass, a site
 Jacobian and ~40 small array ops), so the check alone took 4-30 ms of a plan that has 4 ms. Here an update
 is a few microseconds.
 
@@ -24,7 +24,7 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["fk_jacobian", "log_rotation", "dls_step"]
+__all__ = ["fk_jacobian", "log_rotation", "dls_step", "first_in_time"]
 
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
@@ -254,3 +254,74 @@ def dls_step(
         for j in range(n):
             q[j] = min(max(q[j] + scale * dq[j], lower[j]), upper[j])
     return q
+
+
+@_jit
+def _gram_schmidt(x, y, R):
+    """``R (3, 3) <- [e1, e2, e1 x e2]`` from the two columns ``x, y (3,)`` (the online loop's ``_gram_schmidt``)."""
+    nx = max(math.sqrt(x[0] * x[0] + x[1] * x[1] + x[2] * x[2]), 1e-12)
+    e1 = np.empty(3)
+    for a in range(3):
+        e1[a] = x[a] / nx
+    d = e1[0] * y[0] + e1[1] * y[1] + e1[2] * y[2]
+    u2 = np.empty(3)
+    for a in range(3):
+        u2[a] = y[a] - d * e1[a]
+    nu = max(math.sqrt(u2[0] * u2[0] + u2[1] * u2[1] + u2[2] * u2[2]), 1e-12)
+    for a in range(3):
+        R[a, 0] = e1[a]
+        R[a, 1] = u2[a] / nu
+    R[0, 2] = R[1, 0] * R[2, 1] - R[2, 0] * R[1, 1]
+    R[1, 2] = R[2, 0] * R[0, 1] - R[0, 0] * R[2, 1]
+    R[2, 2] = R[0, 0] * R[1, 1] - R[1, 0] * R[0, 1]
+
+
+@_jit
+def _pose_errors(q, tp, tR, q0, axes, anchors, p0, R0, p, R, J, E, r):
+    """``(|p(q) - tp|, angle of tR R(q)^T)`` of the palm at ``q`` (``p, R, J, E, r``: work buffers)."""
+    fk_jacobian(q, q0, axes, anchors, p0, R0, p, R, J)
+    dx, dy, dz = p[0] - tp[0], p[1] - tp[1], p[2] - tp[2]
+    for a in range(3):
+        for b in range(3):
+            E[a, b] = tR[a, 0] * R[b, 0] + tR[a, 1] * R[b, 1] + tR[a, 2] * R[b, 2]
+    log_rotation(E, r)
+    return math.sqrt(dx * dx + dy * dy + dz * dz), math.sqrt(r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
+
+
+@_jit
+def first_in_time(
+    q, etas, budgets, iters, q0, axes, anchors, p0, R0,
+    lower, upper, rest, w, damping, null_gain, max_step, vel, pos_tol, rot_tol,
+):  # fmt: skip
+    """The first ``k`` whose palm pose ``etas[k] = [p; R e1; R e2] (9,)`` the arm gets to from ``q (n,)`` in
+    ``budgets[k]`` seconds, or -1 (the online loop's joint-reach check, its candidates in one call).
+
+    For each: ``iters`` :func:`dls_step` updates from ``q``; the pose is reached if they end within
+    ``pos_tol`` (m) and ``rot_tol`` (rad, the angle of ``R_target R^T``) of it, and in time if no joint
+    moved more than its velocity limit ``vel (n,)`` allows in the budget: ``max_j |q'_j - q_j| / vel_j <=
+    budgets[k]``.
+    """
+    n = q.shape[0]
+    tp = np.empty(3)
+    tR = np.empty((3, 3))
+    p = np.empty(3)
+    R = np.empty((3, 3))
+    J = np.empty((6, n))
+    E = np.empty((3, 3))
+    r = np.empty(3)
+    for k in range(etas.shape[0]):
+        for a in range(3):
+            tp[a] = etas[k, a]
+        _gram_schmidt(etas[k, 3:6], etas[k, 6:9], tR)
+        qk = dls_step(
+            q, tp, tR, iters, q0, axes, anchors, p0, R0, lower, upper, rest, w, damping, null_gain, max_step
+        )
+        e_p, e_r = _pose_errors(qk, tp, tR, q0, axes, anchors, p0, R0, p, R, J, E, r)
+        if e_p > pos_tol or e_r > rot_tol:
+            continue
+        need = 0.0
+        for j in range(n):
+            need = max(need, abs(qk[j] - q[j]) / vel[j])
+        if need <= budgets[k]:
+            return k
+    return -1

@@ -781,7 +781,47 @@ class ArmKinematics:
             self.rest, self.w, float(cfg.damping), float(cfg.null_gain), float(cfg.max_step),
         )  # fmt: skip
 
+    def first_in_time(
+        self, q: np.ndarray, etas: np.ndarray, budgets: np.ndarray, iters: int, vel: np.ndarray,
+        pos_tol: float, rot_tol: float,
+    ) -> int:  # fmt: skip
+        """The first ``k`` whose palm pose ``etas[k] (9,)`` the arm gets to from ``q (7,)`` within
+        ``budgets[k]`` seconds at the joint speeds ``vel (7,)``, or -1: ``iters`` :meth:`dls_step` updates from
+        ``q`` must end within ``pos_tol`` (m) and ``rot_tol`` (rad) of the pose, and no joint may need more
+        than the budget (the online loop's joint-reach check; compiled, all the candidates in one call)."""
+        etas = np.ascontiguousarray(etas, dtype=np.float64).reshape(-1, 9)
+        budgets = np.ascontiguousarray(budgets, dtype=np.float64).reshape(-1)
+        if self._poe is None:
+            return self._first_in_time_numpy(q, etas, budgets, iters, vel, pos_tol, rot_tol)
+        cfg = self.cfg
+        return int(
+            self._nb.first_in_time(
+                np.ascontiguousarray(q, dtype=np.float64), etas, budgets, int(iters), *self._poe, self.lower,
+                self.upper, self.rest, self.w, float(cfg.damping), float(cfg.null_gain), float(cfg.max_step),
+                np.ascontiguousarray(vel, dtype=np.float64), float(pos_tol), float(rot_tol),
+            )
+        )  # fmt: skip
+
     # ------------------------------------------------------------------ MuJoCo + NumPy path (the reference)
+    def _first_in_time_numpy(
+        self, q: np.ndarray, etas: np.ndarray, budgets: np.ndarray, iters: int, vel: np.ndarray,
+        pos_tol: float, rot_tol: float,
+    ) -> int:  # fmt: skip
+        for k, eta in enumerate(etas):
+            p, R = eta[:3], _gram_schmidt(eta[3:6], eta[6:9])
+            q_k = self._dls_step_numpy(q, p, R, iters)
+            e_p, e_r = self._pose_errors(q_k, p, R)
+            if e_p > pos_tol or e_r > rot_tol:
+                continue
+            if float(np.max(np.abs(q_k - q) / vel)) <= budgets[k]:
+                return k
+        return -1
+
+    def _pose_errors(self, q: np.ndarray, p: np.ndarray, R: np.ndarray) -> tuple[float, float]:
+        """``(|p(q) - p|, angle of R R(q)^T)`` of the palm at ``q`` (MuJoCo)."""
+        p_q, R_q, _ = self._fk_jacobian_mj(q)
+        return float(np.linalg.norm(p_q - p)), float(np.linalg.norm(_log_rotation(R @ R_q.T)))
+
     def _fk_jacobian_mj(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         m, d = self.model, self.data
         d.qpos[self.qpos_adr] = q
@@ -1147,17 +1187,17 @@ class Catcher:
 
     def _in_time(self, eta: np.ndarray, t_star: float, t: float) -> bool:
         """Whether the arm gets from its commanded joints to the pose ``eta (9,)`` by ``t*`` (``joint_reach``)."""
-        jr = self.cfg.joint_reach
-        if jr is None:
+        if self.cfg.joint_reach is None:
             return True
-        q0 = self.q_cmd
-        p, R = eta[:3], _gram_schmidt(eta[3:6], eta[6:9])
-        q = self.kin.dls_step(q0, p, R, iters=jr.iters)
-        p_q, R_q, _ = self.kin.fk_jacobian(q)
-        if np.linalg.norm(p_q - p) > jr.pos_tol or np.linalg.norm(_log_rotation(R @ R_q.T)) > jr.rot_tol:
-            return False
-        budget = t_star - t - self.cfg.motion.arrival_lead
-        return float(np.max(np.abs(q - q0) / self.vel_limits)) <= jr.speed_fraction * budget
+        return self._first_in_time(eta[None], np.array([t_star - t - self.cfg.motion.arrival_lead])) == 0
+
+    def _first_in_time(self, etas: np.ndarray, budgets: np.ndarray) -> int:
+        """:meth:`ArmKinematics.first_in_time` from the commanded joints with ``joint_reach``'s options;
+        ``budgets (K,)`` are the times left (``t* - t - arrival_lead``), scaled here by ``speed_fraction``."""
+        jr = self.cfg.joint_reach
+        return self.kin.first_in_time(
+            self.q_cmd, etas, jr.speed_fraction * budgets, jr.iters, self.vel_limits, jr.pos_tol, jr.rot_tol
+        )
 
     def _reachable_slice(
         self, plan: PlanResult, times: torch.Tensor, t: float
@@ -1182,12 +1222,16 @@ class Catcher:
         ts = times.numpy()
         lead = t + self.cfg.motion.arrival_lead
         order = [k for k in order if ts[k] > lead]  # no time left at all: not worth an IK
-        etas = plan.slice_eta.numpy().astype(np.float64)
-        for k in order[: jr.candidates]:
-            eta = etas[k]
-            if self._within_reach(eta) and self._in_time(eta, float(ts[k]), t):
-                return float(ts[k]), torch.from_numpy(eta)
-        return None
+        cand = np.asarray(order[: jr.candidates], dtype=np.int64)
+        etas = plan.slice_eta.numpy()[cand].astype(np.float64)
+        ok = self._within_reach_many(etas)
+        cand, etas = cand[ok], etas[ok]
+        if cand.size == 0:
+            return None
+        i = self._first_in_time(etas, ts[cand] - lead)
+        if i < 0:
+            return None
+        return float(ts[cand[i]]), torch.from_numpy(etas[i])
 
     def _catch_window(self) -> float:
         """Forecast horizon (s): the full one, or until the ballistic flight of the estimate has left the
@@ -1274,6 +1318,17 @@ class Catcher:
             keep[0], idx[0] = True, zeta.shape[0] - 1
         idx = torch.from_numpy(idx[keep])
         return Forecast(torch.as_tensor(t0 + step * idx.to(torch.float64)), zeta[idx][None])
+
+    def _within_reach_many(self, etas: np.ndarray) -> np.ndarray:
+        """:meth:`_within_reach` of each row of ``etas (K, 9)``, as a boolean ``(K,)``."""
+        p = etas[:, :3]
+        ok = np.ones(len(etas), dtype=bool)
+        if self.cfg.min_catch_height is not None:
+            ok &= p[:, 2] >= self.cfg.min_catch_height
+        if self.cfg.max_palm_reach is not None:
+            d = p - self._reach_center
+            ok &= np.sqrt(np.einsum("ij,ij->i", d, d)) <= self.cfg.max_palm_reach
+        return ok
 
     def _within_reach(self, eta: torch.Tensor | np.ndarray) -> bool:
         """Whether the planned palm position (``eta[:3]``) lies within ``max_palm_reach`` of the shoulder
