@@ -472,9 +472,13 @@ def test_compiled_first_in_time_is_the_numpy_check(chain_ik):
             )
         etas = np.asarray(etas)
         budgets = rng.uniform(0.0, 0.8, 6)
-        ours = kin.first_in_time(q, etas, budgets, 40, vel, 0.01, 0.1)
-        ref = kin._first_in_time_numpy(q, etas, budgets, 40, vel, 0.01, 0.1)
+        needs, needs_ref = np.full(6, -1.0), np.full(6, -1.0)
+        ours = kin.first_in_time(q, etas, budgets, 40, vel, 0.01, 0.1, needs)
+        ref = kin._first_in_time_numpy(q, etas, budgets, 40, vel, 0.01, 0.1, needs_ref)
         assert ours == ref
+        tried = 6 if ours < 0 else ours + 1  # the joint times of the poses tried (inf: not reached)
+        np.testing.assert_allclose(needs[:tried], needs_ref[:tried], atol=1e-9)
+        assert np.all(needs[tried:] == -1.0)
         picks.append(ours)
         # A budget of zero is met by no pose that needs any motion.
         assert kin.first_in_time(q, etas, np.zeros(6), 40, vel, 0.01, 0.1) == -1
@@ -686,6 +690,36 @@ def test_a_plan_is_followed_only_if_the_joints_get_there_in_time(parts, seds):
     assert off._reachable_slice(_plan_at(eta, soon), torch.tensor([soon]), 0.0)[0] == pytest.approx(soon)
     with pytest.raises(ConfigError, match="key 'speed_fraction'"):
         JointReachConfig(speed_fraction=0.0)
+
+
+def test_without_a_target_the_least_late_pose_is_taken_up_to_first_target_excess(parts, seds):
+    from torchcatch.catching.online import Catcher, CatcherConfig, JointReachConfig, Target
+    from torchcatch.flight import BallisticModel
+    from torchcatch.geometry import pose9_from_pR
+
+    chain, planner, cds = parts
+    cfg = CatcherConfig(joint_reach=JointReachConfig(first_target_excess=0.1))
+    catcher = Catcher(chain, planner, BallisticModel(), seds, seds, cds, cfg)
+    catcher.reset(catcher.home)
+    q_far = torch.tensor(IIWA_HOME, dtype=torch.float64) + torch.tensor([0.8, 0.3, 0.0, -0.4, 0.0, 0.0, 0.0])
+    p, R = chain.fk(q_far[None])
+    eta = pose9_from_pR(p[0], R[0])
+    needs = np.full(1, np.inf)
+    assert catcher._first_in_time(eta.numpy()[None], np.zeros(1), needs) == -1
+    need, lead = float(needs[0]), catcher.cfg.motion.arrival_lead
+    assert 0.2 < need < 1.0  # the slowest joint at its limit (the DLS finds a configuration nearer than q_far)
+    a_bit_late, too_late = lead + need - 0.05, lead + need - 0.15
+    chosen = catcher._reachable_slice(_plan_at(eta, a_bit_late), torch.tensor([a_bit_late]), 0.0)
+    assert chosen is not None and chosen[0] == pytest.approx(a_bit_late)
+    assert catcher._reachable_slice(_plan_at(eta, too_late), torch.tensor([too_late]), 0.0) is None
+    # With a target the arm is already moving: a late pose does not replace it.
+    catcher.target = Target(p[0], R[0], 1.0, None)
+    assert catcher._reachable_slice(_plan_at(eta, a_bit_late), torch.tensor([a_bit_late]), 0.0) is None
+    default = Catcher(chain, planner, BallisticModel(), seds, seds, cds, CatcherConfig())
+    default.reset(default.home)
+    assert default._reachable_slice(_plan_at(eta, a_bit_late), torch.tensor([a_bit_late]), 0.0) is None
+    with pytest.raises(ConfigError, match="key 'first_target_excess'"):
+        JointReachConfig(first_target_excess=-0.1)
 
 
 def test_a_flight_through_the_grasp_space_is_catchable_and_one_thrown_away_is_not(parts, seds):

@@ -291,7 +291,7 @@ def _pose_errors(q, tp, tR, q0, axes, anchors, p0, R0, p, R, J, E, r):
 @_jit
 def first_in_time(
     q, etas, budgets, iters, q0, axes, anchors, p0, R0,
-    lower, upper, rest, w, damping, null_gain, max_step, vel, pos_tol, rot_tol,
+    lower, upper, rest, w, damping, null_gain, max_step, vel, pos_tol, rot_tol, needs,
 ):  # fmt: skip
     """The first ``k`` whose palm pose ``etas[k] = [p; R e1; R e2] (9,)`` the arm gets to from ``q (n,)`` in
     ``budgets[k]`` seconds, or -1 (the online loop's joint-reach check, its candidates in one call).
@@ -299,7 +299,8 @@ def first_in_time(
     For each: ``iters`` :func:`dls_step` updates from ``q``; the pose is reached if they end within
     ``pos_tol`` (m) and ``rot_tol`` (rad, the angle of ``R_target R^T``) of it, and in time if no joint
     moved more than its velocity limit ``vel (n,)`` allows in the budget: ``max_j |q'_j - q_j| / vel_j <=
-    budgets[k]``.
+    budgets[k]``. ``needs (K,)`` gets each tried pose's time ``max_j |q'_j - q_j| / vel_j`` (inf if not
+    reached; the ones after the returned ``k`` are left as they were).
     """
     n = q.shape[0]
     tp = np.empty(3)
@@ -318,10 +319,12 @@ def first_in_time(
         )
         e_p, e_r = _pose_errors(qk, tp, tR, q0, axes, anchors, p0, R0, p, R, J, E, r)
         if e_p > pos_tol or e_r > rot_tol:
+            needs[k] = np.inf
             continue
         need = 0.0
         for j in range(n):
             need = max(need, abs(qk[j] - q[j]) / vel[j])
+        needs[k] = need
         if need <= budgets[k]:
             return k
     return -1

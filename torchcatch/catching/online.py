@@ -183,6 +183,8 @@ class JointReachConfig:
         speed_fraction: no joint may need more than this fraction of the time left at its velocity
             limit (the joints accelerate, the servo lags, and the IK path is not straight in joint space).
         candidates: feasible slices tried, the planner's choice first, then by likelihood.
+        first_target_excess: without a target yet, when no candidate is in time, the one whose joint time
+            exceeds its budget least becomes the target if that excess is at most this (s); None: none.
     """
 
     iters: int = 40
@@ -190,9 +192,13 @@ class JointReachConfig:
     rot_tol: float = 0.1
     speed_fraction: float = 1.0
     candidates: int = 8
+    first_target_excess: float | None = None
 
     def __post_init__(self) -> None:
         _check_keys(self, ("pos_tol", "rot_tol", "speed_fraction"), ("iters", "candidates"))
+        x = self.first_target_excess
+        if x is not None and not (math.isfinite(x) and x >= 0):
+            raise ConfigError(f"key 'first_target_excess': expected null or a time >= 0 (s), got {x!r}")
 
 
 @dataclasses.dataclass
@@ -783,37 +789,42 @@ class ArmKinematics:
 
     def first_in_time(
         self, q: np.ndarray, etas: np.ndarray, budgets: np.ndarray, iters: int, vel: np.ndarray,
-        pos_tol: float, rot_tol: float,
+        pos_tol: float, rot_tol: float, needs: np.ndarray | None = None,
     ) -> int:  # fmt: skip
         """The first ``k`` whose palm pose ``etas[k] (9,)`` the arm gets to from ``q (7,)`` within
         ``budgets[k]`` seconds at the joint speeds ``vel (7,)``, or -1: ``iters`` :meth:`dls_step` updates from
         ``q`` must end within ``pos_tol`` (m) and ``rot_tol`` (rad) of the pose, and no joint may need more
-        than the budget (the online loop's joint-reach check; compiled, all the candidates in one call)."""
+        than the budget (the online loop's joint-reach check; compiled, all the candidates in one call).
+        ``needs (K,)``, if given, gets each tried pose's slowest-joint time (inf: not reached)."""
         etas = np.ascontiguousarray(etas, dtype=np.float64).reshape(-1, 9)
         budgets = np.ascontiguousarray(budgets, dtype=np.float64).reshape(-1)
         if self._poe is None:
-            return self._first_in_time_numpy(q, etas, budgets, iters, vel, pos_tol, rot_tol)
+            return self._first_in_time_numpy(q, etas, budgets, iters, vel, pos_tol, rot_tol, needs)
         cfg = self.cfg
         return int(
             self._nb.first_in_time(
                 np.ascontiguousarray(q, dtype=np.float64), etas, budgets, int(iters), *self._poe, self.lower,
                 self.upper, self.rest, self.w, float(cfg.damping), float(cfg.null_gain), float(cfg.max_step),
                 np.ascontiguousarray(vel, dtype=np.float64), float(pos_tol), float(rot_tol),
+                np.empty(len(etas)) if needs is None else needs,
             )
         )  # fmt: skip
 
     # ------------------------------------------------------------------ MuJoCo + NumPy path (the reference)
     def _first_in_time_numpy(
         self, q: np.ndarray, etas: np.ndarray, budgets: np.ndarray, iters: int, vel: np.ndarray,
-        pos_tol: float, rot_tol: float,
+        pos_tol: float, rot_tol: float, needs: np.ndarray | None = None,
     ) -> int:  # fmt: skip
+        needs = np.empty(len(etas)) if needs is None else needs
         for k, eta in enumerate(etas):
             p, R = eta[:3], _gram_schmidt(eta[3:6], eta[6:9])
             q_k = self._dls_step_numpy(q, p, R, iters)
             e_p, e_r = self._pose_errors(q_k, p, R)
             if e_p > pos_tol or e_r > rot_tol:
+                needs[k] = np.inf
                 continue
-            if float(np.max(np.abs(q_k - q) / vel)) <= budgets[k]:
+            needs[k] = float(np.max(np.abs(q_k - q) / vel))
+            if needs[k] <= budgets[k]:
                 return k
         return -1
 
@@ -1191,13 +1202,14 @@ class Catcher:
             return True
         return self._first_in_time(eta[None], np.array([t_star - t - self.cfg.motion.arrival_lead])) == 0
 
-    def _first_in_time(self, etas: np.ndarray, budgets: np.ndarray) -> int:
+    def _first_in_time(self, etas: np.ndarray, budgets: np.ndarray, needs: np.ndarray | None = None) -> int:
         """:meth:`ArmKinematics.first_in_time` from the commanded joints with ``joint_reach``'s options;
         ``budgets (K,)`` are the times left (``t* - t - arrival_lead``), scaled here by ``speed_fraction``."""
         jr = self.cfg.joint_reach
         return self.kin.first_in_time(
-            self.q_cmd, etas, jr.speed_fraction * budgets, jr.iters, self.vel_limits, jr.pos_tol, jr.rot_tol
-        )
+            self.q_cmd, etas, jr.speed_fraction * budgets, jr.iters, self.vel_limits, jr.pos_tol, jr.rot_tol,
+            needs,
+        )  # fmt: skip
 
     def _reachable_slice(
         self, plan: PlanResult, times: torch.Tensor, t: float
@@ -1228,7 +1240,15 @@ class Catcher:
         cand, etas = cand[ok], etas[ok]
         if cand.size == 0:
             return None
-        i = self._first_in_time(etas, ts[cand] - lead)
+        needs = np.full(len(cand), np.inf)
+        budgets = ts[cand] - lead
+        i = self._first_in_time(etas, budgets, needs)
+        if i < 0 and self.target is None and jr.first_target_excess is not None:
+            # No target yet and none in time: the arm standing still misses for certain, so it starts
+            # toward the pose it is least late for, if not later than first_target_excess.
+            excess = needs - jr.speed_fraction * budgets
+            k = int(np.argmin(excess))
+            i = k if excess[k] <= jr.first_target_excess else -1
         if i < 0:
             return None
         return float(ts[cand[i]]), torch.from_numpy(etas[i])
