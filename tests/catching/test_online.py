@@ -707,7 +707,9 @@ def test_without_a_target_the_least_late_pose_is_taken_up_to_first_target_excess
     needs = np.full(1, np.inf)
     assert catcher._first_in_time(eta.numpy()[None], np.zeros(1), needs) == -1
     need, lead = float(needs[0]), catcher.cfg.motion.arrival_lead
-    assert 0.2 < need < 1.0  # the slowest joint at its limit (the DLS finds a configuration nearer than q_far)
+    assert (
+        0.2 < need < 1.0
+    )  # the slowest joint at its limit (the DLS finds a configuration nearer than q_far)
     a_bit_late, too_late = lead + need - 0.05, lead + need - 0.15
     chosen = catcher._reachable_slice(_plan_at(eta, a_bit_late), torch.tensor([a_bit_late]), 0.0)
     assert chosen is not None and chosen[0] == pytest.approx(a_bit_late)
