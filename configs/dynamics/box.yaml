@@ -5,10 +5,11 @@ seed: 0
 data_dir: data
 data_config: configs/data/{object}.yaml
 max_train_throws: 50     # the first 50 training throws (the dataset is extended to 50 if it has fewer; 0: all).
-                         # The paper threw each object 20 times; with 50 (subsampled to the same max_samples)
-                         # the 0.1-s forecast errors fall (racket 1.8 -> 0.9 cm, 8.2 -> 2.3 deg) and the loop
-                         # caught 44 vs 31 of 101 validation throws (seed 2000), 55 vs 55 of 148 (seed 1000)
-max_samples: 1200        # the stride is raised until the SVR problem has at most this many samples
+                         # The paper threw each object 20 times; with 50 the 0.1-s forecast errors fall (racket
+                         # 1.8 -> 0.7 cm, 8.2 -> 2.5 deg) and the loop catches more (validation seed 2000, 40 per
+                         # object: 47 vs 31 of 101; seed 1000, 50 per object: 58 vs 55 of 148)
+max_samples: 900         # the stride is raised until the SVR problem has at most this many samples (798-894
+                         # support vectors; 1200: 933-1166, 44 of 101 and 55 of 148 in the loop, the same errors)
 stride: 1
 model_dir: models/dynamics
 inputs: body             # SVRs of 9 body-frame features -> 6 body-frame accelerations (state: the paper's 14 -> 7)
