@@ -65,8 +65,8 @@ catcher:
                              # velocity limit (10 throws per object: 1.0 and 1.25 both caught 11 of 27 counted)
     candidates: 8            # the planner's slice first, then the next most likely feasible ones
     first_target_excess: 0.1 # no target yet and none in time: the least late one, if <= 0.1 s late (standing
-                             # still misses for certain). Seed 1000: 55 vs 52 of 148 (late 40 -> 26, limits
-                             # 12 -> 22); validation seed 2000 (40 per object): 31 vs 31 of 101
+                             # still misses for certain). Seed 1000: 58 vs 55 of 148 (late 36 -> 21, limits
+                             # 10 -> 18); validation seed 2000 (40 per object): 47 vs 42 of 101
   follow_object: true         # no new plan in time: move the target with the object's new pose at t* (the same grasp),
                                # if feasible and in time. Validation seed 2000 (40 per object) 31 vs 29 of 101; seed
                                # 1000 (50 per object) 52 vs 47 of 148 (5 bounced throws caught, none lost)
