@@ -1321,8 +1321,7 @@ class Catcher:
             return False
         for hand in starts:
             plan = planner.plan(*slices, hand)
-            feasible = plan.slice_feasible.nonzero()[:, 0].tolist()
-            if any(self._within_reach(plan.slice_eta[k]) for k in feasible):
+            if self._within_reach_many(plan.slice_eta[plan.slice_feasible]).any():
                 return True
         return False
 
@@ -1339,10 +1338,16 @@ class Catcher:
         idx = torch.from_numpy(idx[keep])
         return Forecast(torch.as_tensor(t0 + step * idx.to(torch.float64)), zeta[idx][None])
 
-    def _within_reach_many(self, etas: np.ndarray) -> np.ndarray:
-        """:meth:`_within_reach` of each row of ``etas (K, 9)``, as a boolean ``(K,)``."""
-        p = etas[:, :3]
-        ok = np.ones(len(etas), dtype=bool)
+    def _within_reach_many(self, etas: torch.Tensor | np.ndarray) -> np.ndarray:
+        """Whether each planned palm position (``etas[:, :3]``, ``etas (K, 9)``) lies within
+        ``max_palm_reach`` of the shoulder and above ``min_catch_height``, as a boolean ``(K,)``.
+
+        The reachable-space GMM is a smooth density and leaks past the edge of the workspace; a palm
+        target beyond the stretched arm would leave the IK stuck short of it (the elbow straight), and
+        one near the floor puts the hand on it.
+        """
+        p = np.asarray(etas, dtype=np.float64)[:, :3]
+        ok = np.ones(len(p), dtype=bool)
         if self.cfg.min_catch_height is not None:
             ok &= p[:, 2] >= self.cfg.min_catch_height
         if self.cfg.max_palm_reach is not None:
@@ -1351,19 +1356,8 @@ class Catcher:
         return ok
 
     def _within_reach(self, eta: torch.Tensor | np.ndarray) -> bool:
-        """Whether the planned palm position (``eta[:3]``) lies within ``max_palm_reach`` of the shoulder
-        and above ``min_catch_height``.
-
-        The reachable-space GMM is a smooth density and leaks past the edge of the workspace; a palm
-        target beyond the stretched arm would leave the IK stuck short of it (the elbow straight), and
-        one near the floor puts the hand on it.
-        """
-        p = np.asarray(eta[:3], dtype=np.float64)
-        if self.cfg.min_catch_height is not None and float(p[2]) < self.cfg.min_catch_height:
-            return False
-        if self.cfg.max_palm_reach is None:
-            return True
-        return float(np.linalg.norm(p - self._reach_center)) <= self.cfg.max_palm_reach
+        """:meth:`_within_reach_many` of one pose ``eta (9,)``."""
+        return bool(self._within_reach_many(np.asarray(eta, dtype=np.float64)[None])[0])
 
     # ------------------------------------------------------------------ desired palm pose and IK state
     @property
