@@ -740,6 +740,51 @@ def test_a_flight_through_the_grasp_space_is_catchable_and_one_thrown_away_is_no
     assert not catcher.catchable(away)
 
 
+def test_palm_velocity_grasp_point_is_the_velocity_of_the_object_point_at_the_mean_grasp(parts, seds):
+    from torchcatch.catching.online import Catcher, CatcherConfig, point_velocity, true_flight_slices
+    from torchcatch.flight import BallisticModel
+    from torchcatch.sim.throws import simulate_throw
+
+    chain, planner, cds = parts
+    w, means = planner.grasp.weights.double(), planner.grasp.means[:, :3].double()
+    r = planner.grasp_point
+    np.testing.assert_allclose(r, ((w[:, None] * means).sum(0) / w.sum()).numpy(), atol=1e-12)
+    assert np.linalg.norm(r) > 0.05  # up the handle: spin moves it
+    # A hammer lying on its side, spun at 12 rad/s about the vertical: the handle sweeps round.
+    flight = simulate_throw("hammer", np.array([-2.0, 0.0, 0.9]), np.array([4.5, 0.0, 2.5]), np.array([0.0, 0.0, 12.0]),
+                            q0=np.array([1.0, 1.0, 0.0, 0.0]) / math.sqrt(2.0), density=0.0, viscosity=0.0,
+                            max_time=0.8)  # fmt: skip
+    cfg = CatcherConfig(palm_velocity="grasp_point")
+    ts, ps, Rs, vs = true_flight_slices(cfg, flight, grasp_point=r)
+    _, _, _, v_frame = true_flight_slices(CatcherConfig(), flight)
+    # Ground truth: central differences of the point's path p + R r on the flight's own 2 ms grid.
+    t = np.asarray(flight.t)
+    h = t[1] - t[0]
+    k = np.rint(ts.numpy() / h).astype(int)
+    k = k[(k > 0) & (k < t.shape[0] - 1)]
+    Rq = quat_to_matrix(torch.as_tensor(np.asarray(flight.quat))).numpy()
+    path = np.asarray(flight.pos) + Rq @ r
+    fd = (path[k + 1] - path[k - 1]) / (2 * h)
+    rows = np.searchsorted(np.rint(ts.numpy() / h).astype(int), k)
+    np.testing.assert_allclose(vs.numpy()[rows], fd, atol=2e-3)
+    assert float(np.abs(vs - v_frame).max()) > 0.5
+    # The same velocity in the loop (forecast states) and unchanged by the quaternion's scale.
+    catcher = Catcher(chain, planner, BallisticModel(), seds, seds, cds, cfg)
+    zeta = np.concatenate([flight.pos, flight.quat, flight.vel, flight.quat_dot], axis=-1)[k]
+    np.testing.assert_allclose(catcher._palm_velocity(zeta, Rq[k]), fd, atol=2e-3)
+    scaled = point_velocity(zeta[:, 7:10], 2.0 * zeta[:, 3:7], 2.0 * zeta[:, 10:14], Rq[k], r)
+    np.testing.assert_allclose(scaled, catcher._palm_velocity(zeta, Rq[k]), atol=1e-12)
+    # The default is the paper's: the frame's velocity.
+    default = Catcher(chain, planner, BallisticModel(), seds, seds, cds, CatcherConfig())
+    np.testing.assert_array_equal(default._palm_velocity(zeta, Rq[k]), zeta[:, 7:10])
+    with pytest.raises(ConfigError, match="needs the grasp_point"):
+        true_flight_slices(cfg, flight)
+    with pytest.raises(
+        ConfigError, match="key 'palm_velocity': unknown choice 'com'; valid choices: 'object'"
+    ):
+        CatcherConfig(palm_velocity="com")
+
+
 def test_follow_object_moves_the_target_with_the_object_and_keeps_the_grasp(parts, seds):
     from torchcatch.catching.online import Catcher, CatcherConfig, Target, _quat_matrices, true_flight_slices
     from torchcatch.flight import BallisticModel

@@ -70,6 +70,7 @@ from torchcatch.robot import DLSIK, IIWA_HOME, CriticallyDampedFilter, IKConfig,
 __all__ = [
     "FAILURE_CLASSES",
     "FORECAST_SOURCES",
+    "PALM_VELOCITIES",
     "MotionConfig",
     "CatcherConfig",
     "ClassifyConfig",
@@ -79,6 +80,7 @@ __all__ = [
     "Catcher",
     "ThrowResult",
     "classify",
+    "point_velocity",
     "run_throw",
 ]
 
@@ -87,6 +89,9 @@ FAILURE_CLASSES = ("unreachable", "late", "bounced", "limits", "other")
 
 # Where the online loop's flight forecast comes from (CatcherConfig.forecast_source); "truth" is a diagnostic.
 FORECAST_SOURCES = ("model", "truth")
+
+# Which velocity the palm constraint opposes (CatcherConfig.palm_velocity).
+PALM_VELOCITIES = ("object", "grasp_point")
 
 DS = Callable[[torch.Tensor], torch.Tensor]
 
@@ -246,6 +251,12 @@ class CatcherConfig:
             object, at the object's pose the new forecast gives for t*, if that pose is feasible
             (:meth:`~torchcatch.catching.CatchPlanner.pose_feasible`) and the arm gets there in time
             (``joint_reach``). Without it an early target whose forecast was off is kept until the freeze.
+        palm_velocity: the velocity the palm must oppose (eq. 12) on every slice the loop plans on or
+            checks. ``"object"``: the object frame's linear velocity (the paper). ``"grasp_point"``: the
+            velocity ``v + omega x R r_g`` of the object's point at the graspable space's mean palm
+            position ``r_g`` (:attr:`~torchcatch.catching.CatchPlanner.grasp_point`), where the palm meets
+            it: a spinning bottle grasped at the neck, 0.27 m from its frame, sweeps that point sideways
+            at up to 3 m/s, and a palm turned against ``v`` alone meets the neck edge-on.
         motion: DS, IK and filter options.
         control_dt: control period, s (500 Hz).
         limits: joint position and velocity limits of the IK, the filter and the clipping.
@@ -274,6 +285,7 @@ class CatcherConfig:
     replan: ReplanConfig = dataclasses.field(default_factory=ReplanConfig)
     joint_reach: JointReachConfig | None = dataclasses.field(default_factory=JointReachConfig)
     follow_object: bool = False
+    palm_velocity: Literal["object", "grasp_point"] = "object"
     motion: MotionConfig = dataclasses.field(default_factory=MotionConfig)
     control_dt: float = 0.002
     limits: JointLimits = dataclasses.field(default_factory=JointLimits)
@@ -284,6 +296,11 @@ class CatcherConfig:
             raise ConfigError(
                 f"key 'forecast_source': unknown choice {self.forecast_source!r}; valid choices: "
                 + ", ".join(repr(c) for c in FORECAST_SOURCES)
+            )
+        if self.palm_velocity not in PALM_VELOCITIES:
+            raise ConfigError(
+                f"key 'palm_velocity': unknown choice {self.palm_velocity!r}; valid choices: "
+                + ", ".join(repr(c) for c in PALM_VELOCITIES)
             )
         if self.ekf_init_frames < 1:
             raise ConfigError(f"key 'ekf_init_frames': expected an int >= 1, got {self.ekf_init_frames!r}")
@@ -360,6 +377,36 @@ def _quat_matrices(q: np.ndarray) -> np.ndarray:
     return (O @ _QUAT_TO_MATRIX + _EYE9).reshape(-1, 3, 3)
 
 
+def point_velocity(
+    v: np.ndarray, q: np.ndarray, q_dot: np.ndarray, R: np.ndarray, r: np.ndarray
+) -> np.ndarray:
+    """``(T, 3)`` velocity ``v + omega x R r`` of the object point ``r (3,)`` (object frame, m).
+
+    Args:
+        v: (T, 3) linear velocity of the object frame's origin (m/s).
+        q: (T, 4) orientation quaternions (w, x, y, z); q_dot: (T, 4) their rates (1/s).
+        R: (T, 3, 3) the rotations of ``q``.
+        r: (3,) the point in the object frame.
+
+    ``omega = 2 vec(q_dot (x) q*) / |q|^2`` is the world-frame angular velocity, as
+    :func:`~torchcatch.geometry.quat_rate_to_angular_velocity` (exact for non-unit ``q`` too).
+    """
+    w, x, y, z = q.T
+    a, b, c, d = q_dot.T
+    k = 2.0 / np.einsum("ij,ij->i", q, q)
+    ox, oy, oz = (
+        (-a * x + b * w - c * z + d * y) * k,
+        (-a * y + b * z + c * w - d * x) * k,
+        (-a * z - b * y + c * x + d * w) * k,
+    )
+    ux, uy, uz = (R @ r).T
+    out = np.array(v, dtype=np.float64)  # omega x u written out: np.cross costs ~0.1 ms on 40 rows
+    out[:, 0] += oy * uz - oz * uy
+    out[:, 1] += oz * ux - ox * uz
+    out[:, 2] += ox * uy - oy * ux
+    return out
+
+
 def _quat_to_matrix_map() -> np.ndarray:
     """(16, 9): row 4a + b holds the coefficients of O_ab = 2 q_a q_b / |q|^2 in R - I, (w, x, y, z)."""
     M = np.zeros((4, 4, 3, 3))
@@ -402,16 +449,19 @@ def plan_true_flight(
     Returns:
         The :class:`PlanResult`, or None when no slice is in range.
     """
-    slices = true_flight_slices(cfg, flight, start)
+    slices = true_flight_slices(cfg, flight, start, planner.grasp_point)
     return None if slices is None else planner.plan(*slices, hand_eta)
 
 
 def true_flight_slices(
-    cfg: CatcherConfig, flight: Any, start: float = 0.0
+    cfg: CatcherConfig, flight: Any, start: float = 0.0, grasp_point: np.ndarray | None = None
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor] | None:
     """The planner's inputs ``(t (T,), p (T, 3), R (T, 3, 3), v (T, 3))`` from a true flight, for
     :func:`plan_true_flight`: every ``cfg.forecast_dt`` from ``start`` on, cut to :func:`plannable_slices`;
-    None when no slice is in range."""
+    None when no slice is in range. ``v`` is the velocity of ``cfg.palm_velocity``: with
+    ``"grasp_point"``, that of the object point ``grasp_point (3,)`` (object frame; required then)."""
+    if cfg.palm_velocity == "grasp_point" and grasp_point is None:
+        raise ConfigError("palm_velocity 'grasp_point' needs the grasp_point (CatchPlanner.grasp_point)")
     t = np.asarray(flight.t, dtype=np.float64)
     step = float(t[1] - t[0]) if t.shape[0] > 1 else cfg.forecast_dt
     idx = np.arange(0, t.shape[0], max(1, int(round(cfg.forecast_dt / step))))
@@ -421,11 +471,14 @@ def true_flight_slices(
     idx = idx[keep]
     if idx.size == 0:
         return None
-    return (
-        torch.from_numpy(t[idx]), pos[torch.from_numpy(keep)],
-        quat_to_matrix(torch.from_numpy(np.asarray(flight.quat, dtype=np.float64)[idx])),
-        torch.from_numpy(np.asarray(flight.vel, dtype=np.float64)[idx]),
-    )  # fmt: skip
+    quat = np.asarray(flight.quat, dtype=np.float64)[idx]
+    R = quat_to_matrix(torch.from_numpy(quat))
+    v = np.asarray(flight.vel, dtype=np.float64)[idx]
+    if cfg.palm_velocity == "grasp_point":
+        v = point_velocity(
+            v, quat, np.asarray(flight.quat_dot, dtype=np.float64)[idx], R.numpy(), grasp_point
+        )
+    return torch.from_numpy(t[idx]), pos[torch.from_numpy(keep)], R, torch.from_numpy(v)
 
 
 def _quat_mul_rotvec(q: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -937,6 +990,7 @@ class Catcher:
         self.cfg = cfg = cfg if cfg is not None else CatcherConfig()
         self.chain = chain
         self.planner = planner
+        self._grasp_point = planner.grasp_point if cfg.palm_velocity == "grasp_point" else None
         self.dynamics = dynamics
         self.cds = cds
         # SEDS and the CDS coupling evaluated from frozen parameters (same values, ~25x faster).
@@ -1097,7 +1151,7 @@ class Catcher:
                 kernel_dtype=self.cfg.forecast_kernel_dtype,
             )  # fmt: skip
         # The slices in NumPy (a few microseconds; the same steps in torch ops took ~0.25 ms a plan).
-        pos, vel = zeta[:, :3], zeta[:, 7:10]
+        pos = zeta[:, :3]
         near = _plannable(pos, self.cfg)
         # A slice closer in time than the replanning cut-off cannot be reached any more: planning on it
         # would switch the arm to a target it has no time to get to, and then freeze there.
@@ -1128,7 +1182,7 @@ class Catcher:
             slice_t,
             torch.from_numpy(pos[idx]),
             torch.from_numpy(slice_R),
-            torch.from_numpy(vel[idx]),
+            torch.from_numpy(self._palm_velocity(zeta[idx], slice_R)),
             hand_eta,
         )
         t_plan = time.perf_counter()
@@ -1184,7 +1238,7 @@ class Catcher:
             self._within_reach(eta)
             and self.planner.pose_feasible(  # a few microseconds: before the IK of the time check
                 torch.from_numpy(eta), torch.from_numpy(zeta[k, :3]), torch.from_numpy(R_obj),
-                torch.from_numpy(zeta[k, 7:10]),
+                torch.from_numpy(self._palm_velocity(zeta[k : k + 1], R_obj[None])[0]),
             )
             and self._in_time(eta, t_star, t)
         )  # fmt: skip
@@ -1195,6 +1249,12 @@ class Catcher:
             )  # fmt: skip
             self.n_followed += 1
         return ok
+
+    def _palm_velocity(self, zeta: np.ndarray, R: np.ndarray) -> np.ndarray:
+        """``(T, 3)`` the velocity eq. 12 opposes (``palm_velocity``) on states ``zeta (T, 14)`` with rotations ``R``."""
+        if self._grasp_point is None:
+            return zeta[:, 7:10]
+        return point_velocity(zeta[:, 7:10], zeta[:, 3:7], zeta[:, 10:14], R, self._grasp_point)
 
     def _in_time(self, eta: np.ndarray, t_star: float, t: float) -> bool:
         """Whether the arm gets from its commanded joints to the pose ``eta (9,)`` by ``t*`` (``joint_reach``)."""
@@ -1316,7 +1376,9 @@ class Catcher:
         planner = self.planner.with_search_options(prune_slices=False, slice_stride=1)
         starts = [pose9_from_pR(torch.from_numpy(p_home), torch.from_numpy(R_home))]
         starts += list(planner.reach.means.to(torch.float64))
-        slices = true_flight_slices(self.cfg, flight)  # the same for every start
+        slices = true_flight_slices(
+            self.cfg, flight, grasp_point=self._grasp_point
+        )  # the same for every start
         if slices is None:
             return False
         for hand in starts:

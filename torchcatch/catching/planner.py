@@ -1644,6 +1644,13 @@ class CatchPlanner:
         return self.grasp.weights.shape[0]
 
     @property
+    def grasp_point(self) -> np.ndarray:
+        """``(3,)`` the graspable space's mean palm position in the object frame (m, float64): the
+        weight-averaged component means, where on the object the palm meets it on average."""
+        w = self.grasp.weights.to(torch.float64)
+        return ((w @ self.grasp.means[:, :3].to(torch.float64)) / w.sum()).numpy()
+
+    @property
     def n_reach(self) -> int:
         return self.reach.weights.shape[0]
 
