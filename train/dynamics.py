@@ -149,7 +149,9 @@ class DynamicsConfig:
             ``{object}`` is replaced by the object name; its ``object`` and ``out_dir`` are replaced by
             this config's ``object`` and ``data_dir``.
         max_train_throws: use the first this many training throws; 0 uses all of them.
-        max_samples: the stride is chosen so that the subsampled set has at most this many samples.
+        max_samples: the stride is raised to ``ceil(n / max_samples)`` (``n`` samples in all), so the
+            subsampled set has about this many: each throw keeps every stride-th of its samples, at most
+            one more than its share (50 throws at 900: 848-919 samples).
         stride: smallest stride (keep every ``stride``-th sample of each throw); raised to meet
             ``max_samples``.
         model_dir: the model file is ``<model_dir>/<object>.safetensors``.
@@ -246,7 +248,8 @@ def ensure_dataset(cfg: DynamicsConfig, n_train: int | None = None) -> Path:
 
 
 def load_samples(cfg: DynamicsConfig) -> Samples:
-    """Load (or generate) the training throws and subsample them to at most ``cfg.max_samples``.
+    """Load (or generate) the training throws and subsample them to about ``cfg.max_samples`` (at most one
+    sample per throw more: every ``ceil(n / max_samples)``-th sample of each throw, centred in it).
 
     Returns:
         :class:`Samples` with ``zeta (N, 14)``, ``target (N, 7)`` and ``throw_id (N,)``.

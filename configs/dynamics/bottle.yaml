@@ -8,7 +8,7 @@ max_train_throws: 50     # the first 50 training throws (the dataset is extended
                          # The paper threw each object 20 times; with 50 the 0.1-s forecast errors fall (racket
                          # 1.8 -> 0.7 cm, 8.2 -> 2.5 deg) and the loop catches more (validation seed 2000, 40 per
                          # object: 47 vs 31 of 101; seed 1000, 50 per object: 58 vs 55 of 148)
-max_samples: 900         # the stride is raised until the SVR problem has at most this many samples (798-894
+max_samples: 900         # the stride is raised to ceil(n / 900): about this many samples, 848-919 (798-894
                          # support vectors; 1200: 933-1166, 44 of 101 and 55 of 148 in the loop, the same errors)
 stride: 1
 model_dir: models/dynamics
