@@ -70,9 +70,9 @@ catcher:
   follow_object: true         # no new plan in time: move the target with the object's new pose at t* (the same grasp),
                                # if feasible and in time. Validation seed 2000 (40 per object) 31 vs 29 of 101; seed
                                # 1000 (50 per object) 52 vs 47 of 148 (5 bounced throws caught, none lost)
-  palm_velocity: grasp_point  # eq. 12 opposes the velocity of the object's point at the mean grasp (v + w x R r_g),
-                              # not the frame's v: a spinning bottle's neck (0.27 m out) moves sideways at up to
-                              # 3 m/s and met the palm edge-on (bounced)
+  palm_velocity: object      # eq. 12 opposes the frame's v (the paper). grasp_point (v + w x R r_g, the mean grasp's
+                             # point) caught 63 vs 58, 47 vs 47 and 48 vs 52 on the throws counted either way of
+                             # seeds 1000, 2000 and 3000: no gain over three seeds, +0.04 ms a plan
   motion:
     position_frame: base     # position DS input p - p* in base axes ("target": R*^T (p - p*))
     reach_radius: 0.005
