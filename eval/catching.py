@@ -50,7 +50,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
-from eval.common import emit_metrics, median
+from eval.common import emit_metrics, median, wilson_interval
 from torchcatch import config
 from torchcatch.catching.online import FAILURE_CLASSES, CatcherConfig, ClassifyConfig
 from torchcatch.catching.planner import PlannerConfig
@@ -431,7 +431,7 @@ def _predict(cfg: CatchingEvalConfig, jobs: list[tuple[str, int]], throw_dir: Pa
 # ---------------------------------------------------------------------- metrics
 def _metrics(cfg: CatchingEvalConfig, records: list[dict[str, Any]], wall: float) -> dict[str, Any]:
     out: dict[str, Any] = {"objects": cfg.object_list, "throws_per_object": cfg.throws, "seed": cfg.seed}
-    rates, failures = {}, {}
+    rates, failures, intervals = {}, {}, {}
     total_ok = total_counted = 0
     for name in cfg.object_list:
         recs = [r for r in records if r["object"] == name]
@@ -439,11 +439,16 @@ def _metrics(cfg: CatchingEvalConfig, records: list[dict[str, Any]], wall: float
         ok = sum(r["outcome"] == "success" for r in recs)
         counted = len(recs) - counts["unreachable"]
         rates[name] = ok / counted if counted else None
+        intervals[name] = wilson_interval(ok, counted)
         failures[name] = counts
         total_ok += ok
         total_counted += counted
     out["success_rate"] = rates
     out["success_rate_overall"] = total_ok / total_counted if total_counted else None
+    # 95% Wilson intervals: 30 counted throws at 0.5 give 0.33-0.67; differences between runs within them
+    # are what another seed can undo (python -m eval.compare_catching pairs two runs throw by throw)
+    out["success_rate_ci95"] = intervals
+    out["success_rate_overall_ci95"] = wilson_interval(total_ok, total_counted)
     out["successes"] = total_ok
     out["counted_throws"] = total_counted
     out["failures"] = {c: sum(f[c] for f in failures.values()) for c in FAILURE_CLASSES}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import statistics
 import time
 from collections.abc import Callable, Mapping
@@ -37,3 +38,28 @@ def time_ms(fn: Callable[[], Any], repeats: int = 20, warmup: int = 3) -> list[f
 
 def median(xs: list[float]) -> float:
     return float(statistics.median(xs))
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float] | None:
+    """Wilson score interval ``(low, high)`` of a success rate ``successes / n`` (95% at ``z`` 1.96);
+    None when ``n`` is 0. Unlike ``p +- z sqrt(p (1 - p) / n)`` it stays in [0, 1] and is not empty at 0 or n."""
+    if not 0 <= successes <= n:
+        raise ValueError(f"wilson_interval: expected 0 <= successes <= n, got {successes} of {n}")
+    if n == 0:
+        return None
+    p, z2 = successes / n, z * z
+    centre = (p + z2 / (2 * n)) / (1 + z2 / n)
+    half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / (1 + z2 / n)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def mcnemar_exact_p(only_a: int, only_b: int) -> float:
+    """Two-sided exact McNemar p-value of paired outcomes: ``only_a`` pairs where only A succeeded,
+    ``only_b`` where only B did (the binomial test of the discordant pairs against 1/2; 1.0 with none)."""
+    if only_a < 0 or only_b < 0:
+        raise ValueError(f"mcnemar_exact_p: expected counts >= 0, got {only_a}, {only_b}")
+    n, k = only_a + only_b, min(only_a, only_b)
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2.0**n
+    return min(1.0, 2.0 * tail)

@@ -107,6 +107,7 @@ def test_missing_model_file_is_an_error_without_stand_ins(tmp_path):
 @pytest.mark.parametrize("source", ["model", "truth"])
 def test_metrics_say_which_forecast_source_and_count_by_class(source):
     from eval.catching import CatchingEvalConfig, _metrics
+    from eval.common import wilson_interval
 
     cfg = config.from_dict(
         CatchingEvalConfig,
@@ -129,6 +130,8 @@ def test_metrics_say_which_forecast_source_and_count_by_class(source):
     assert ("diagnostic" in m) == (source == "truth")  # a truth run says it is not the result
     assert m["success_rate"] == {"bottle": 0.5, "box": 2 / 3}  # unreachable throws are excluded
     assert m["success_rate_overall"] == 3 / 5 and m["excluded_unreachable"] == 1
+    assert m["success_rate_ci95"] == {"bottle": wilson_interval(1, 2), "box": wilson_interval(2, 3)}
+    assert m["success_rate_overall_ci95"] == wilson_interval(3, 5)
     assert m["failures"] == {"unreachable": 1, "late": 0, "bounced": 1, "limits": 1, "other": 0}
     assert m["plan_ms_median"] == 1.0 and m["tick_ms_median"] == pytest.approx(0.3)
     assert m["plan_ms_median_counted"] == 2.0  # the excluded throw's cheap plans left out

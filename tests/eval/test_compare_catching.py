@@ -1,0 +1,91 @@
+"""Paired comparison of two catching runs, and the interval and test behind it."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from eval.common import mcnemar_exact_p, wilson_interval
+from torchcatch.exceptions import ConfigError, DataError
+
+
+def test_wilson_interval_matches_the_closed_form_and_stays_in_0_1():
+    lo, hi = wilson_interval(5, 10)
+    assert lo == pytest.approx(0.2366, abs=1e-4) and hi == pytest.approx(0.7634, abs=1e-4)
+    assert wilson_interval(0, 10) == (0.0, pytest.approx(0.2775, abs=1e-4))  # not empty at 0 ...
+    assert wilson_interval(10, 10) == (pytest.approx(0.7225, abs=1e-4), 1.0)  # ... nor at n
+    assert wilson_interval(0, 0) is None
+    # it narrows as 1 / sqrt(n)
+    w = [hi - lo for lo, hi in (wilson_interval(n // 2, n) for n in (100, 400))]
+    assert w[0] / w[1] == pytest.approx(2.0, rel=0.02)
+    with pytest.raises(ValueError, match="0 <= successes <= n"):
+        wilson_interval(3, 2)
+
+
+def test_mcnemar_exact_p_is_the_two_sided_binomial_test_of_the_discordant_pairs():
+    assert mcnemar_exact_p(5, 0) == pytest.approx(2 * 0.5**5)
+    assert mcnemar_exact_p(0, 5) == mcnemar_exact_p(5, 0)
+    assert mcnemar_exact_p(7, 2) == pytest.approx(2 * (1 + 9 + 36) / 2**9)
+    assert mcnemar_exact_p(3, 3) == 1.0 and mcnemar_exact_p(0, 0) == 1.0
+    # by brute force: the probability of a split at least as uneven as 8 vs 3 under p = 1/2
+    n = 11
+    probs = [math.comb(n, i) / 2**n for i in range(n + 1)]
+    assert mcnemar_exact_p(8, 3) == pytest.approx(sum(p for i, p in enumerate(probs) if min(i, n - i) <= 3))
+    with pytest.raises(ValueError, match="counts >= 0"):
+        mcnemar_exact_p(-1, 2)
+
+
+def _run(path, seed, outcomes):
+    path.mkdir()
+    (path / "metrics.json").write_text(json.dumps({"seed": seed, "success_rate_overall": 0.5}))
+    lines = [json.dumps({"object": o, "index": i, "outcome": out}) for (o, i), out in outcomes.items()]
+    (path / "throws.jsonl").write_text("\n".join(lines) + "\n")
+
+
+def test_compare_pairs_the_throws_counted_in_both_and_names_what_changed(tmp_path):
+    from eval.compare_catching import compare, main
+
+    a = {("bottle", 0): "success", ("bottle", 1): "bounced", ("bottle", 2): "unreachable",
+         ("box", 0): "success", ("box", 1): "late", ("box", 2): "success"}  # fmt: skip
+    b = {("bottle", 0): "success", ("bottle", 1): "success", ("bottle", 2): "success",
+         ("box", 0): "limits", ("box", 1): "success", ("box", 2): "unreachable"}  # fmt: skip
+    _run(tmp_path / "a", 7, a)
+    _run(tmp_path / "b", 7, b)
+    c = compare(tmp_path / "a", tmp_path / "b")
+    assert c["throws_in_common"] == 6
+    # bottle 2 (excluded in A) and box 2 (excluded in B) are left out of the pairs
+    assert c["overall"]["counted_in_both"] == 4
+    assert (c["overall"]["successes_a"], c["overall"]["successes_b"]) == (2, 3)
+    assert (c["overall"]["only_a"], c["overall"]["only_b"]) == (1, 2)
+    assert c["overall"]["mcnemar_p"] == pytest.approx(1.0)
+    assert c["per_object"]["bottle"]["only_b"] == 1 and c["per_object"]["box"]["only_a"] == 1
+    assert c["excluded_a_only"] == 1 and c["excluded_b_only"] == 1
+    assert c["transitions"]["bounced -> success"] == 1 and "success -> success" not in c["transitions"]
+    before = (tmp_path / "b" / "metrics.json").read_text()
+    main([str(tmp_path / "a"), str(tmp_path / "b")])
+    assert json.loads((tmp_path / "b" / "comparison.json").read_text())["overall"] == json.loads(
+        json.dumps(c["overall"])
+    )
+    assert (tmp_path / "b" / "metrics.json").read_text() == before  # the run's own metrics untouched
+
+
+def test_compare_refuses_runs_of_other_throws_or_without_outputs(tmp_path):
+    from eval.compare_catching import compare
+
+    _run(tmp_path / "a", 1000, {("bottle", 0): "success"})
+    _run(tmp_path / "b", 2000, {("bottle", 0): "success"})
+    _run(tmp_path / "c", 1000, {("box", 0): "success"})
+    with pytest.raises(ConfigError, match="different throws: seed 1000 .* and 2000"):
+        compare(tmp_path / "a", tmp_path / "b")
+    with pytest.raises(ConfigError, match="no throw .* in common"):
+        compare(tmp_path / "a", tmp_path / "c")
+    (tmp_path / "d").mkdir()
+    with pytest.raises(DataError, match="not an eval.catching run .*metrics.json, throws.jsonl"):
+        compare(tmp_path / "a", tmp_path / "d")
+    (tmp_path / "e").mkdir()
+    (tmp_path / "e" / "metrics.json").write_text("{}")
+    (tmp_path / "e" / "throws.jsonl").write_text('{"object": "bottle"}\n')
+    with pytest.raises(DataError, match="throws.jsonl:1: a throw record needs"):
+        compare(tmp_path / "a", tmp_path / "e")
