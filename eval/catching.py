@@ -55,6 +55,7 @@ from torchcatch import config
 from torchcatch.catching.online import FAILURE_CLASSES, CatcherConfig, ClassifyConfig
 from torchcatch.catching.planner import PlannerConfig
 from torchcatch.exceptions import ConfigError, ModelFileError, unknown
+from torchcatch.io import write_text
 from torchcatch.sim.throws import ThrowAim, ThrowConfig
 
 _REPO = Path(__file__).resolve().parents[1]
@@ -554,9 +555,10 @@ def run(cfg: CatchingEvalConfig) -> dict[str, Any]:
     jobs = [(name, i) for name in cfg.object_list for i in range(cfg.throws)]
     _predict(cfg, jobs, throw_dir)
     records = [json.loads((throw_dir / f"{n}_{i:05d}.json").read_text()) for n, i in jobs]
-    with open(cfg.out_dir / "throws.jsonl", "w") as f:
-        for r in records:
-            f.write(json.dumps({k: v for k, v in r.items() if k not in ("plan_ms", "tick_ms_sample")}) + "\n")
+    lines = (
+        json.dumps({k: v for k, v in r.items() if k not in ("plan_ms", "tick_ms_sample")}) for r in records
+    )
+    write_text(cfg.out_dir / "throws.jsonl", "".join(line + "\n" for line in lines))  # atomically
     wall = time.perf_counter() - t0
     metrics = _metrics(cfg, records, wall)
     _tensorboard(cfg, records, metrics)

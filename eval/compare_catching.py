@@ -22,7 +22,7 @@ from typing import Any
 
 from eval.common import mcnemar_exact_p, wilson_interval
 from torchcatch.exceptions import ConfigError, DataError
-from torchcatch.io import write_json
+from torchcatch.io import read_json, write_json
 
 
 def load_run(run: str | Path) -> tuple[dict[str, Any], dict[tuple[str, int], str]]:
@@ -36,7 +36,7 @@ def load_run(run: str | Path) -> tuple[dict[str, Any], dict[tuple[str, int], str
     missing = [f.name for f in files if not f.is_file()]
     if missing:
         raise DataError(f"{run}: not an eval.catching run (missing {', '.join(missing)})")
-    metrics = json.loads(files[0].read_text())
+    metrics = read_json(files[0])
     outcomes: dict[tuple[str, int], str] = {}
     for n, line in enumerate(files[1].read_text().splitlines(), 1):
         if not line.strip():
