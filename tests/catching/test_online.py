@@ -68,6 +68,23 @@ def test_numpy_quaternion_matrices_equal_quat_to_matrix():
     )
 
 
+def test_numpy_point_velocity_is_v_plus_the_geometry_modules_omega_cross_r():
+    from torchcatch.catching.online import point_velocity
+    from torchcatch.geometry import quat_rate_to_angular_velocity
+
+    gen = torch.Generator().manual_seed(1)
+    q = torch.nn.functional.normalize(torch.randn(30, 4, generator=gen, dtype=torch.float64), dim=-1)
+    q_dot, v = (
+        torch.randn(30, 4, generator=gen, dtype=torch.float64),
+        torch.randn(30, 3, generator=gen, dtype=torch.float64),
+    )
+    r = torch.tensor([0.02, -0.03, 0.27], dtype=torch.float64)
+    R = quat_to_matrix(q)
+    expected = v + torch.linalg.cross(quat_rate_to_angular_velocity(q, q_dot), R @ r, dim=-1)
+    got = point_velocity(v.numpy(), q.numpy(), q_dot.numpy(), R.numpy(), r.numpy())
+    torch.testing.assert_close(torch.from_numpy(got), expected, rtol=0, atol=1e-12)
+
+
 # ---------------------------------------------------------------------- mocap
 def test_mocap_frames_come_at_240_hz_on_a_500_hz_clock():
     mocap = Mocap(RecordingConfig(dropout_prob=0.0), np.random.default_rng(0))
