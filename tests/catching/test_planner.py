@@ -609,3 +609,68 @@ def test_pose_feasible_is_the_search_feasibility_of_a_slice() -> None:
                 n = (c1, c2, torch.linalg.cross(c1, c2))[fast._palm_col] * fast._palm_sign
                 assert not fast.pose_feasible(eta, p, R, n * v.norm())
     assert sum(verdicts) >= 5 and len(verdicts) - sum(verdicts) >= 5
+
+
+def test_grasp_samples_are_orthonormal_graspable_and_seeded() -> None:
+    rng = np.random.default_rng(21)
+    grasp, reach = handle_mixture(5, rng), reach_mixture(6, rng)
+    thr = (log_threshold(grasp, rng, 1000), log_threshold(reach, rng, 1000))
+    planner = _planner(grasp, reach, thr)
+    x = planner.grasp_samples(400, seed=3)
+    assert x.dtype == np.float64 and x.ndim == 2 and x.shape[1] == 9
+    assert 0.5 * 400 < x.shape[0] <= 400  # the threshold is a low quantile: most draws are kept
+    R = gram_schmidt(torch.from_numpy(x[:, 3:6]), torch.from_numpy(x[:, 6:9]))
+    torch.testing.assert_close(torch.from_numpy(x[:, 3:6]), R[..., 0], atol=1e-12, rtol=0)
+    torch.testing.assert_close(torch.from_numpy(x[:, 6:9]), R[..., 1], atol=1e-12, rtol=0)
+    # graspable wherever the object is: at an identity pose the moved sample is the sample itself
+    eye, zero = torch.eye(3, dtype=torch.float64), torch.zeros(3, dtype=torch.float64)
+    log_g, _ = planner._log_probs(
+        torch.from_numpy(x).to(planner.dtype), eye[None].to(planner.dtype), zero[None].to(planner.dtype)
+    )
+    assert bool((log_g >= planner.grasp_log_threshold - 1e-3).all())
+    np.testing.assert_array_equal(x, planner.grasp_samples(400, seed=3))
+    assert not np.array_equal(x, planner.grasp_samples(400, seed=4))
+    for bad in (0, -1, 2.5, True):
+        with pytest.raises(ConfigError, match="grasp_samples: expected n an int >= 1"):
+            planner.grasp_samples(bad)
+
+
+def test_moved_samples_and_their_feasibility_are_the_searchs() -> None:
+    # Samples moved to random slices (eq. 5) and judged in NumPy, against pose_feasible pose by pose.
+    from eval.bench_planner import _rotvec_to_matrix
+
+    rng = np.random.default_rng(22)
+    grasp, reach = handle_mixture(6, rng), reach_mixture(8, rng)
+    thr = (log_threshold(grasp, rng, 1000), log_threshold(reach, rng, 1000))
+    planner = _planner(grasp, reach, thr, dtype="float64")
+    x = planner.grasp_samples(100, seed=0)
+    pr = throw(12, rng)
+    P, R, V = (np.asarray(pr[k], dtype=np.float64) for k in ("p", "R", "v"))
+    moved = planner.moved_samples(x, P, R)
+    assert moved.shape == (12, x.shape[0], 9)
+    for t in range(12):
+        np.testing.assert_allclose(moved[t, :, :3], x[:, :3] @ R[t].T + P[t], atol=1e-12)
+        np.testing.assert_allclose(moved[t, :, 3:6], x[:, 3:6] @ R[t].T, atol=1e-12)
+        np.testing.assert_allclose(moved[t, :, 6:9], x[:, 6:9] @ R[t].T, atol=1e-12)
+    etas = moved.reshape(-1, 9)
+    v = np.repeat(V, x.shape[0], axis=0)
+    # rotate some velocities so that both sides of the palm cone occur
+    v[::2] = np.stack(
+        [
+            _rotvec_to_matrix(r) @ u
+            for r, u in zip(rng.standard_normal((len(v[::2]), 3)) * 2.0, v[::2], strict=True)
+        ]
+    )
+    log_r = planner.reach_log_prob(etas)
+    ours = planner.samples_feasible(etas, v, log_r)
+    S = x.shape[0]
+    ref = np.array([
+        planner.pose_feasible(*(torch.from_numpy(a) for a in (e, P[i // S], R[i // S], u)))
+        for i, (e, u) in enumerate(zip(etas, v, strict=True))
+    ])  # fmt: skip
+    np.testing.assert_array_equal(ours, ref)
+    assert ours.sum() >= 5 and (~ours).sum() >= 5
+    # the reach density is the mixture's, as scipy evaluates it
+    w, mu, cov = (np.asarray(a, dtype=np.float64) for a in reach)
+    dens = sum(wk * multivariate_normal(m, c).pdf(etas[:10]) for wk, m, c in zip(w, mu, cov, strict=True))
+    np.testing.assert_allclose(log_r[:10], np.log(dens), rtol=1e-9)

@@ -1613,6 +1613,7 @@ class CatchPlanner:
         _check_stride(cfg, self.backend)
         self._nb = _numba_terms(self.grasp, self.reach) if self.backend == "numba" else None
         self._log_ratio = math.log(cfg.prune_ratio)
+        self._reach64 = _gaussians(self.reach, torch.float64)  # reach_log_prob
 
     # Options that only steer the search (read at each call): a copy with other values shares every model term.
     _SEARCH_OPTIONS = ("steps", "step_size", "palm_d", "selection", "prune_slices", "ascent", "slice_stride")
@@ -1835,6 +1836,86 @@ class CatchPlanner:
             eta, _incoming(v), v.norm(dim=-1, keepdim=True) > _TINY_SPEED, self._palm_col, self._palm_sign
         )
         return bool(self._feasible(eta, lg, lr, palm_cos)[0])
+
+    # ------------------------------------------------------------------ sampled catching poses
+    def grasp_samples(self, n: int, seed: int = 0) -> np.ndarray:
+        """Grasps drawn from the graspable space, as catching poses in the object frame.
+
+        The grasp density is invariant under the object's motion (eq. 5-7), so a sample whose density
+        meets the grasp threshold stays graspable at every slice: moved to a slice by
+        :meth:`moved_samples`, it is a feasible catching pose wherever :meth:`samples_feasible` holds.
+        The online loop tries them when the ascent's optimum cannot be reached in time
+        (``joint_reach.samples``): the optimum is one pose per slice, and the arm may get in time to
+        another grasp of the same object.
+
+        Args:
+            n: samples drawn.
+            seed: seeds the draw (the same seed, the same samples).
+
+        Returns:
+            ``(S, 9)`` float64 poses [p; R e1; R e2] (orthonormal columns), S <= n: the draws whose
+            grasp log-density, after orthonormalizing the columns, meets the grasp threshold.
+
+        Raises:
+            ConfigError: ``n`` not an int >= 1.
+        """
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise ConfigError(f"grasp_samples: expected n an int >= 1, got {n!r}")
+        gen = torch.Generator().manual_seed(int(seed))
+        w = self.grasp.weights.to(torch.float64)
+        means, cov = self.grasp.means.to(torch.float64), self.grasp.covariances.to(torch.float64)
+        comp = torch.multinomial(w / w.sum(), n, replacement=True, generator=gen)
+        z = torch.randn(n, 9, 1, generator=gen, dtype=torch.float64)
+        x = means[comp] + (torch.linalg.cholesky(cov)[comp] @ z)[..., 0]
+        R = gram_schmidt(x[:, 3:6], x[:, 6:9])
+        x = torch.cat([x[:, :3], R[..., 0], R[..., 1]], dim=-1)
+        log_g = torch.logsumexp(_component_log_probs(_gaussians(self.grasp, torch.float64), x), dim=-1)
+        return x[log_g >= self.grasp_log_threshold].numpy()
+
+    @staticmethod
+    def moved_samples(samples: np.ndarray, obj_p: np.ndarray, obj_R: np.ndarray) -> np.ndarray:
+        """``(T, S, 9)`` object-frame poses ``samples (S, 9)`` moved to the object poses ``obj_R (T, 3, 3)``,
+        ``obj_p (T, 3)`` (eq. 5: p' = R p + p_obj, columns R e1, R e2), in NumPy."""
+        S = samples.shape[0]
+        x = samples.reshape(1, S, 3, 3)  # rows: p, e1, e2
+        out = (x @ np.swapaxes(obj_R, -1, -2)[:, None]).reshape(obj_R.shape[0], S, 9)
+        out[:, :, :3] += obj_p[:, None, :]
+        return out
+
+    def samples_feasible(
+        self, etas: np.ndarray, obj_v: np.ndarray, log_r: np.ndarray | None = None
+    ) -> np.ndarray:
+        """The search's feasibility rule for moved grasp samples (their grasp threshold holds by
+        construction), in NumPy: the palm cone of eq. 12 against ``obj_v (N, 3)``, the wrist shell
+        (with one) and, if ``log_r (N,)`` (:meth:`reach_log_prob`) is given, the reach threshold.
+        ``etas (N, 9)`` -> ``(N,)`` bool."""
+        e1, e2 = etas[:, 3:6], etas[:, 6:9]
+        e3 = np.stack(
+            (
+                e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1],
+                e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2],
+                e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0],
+            ),
+            axis=-1,
+        )  # fmt: skip  (e1 x e2 written out: np.cross costs ~50 us a call)
+        normal = (e1, e2, e3)[self._palm_col] * self._palm_sign
+        speed = np.sqrt((obj_v * obj_v).sum(axis=1))
+        cos = -(normal * obj_v).sum(axis=1) / np.maximum(speed, _TINY_SPEED)
+        ok = (cos >= self.cfg.palm_d) | (speed <= _TINY_SPEED)
+        if self.shell is not None:
+            sh = self.shell
+            off, center = sh.offset, np.asarray(sh.center, dtype=np.float64)
+            w = etas[:, :3] + e1 * off[0] + e2 * off[1] + e3 * off[2] - center
+            d = np.sqrt((w * w).sum(axis=1))
+            ok &= (d >= sh.r_min) & (d <= sh.r_max)
+        if log_r is not None:
+            ok &= log_r >= self.reach_log_threshold
+        return ok
+
+    def reach_log_prob(self, etas: np.ndarray) -> np.ndarray:
+        """``(N,)`` log-density of the reach mixture at poses ``etas (N, 9)`` (float64, as the search's)."""
+        x = torch.from_numpy(np.ascontiguousarray(etas, dtype=np.float64))
+        return torch.logsumexp(_component_log_probs(self._reach64, x), dim=-1).numpy()
 
     def _feasible(self, eta: Tensor, log_g: Tensor, log_r: Tensor, palm_cos: Tensor) -> Tensor:
         """``(N,)`` the search's feasibility rule for poses ``eta (N, 9)`` with their densities and palm
