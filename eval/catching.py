@@ -462,6 +462,7 @@ def _metrics(cfg: CatchingEvalConfig, records: list[dict[str, Any]], wall: float
     out["catchable_never_loop_feasible"] = sum(r["catchable"] and not r["loop_feasible"] for r in checked)
     out["plans_not_in_time"] = sum(r.get("plans_not_in_time", 0) for r in records)
     out["targets_followed"] = sum(r.get("targets_followed", 0) for r in records)
+    out["targets_sampled"] = sum(r.get("targets_sampled", 0) for r in records)
     out["aim"] = None if cfg.aim is None else config.to_dict(cfg.aim)
     out["home_qpos"] = cfg.home_qpos
     plan = [x for r in records for x in r["plan_ms"]]

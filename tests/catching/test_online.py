@@ -669,6 +669,110 @@ def test_the_desired_palm_never_outruns_max_speed(parts, seds):
         MotionConfig(max_speed=0.0)
 
 
+def test_joint_approach_goes_straight_in_joint_space_at_the_speed_fraction_and_ends_on_the_target(
+    parts, seds
+):
+    from torchcatch.catching.online import Catcher, CatcherConfig, MotionConfig, Target
+    from torchcatch.flight import BallisticModel
+
+    chain, planner, cds = parts
+    motion = MotionConfig(approach="joint", joint_speed_fraction=0.8)
+    c = Catcher(chain, planner, BallisticModel(), seds, seds, cds, CatcherConfig(motion=motion))
+    c.reset(c.home)
+    q_far = c.home + np.array([0.6, 0.3, -0.4, -0.5, 0.5, 0.4, -0.6])
+    p, R = chain.fk(torch.from_numpy(q_far)[None])
+    c.target = Target(p[0], R[0], 2.0, None)
+    qs, cmds = [c._q.copy()], [c.q_cmd.copy()]
+    for k in range(500):
+        c.control(k * 0.002)
+        qs.append(c._q.copy())
+        cmds.append(c.q_cmd.copy())
+    qs, cmds = np.asarray(qs), np.asarray(cmds)
+    goal = c.kin.dls_step(c.home, p[0].numpy(), R[0].numpy(), iters=motion.joint_iters)
+    d = goal - c.home
+    steps = np.diff(qs, axis=0)
+    moving = np.flatnonzero(np.abs(steps).max(axis=1) > 1e-9)
+    n = int(np.max(np.abs(d) / (0.8 * c.vel_limits * 0.002)))  # whole ticks at the fraction of the limits
+    approach = steps[: n - 1]
+    # straight: every step along the same joint-space direction; synchronized: the slowest joint at 0.8
+    # of its limit on every step (all joints arrive together)
+    np.testing.assert_allclose(approach / np.linalg.norm(approach, axis=1, keepdims=True),
+                               np.broadcast_to(d / np.linalg.norm(d), approach.shape), atol=1e-9)  # fmt: skip
+    np.testing.assert_allclose(np.max(np.abs(approach) / (c.vel_limits * 0.002), axis=1), 0.8, rtol=1e-9)
+    assert moving[0] == 0 and n - 1 <= moving.size
+    # the commands stay within the velocity limits, and the arm ends on the target pose
+    assert np.all(np.abs(np.diff(cmds, axis=0)) <= c.vel_limits * 0.002 * (1 + 1e-9))
+    p_end, R_end, _ = c.kin.fk_jacobian(cmds[-1])
+    assert np.linalg.norm(p_end - p[0].numpy()) < 1e-3
+    assert np.degrees(np.arccos(np.clip((np.trace(R[0].numpy().T @ R_end) - 1) / 2, -1, 1))) < 0.5
+    np.testing.assert_allclose(c._p, c.kin.fk_jacobian(c._q)[0], atol=1e-12)  # the desired palm is the FK
+    with pytest.raises(ConfigError, match="key 'approach': unknown choice 'cartesian'"):
+        MotionConfig(approach="cartesian")
+    for bad in (0.0, 1.5):
+        with pytest.raises(ConfigError, match="key 'joint_speed_fraction': expected a fraction in"):
+            MotionConfig(joint_speed_fraction=bad)
+
+
+def test_log_rotations_is_log_rotation_batched(chain_ik):
+    from torchcatch.catching.online import _exp_rotation, _log_rotation, _log_rotations
+
+    rng = np.random.default_rng(3)
+    r = rng.standard_normal((40, 3))
+    r *= (rng.uniform(0.0, math.pi, 40) / np.linalg.norm(r, axis=1))[:, None]
+    r[0] = 0.0
+    r[1] *= (math.pi - 1e-9) / np.linalg.norm(r[1])  # a half turn: the axis only up to its sign
+    R = np.stack([_exp_rotation(x) for x in r])
+    out = _log_rotations(R)
+    ref = np.stack([_log_rotation(x) for x in R])
+    np.testing.assert_allclose(out[2:], ref[2:], atol=1e-9)
+    np.testing.assert_allclose(out[0], 0.0, atol=1e-12)
+    assert min(np.abs(out[1] - ref[1]).max(), np.abs(out[1] + ref[1]).max()) < 1e-6
+
+
+def test_grasp_samples_give_a_feasible_target_timed_by_the_joint_check(parts, seds):
+    from torchcatch.catching.online import Catcher, CatcherConfig, JointReachConfig, true_flight_slices
+    from torchcatch.flight import BallisticModel
+    from torchcatch.sim.throws import simulate_throw
+
+    chain, planner, cds = parts
+    cfg = CatcherConfig(joint_reach=JointReachConfig(samples=200))
+    c = Catcher(chain, planner, BallisticModel(), seds, seds, cds, cfg)
+    c.reset(c.home)
+    assert c._samples.shape[1] == 9 and 50 < c._samples.shape[0] <= 200
+    np.testing.assert_array_equal(c._samples, planner.grasp_samples(200, seed=planner.cfg.seed))
+    flight = simulate_throw("hammer", np.array([-2.0, 0.0, 0.9]), np.array([4.5, 0.0, 2.5]), np.zeros(3),
+                            density=0.0, viscosity=0.0, max_time=0.8)  # fmt: skip
+    ts, P, R, V = (x.numpy() for x in true_flight_slices(cfg, flight))
+    p_arm, R_arm, J = c.kin.fk_jacobian(c.q_cmd)
+    choice = c._sampled_slice(ts, P, R, V, 0.0, p_arm, R_arm, J)
+    assert choice is not None
+    k, lead = choice.k, cfg.motion.arrival_lead
+    assert choice.t == ts[k] > lead
+    # a feasible catching pose by the planner's own rule, within the arm's reach ...
+    eta = choice.eta
+    assert planner.pose_feasible(eta, torch.from_numpy(P[k]), torch.from_numpy(R[k]), torch.from_numpy(V[k]))
+    assert c._within_reach(eta)
+    # ... timed as the planner's candidates are: its excess is the DLS check's
+    needs = np.full(1, np.inf)
+    c._first_in_time(eta.numpy()[None], np.array([choice.t - lead]), needs)
+    assert np.isfinite(needs[0]) and choice.excess == pytest.approx(needs[0] - (choice.t - lead), abs=1e-12)
+    # nearer in joint time than the ascent's optimum on its slice (the pose it stands in for)
+    hand = torch.from_numpy(np.concatenate((p_arm, R_arm[:, 0], R_arm[:, 1])))
+    plan = planner.plan(*(torch.from_numpy(x) for x in (ts, P, R, V)), hand)
+    best = np.full(1, np.inf)
+    c._first_in_time(plan.slice_eta[k].double().numpy()[None], np.array([-1.0]), best)
+    assert needs[0] <= best[0]
+    # no slice with time left: nothing
+    assert c._sampled_slice(ts, P, R, V, float(ts[-1]), p_arm, R_arm, J) is None
+    off = Catcher(chain, planner, BallisticModel(), seds, seds, cds, CatcherConfig())
+    assert off._samples is None
+    for bad in (-1, 2.5, True):
+        with pytest.raises(ConfigError, match="key 'samples': expected an int >= 0"):
+            JointReachConfig(samples=bad)
+    with pytest.raises(ConfigError, match="key 'sample_checks'"):
+        JointReachConfig(sample_checks=0)
+
+
 def _plan_at(eta, t):
     """A one-slice feasible PlanResult at pose ``eta (9,)`` and time ``t``."""
     from torchcatch.catching.planner import PlanResult

@@ -44,7 +44,7 @@ import dataclasses
 import math
 import time
 from collections.abc import Callable, Sequence
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 import mujoco
 import numpy as np
@@ -71,6 +71,7 @@ __all__ = [
     "FAILURE_CLASSES",
     "FORECAST_SOURCES",
     "PALM_VELOCITIES",
+    "APPROACHES",
     "MotionConfig",
     "CatcherConfig",
     "ClassifyConfig",
@@ -93,7 +94,15 @@ FORECAST_SOURCES = ("model", "truth")
 # Which velocity the palm constraint opposes (CatcherConfig.palm_velocity).
 PALM_VELOCITIES = ("object", "grasp_point")
 
+# How the arm is driven to the target (MotionConfig.approach): the paper's timed DS, or straight in joint space.
+APPROACHES = ("ds", "joint")
+
 DS = Callable[[torch.Tensor], torch.Tensor]
+
+# joint_reach.samples: damping of the velocity-scaled Jacobian's pseudo-inverse (m^2), and how many samples per
+# DLS check are scored against the reach mixture (nearest first by the linearized joint time)
+_PROXY_DAMPING = 1e-3
+_SAMPLE_SHORTLIST = 8
 
 
 def _check_keys(cfg: Any, positive: Sequence[str], counts: Sequence[str]) -> None:
@@ -137,6 +146,13 @@ class MotionConfig:
         ik_iters: DLS updates per tick.
         ik: IK options (damping, orientation weight, ...).
         filter_omega: natural frequency of the critically damped joint filter, rad/s.
+        approach: ``"ds"`` (the paper): the timed SEDS position and orientation DS move the desired palm
+            and the IK follows it a DLS step per tick. ``"joint"``: the IK state goes straight in joint
+            space to the target's DLS solution (``joint_iters`` updates from where it is, again when the
+            target changes), all joints synchronized at ``joint_speed_fraction`` of their velocity limits,
+            the path the joint-reach check times; the desired palm is its forward kinematics.
+        joint_iters: DLS updates of the ``"joint"`` approach's solution.
+        joint_speed_fraction: fraction of the velocity limits the ``"joint"`` approach moves at.
     """
 
     position_frame: Literal["base", "target"] = "base"
@@ -153,15 +169,27 @@ class MotionConfig:
     ik_iters: int = 1
     ik: IKConfig = dataclasses.field(default_factory=IKConfig)
     filter_omega: float = 60.0
+    approach: Literal["ds", "joint"] = "ds"
+    joint_iters: int = 40
+    joint_speed_fraction: float = 0.9
 
     def __post_init__(self) -> None:
+        if self.approach not in APPROACHES:
+            raise ConfigError(
+                f"key 'approach': unknown choice {self.approach!r}; valid choices: "
+                + ", ".join(map(repr, APPROACHES))
+            )
+        if not 0.0 < self.joint_speed_fraction <= 1.0:
+            raise ConfigError(
+                f"key 'joint_speed_fraction': expected a fraction in (0, 1], got {self.joint_speed_fraction!r}"
+            )
         if self.position_frame not in ("base", "target"):
             raise ConfigError(
                 f"key 'position_frame': unknown choice {self.position_frame!r}; valid choices: 'base', 'target'"
             )
         _check_keys(
             self, ("reach_radius", "orientation_radius", "timing_gain", "boost_max", "filter_omega"),
-            ("timing_period", "ik_iters"),
+            ("timing_period", "ik_iters", "joint_iters"),
         )  # fmt: skip
         if not (math.isfinite(self.arrival_lead) and self.arrival_lead >= 0):
             raise ConfigError(f"key 'arrival_lead': expected a time >= 0 (s), got {self.arrival_lead!r}")
@@ -190,6 +218,13 @@ class JointReachConfig:
         candidates: feasible slices tried, the planner's choice first, then by likelihood.
         first_target_excess: without a target yet, when no candidate is in time, the one whose joint time
             exceeds its budget least becomes the target if that excess is at most this (s); None: none.
+        samples: without a target yet, when none of the planner's slices is in time, grasps drawn from
+            the graspable space (:meth:`~torchcatch.catching.planner.CatchPlanner.grasp_samples`, this
+            many draws) are moved to the forecast slices and the feasible ones the arm is nearest to in
+            joint time are checked as above; 0: off. The ascent's optimum is one grasp per slice, and
+            the arm may get in time to another grasp of the same object.
+        sample_slices: the slices the samples are moved to, evenly spaced among those with time left.
+        sample_checks: the samples checked (DLS) at most, nearest first by a linearized joint time.
     """
 
     iters: int = 40
@@ -198,9 +233,18 @@ class JointReachConfig:
     speed_fraction: float = 1.0
     candidates: int = 8
     first_target_excess: float | None = None
+    samples: int = 0
+    sample_slices: int = 8
+    sample_checks: int = 8
 
     def __post_init__(self) -> None:
-        _check_keys(self, ("pos_tol", "rot_tol", "speed_fraction"), ("iters", "candidates"))
+        _check_keys(
+            self,
+            ("pos_tol", "rot_tol", "speed_fraction"),
+            ("iters", "candidates", "sample_slices", "sample_checks"),
+        )
+        if isinstance(self.samples, bool) or not isinstance(self.samples, int) or self.samples < 0:
+            raise ConfigError(f"key 'samples': expected an int >= 0 (0: off), got {self.samples!r}")
         x = self.first_target_excess
         if x is not None and not (math.isfinite(x) and x >= 0):
             raise ConfigError(f"key 'first_target_excess': expected null or a time >= 0 (s), got {x!r}")
@@ -575,6 +619,16 @@ class Target:
     object_R: np.ndarray | None = None
 
 
+class _Choice(NamedTuple):
+    """A catching pose the loop may take as its target: time t*, pose ``eta (9,)``, its index ``k`` in the
+    planned slices, and by how much the arm's joint time exceeds the time left (s; <= 0: in time)."""
+
+    t: float
+    eta: torch.Tensor
+    k: int
+    excess: float
+
+
 @dataclasses.dataclass
 class TickOutput:
     """One control tick's command.
@@ -704,6 +758,35 @@ def _log_rotation(R: np.ndarray) -> np.ndarray:
     if sin_half < 1e-12:
         return 2.0 * v
     return v * (2.0 * math.atan2(sin_half, quat[0]) / sin_half)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise ``a x b`` of ``(N, 3)`` arrays, written out (``np.cross`` costs ~50 us a call)."""
+    return np.stack(
+        (
+            a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1],
+            a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+            a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0],
+        ),
+        axis=-1,
+    )
+
+
+def _log_rotations(R: np.ndarray) -> np.ndarray:
+    """Scaled axis-angle ``(N, 3)`` of rotation matrices ``R (N, 3, 3)``, vectorized in NumPy (for ranking;
+    :func:`_log_rotation` is the accurate one: here the axis of a half turn comes from ``R + I``)."""
+    w = 0.5 * np.stack((R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]), axis=-1)
+    s = np.sqrt(np.einsum("ij,ij->i", w, w))
+    c = 0.5 * (np.trace(R, axis1=1, axis2=2) - 1.0)
+    angle = np.arctan2(s, c)
+    out = w * (angle / np.maximum(s, 1e-12))[:, None]
+    flip = (s < 1e-6) & (c < 0.0)
+    if flip.any():  # near a half turn: the axis is the largest column of (R + I) / 2
+        B = 0.5 * (R[flip] + np.eye(3))
+        j = np.argmax(np.einsum("nii->ni", B), axis=1)
+        axis = B[np.arange(len(j)), :, j]
+        out[flip] = np.pi * axis / np.linalg.norm(axis, axis=1, keepdims=True)
+    return out
 
 
 def _gram_schmidt(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -1038,6 +1121,13 @@ class Catcher:
             reach_radius=m.orientation_radius, gain=m.timing_gain, boost_max=m.boost_max,
         )  # fmt: skip
         self._reach_center = np.asarray(cfg.reach_center, dtype=np.float64)
+        jr = cfg.joint_reach
+        # joint_reach.samples: grasps in the object frame, drawn once (the same seed, the same samples)
+        self._samples = (
+            planner.grasp_samples(jr.samples, seed=planner.cfg.seed)
+            if jr is not None and jr.samples
+            else None
+        )
         # _catch_window's time grid and the fall under gravity at its times
         t = np.arange(0.0, cfg.forecast_horizon + 1e-9, 0.02)
         self._window_grid = (t[:, None], 0.5 * GRAVITY * t**2)
@@ -1069,6 +1159,7 @@ class Catcher:
         self._p, self._R, _ = self.kin.fk_jacobian(self._q)
         self._xi_f = np.ones((1, 1))  # open hand: 1 away from closed
         self._tgt_np: tuple[Any, np.ndarray, np.ndarray] = (None, np.zeros(3), np.eye(3))
+        self._joint_goal: tuple[Any, np.ndarray] = (None, self._q)  # approach "joint": (target, its solution)
         self.synergy = 0.0
         self.filter = CriticallyDampedFilter(
             self.cfg.motion.filter_omega, self.vel_limits, dt=self.cfg.control_dt,
@@ -1083,6 +1174,7 @@ class Catcher:
         self._tick = 0
         self.n_not_in_time = 0  # feasible plans no slice of which the arm could get to in time
         self.n_followed = 0  # targets moved with the object (follow_object)
+        self.n_sampled = 0  # targets set from joint_reach.samples
         self.timings = {
             k: [] for k in ("plan_ms", "ekf_ms", "forecast_ms", "planner_ms", "joint_check_ms", "tick_ms")
         }
@@ -1157,7 +1249,7 @@ class Catcher:
         # would switch the arm to a target it has no time to get to, and then freeze there.
         # Distances and the ascent's start are the commanded arm's palm (where the arm is), not the
         # desired pose (which leads it).
-        p_arm, R_arm, _ = self.kin.fk_jacobian(self.q_cmd)
+        p_arm, R_arm, J_arm = self.kin.fk_jacobian(self.q_cmd)
         lead = self.cfg.replan.stop_before_contact
         if self.cfg.palm_speed is not None:
             d = pos - p_arm
@@ -1178,11 +1270,12 @@ class Catcher:
         hand_eta = torch.from_numpy(np.concatenate((p_arm, R_arm[:, 0], R_arm[:, 1])))
         slice_t = torch.from_numpy(times[idx])
         slice_R = _quat_matrices(zeta[idx, 3:7])
+        slice_v = self._palm_velocity(zeta[idx], slice_R)
         plan = self.planner.plan(
             slice_t,
             torch.from_numpy(pos[idx]),
             torch.from_numpy(slice_R),
-            torch.from_numpy(self._palm_velocity(zeta[idx], slice_R)),
+            torch.from_numpy(slice_v),
             hand_eta,
         )
         t_plan = time.perf_counter()
@@ -1191,24 +1284,28 @@ class Catcher:
         if self.first_plan_time is None:
             self.first_plan_time = float(t)
         chosen = None
-        if plan.feasible and self._within_reach(plan.eta):
+        feasible = plan.feasible and self._within_reach(plan.eta)
+        sampling = self._samples is not None and self.target is None
+        if feasible:
             self.n_feasible += 1
             self.ever_feasible = True
-            chosen = self._reachable_slice(plan, slice_t, float(t))
+            chosen = self._reachable_slice(plan, slice_t, float(t), late_ok=not sampling)
+        if sampling and (chosen is None or chosen.excess > 0.0):
+            sampled = self._sampled_slice(
+                slice_t.numpy(), pos[idx], slice_R, slice_v, float(t), p_arm, R_arm, J_arm
+            )
+            if sampled is not None and (chosen is None or sampled.excess < chosen.excess):
+                chosen = sampled
+            limit = self.cfg.joint_reach.first_target_excess
+            if chosen is not None and chosen.excess > (0.0 if limit is None else limit):
+                chosen = None
             if chosen is not None:
-                t_star, eta = chosen
-                R = gram_schmidt(eta[3:6], eta[6:9])
-                k = int(np.searchsorted(slice_t.numpy(), t_star))  # the chosen slice (t* is one of its times)
-                self.target = Target(
-                    p=eta[:3].clone(),
-                    R=R,
-                    t=t_star,
-                    plan=plan,
-                    object_p=pos[idx[k]].copy(),
-                    object_R=slice_R[k],
-                )
-            else:
-                self.n_not_in_time += 1
+                self.ever_feasible = True
+                self.n_sampled += chosen is sampled
+        if chosen is not None:
+            self._set_target(chosen, plan, pos[idx], slice_R)
+        elif feasible:
+            self.n_not_in_time += 1
         if chosen is None and self.cfg.follow_object:  # the plan did not replace the target
             self._follow_object(times, zeta, float(t))
         t_end = time.perf_counter()
@@ -1216,6 +1313,14 @@ class Catcher:
         self.timings["joint_check_ms"].append((t_end - t_plan) * 1e3)
         self.timings["plan_ms"].append((t_end - t_start) * 1e3)
         return True
+
+    def _set_target(self, choice: _Choice, plan: PlanResult, obj_p: np.ndarray, obj_R: np.ndarray) -> None:
+        """Make ``choice`` the target; ``obj_p (T, 3)``, ``obj_R (T, 3, 3)``: the planned slices' object poses."""
+        eta = choice.eta
+        self.target = Target(
+            p=eta[:3].clone(), R=gram_schmidt(eta[3:6], eta[6:9]), t=choice.t, plan=plan,
+            object_p=obj_p[choice.k].copy(), object_R=obj_R[choice.k],
+        )  # fmt: skip
 
     def _follow_object(self, times: np.ndarray, zeta: np.ndarray, t: float) -> bool:
         """``follow_object``: move the target with the object's new forecast pose at t*; whether it moved."""
@@ -1272,9 +1377,9 @@ class Catcher:
         )  # fmt: skip
 
     def _reachable_slice(
-        self, plan: PlanResult, times: torch.Tensor, t: float
-    ) -> tuple[float, torch.Tensor] | None:
-        """The most likely feasible slice whose pose the arm can get to in time, as ``(t*, eta (9,))``.
+        self, plan: PlanResult, times: torch.Tensor, t: float, late_ok: bool = True
+    ) -> _Choice | None:
+        """The most likely feasible slice whose pose the arm can get to in time.
 
         The reachable-space density says a pose is reachable by *some* configuration; the arm has to
         get there from the one it is in. From the commanded joints, ``joint_reach.iters`` DLS updates
@@ -1283,35 +1388,93 @@ class Catcher:
         planner's choice is tried first, then the other feasible slices by likelihood, at most
         ``joint_reach.candidates`` in all. None: none passes (the current target is kept).
         Without ``joint_reach`` the planner's choice is returned.
+
+        Without a target and none in time, the least late candidate is returned instead if it is at most
+        ``first_target_excess`` late; with ``late_ok`` False, whatever its lateness (``excess`` says it,
+        for the caller to weigh against other candidates).
         """
         jr = self.cfg.joint_reach
         if jr is None:
-            return float(plan.t), plan.eta.to(torch.float64)
+            return _Choice(float(plan.t), plan.eta.to(torch.float64), int(plan.index), 0.0)
         # In NumPy on views of the plan's tensors: torch's per-call overhead was ~80% of this check.
         feasible = np.flatnonzero(plan.slice_feasible.numpy())
         ranked = feasible[np.argsort(-plan.slice_log_likelihood.numpy()[feasible], kind="stable")].tolist()
         order = [plan.index] + [k for k in ranked if k != plan.index]
         ts = times.numpy()
-        lead = t + self.cfg.motion.arrival_lead
-        order = [k for k in order if ts[k] > lead]  # no time left at all: not worth an IK
+        soonest = t + self.cfg.motion.arrival_lead
+        order = [k for k in order if ts[k] > soonest]  # no time left at all: not worth an IK
         cand = np.asarray(order[: jr.candidates], dtype=np.int64)
         etas = plan.slice_eta.numpy()[cand].astype(np.float64)
         ok = self._within_reach_many(etas)
         cand, etas = cand[ok], etas[ok]
         if cand.size == 0:
             return None
+        return self._first_choice(cand, etas, ts[cand], t, late_ok)
+
+    def _first_choice(
+        self, cand: np.ndarray, etas: np.ndarray, ts: np.ndarray, t: float, late_ok: bool
+    ) -> _Choice | None:
+        """The first of the poses ``etas (K, 9)`` at slices ``cand (K,)`` (times ``ts (K,)``) the arm gets to
+        in time from ``t``, else, without a target, the least late one as :meth:`_reachable_slice` says."""
+        jr = self.cfg.joint_reach
+        budgets = ts - (t + self.cfg.motion.arrival_lead)
         needs = np.full(len(cand), np.inf)
-        budgets = ts[cand] - lead
         i = self._first_in_time(etas, budgets, needs)
-        if i < 0 and self.target is None and jr.first_target_excess is not None:
+        excess = needs - jr.speed_fraction * budgets
+        if i < 0 and self.target is None and (jr.first_target_excess is not None or not late_ok):
             # No target yet and none in time: the arm standing still misses for certain, so it starts
             # toward the pose it is least late for, if not later than first_target_excess.
-            excess = needs - jr.speed_fraction * budgets
             k = int(np.argmin(excess))
-            i = k if excess[k] <= jr.first_target_excess else -1
+            if np.isfinite(excess[k]) and (not late_ok or excess[k] <= jr.first_target_excess):
+                i = k
         if i < 0:
             return None
-        return float(ts[cand[i]]), torch.from_numpy(etas[i])
+        return _Choice(float(ts[i]), torch.from_numpy(etas[i]), int(cand[i]), float(excess[i]))
+
+    def _sampled_slice(
+        self, ts: np.ndarray, pos: np.ndarray, R: np.ndarray, v: np.ndarray, t: float,
+        p_arm: np.ndarray, R_arm: np.ndarray, J: np.ndarray,
+    ) -> _Choice | None:  # fmt: skip
+        """``joint_reach.samples``: the first grasp sample the arm gets to in time, else the least late one.
+
+        The samples are moved to up to ``sample_slices`` of the planned slices ``ts (T,)`` with time left
+        (object poses ``pos (T, 3)``, ``R (T, 3, 3)``, velocities ``v (T, 3)`` of eq. 12), kept where
+        they are feasible (the palm cone, the wrist shell, the reach threshold; the grasp threshold holds
+        by construction) and within reach, and ranked by a linearized joint time from the commanded
+        joints: ``max_i |dq_i| / vmax_i`` with ``dq = V (J V)^+ dx``, ``J (6, 7)`` the palm Jacobian there
+        and ``dx`` the pose error from the palm ``(p_arm, R_arm)``. The ``sample_checks`` nearest are
+        checked by DLS as the planner's candidates are. None: no sample is feasible.
+        """
+        jr, planner = self.cfg.joint_reach, self.planner
+        left = np.flatnonzero(ts - t - self.cfg.motion.arrival_lead > 0.0)
+        if left.size == 0:
+            return None
+        sel = np.unique(
+            left[np.linspace(0, left.size - 1, min(jr.sample_slices, left.size)).round().astype(np.int64)]
+        )
+        S = self._samples.shape[0]
+        etas = planner.moved_samples(self._samples, pos[sel], R[sel]).reshape(-1, 9)
+        k = np.repeat(sel, S)
+        ok = self._within_reach_many(etas) & planner.samples_feasible(etas, v[k])
+        etas, k = etas[ok], k[ok]
+        if k.size == 0:
+            return None
+        # linearized joint time: the joint-velocity-scaled Jacobian's damped pseudo-inverse
+        Rt = np.empty((k.size, 3, 3))
+        Rt[:, :, 0], Rt[:, :, 1] = etas[:, 3:6], etas[:, 6:9]
+        Rt[:, :, 2] = _cross(etas[:, 3:6], etas[:, 6:9])
+        dx = np.concatenate((etas[:, :3] - p_arm, _log_rotations(Rt @ R_arm.T)), axis=1)
+        JV = J * self.vel_limits
+        A = _spd_solve(JV @ JV.T + _PROXY_DAMPING * np.eye(6), JV)  # (6, 7): u = dx @ A
+        need = np.abs(dx @ A).max(axis=1)
+        budget = jr.speed_fraction * (ts[k] - t - self.cfg.motion.arrival_lead)
+        order = np.argsort(need - budget, kind="stable")[: _SAMPLE_SHORTLIST * jr.sample_checks]
+        etas, k = etas[order], k[order]
+        ok = planner.samples_feasible(etas, v[k], planner.reach_log_prob(etas))
+        etas, k = etas[ok][: jr.sample_checks], k[ok][: jr.sample_checks]
+        if k.size == 0:
+            return None
+        return self._first_choice(k, etas, ts[k], t, late_ok=False)
 
     def _catch_window(self) -> float:
         """Forecast horizon (s): the full one, or until the ballistic flight of the estimate has left the
@@ -1452,27 +1615,10 @@ class Catcher:
                 self._tgt_np = (tgt, tgt.p.numpy().astype(np.float64), tgt.R.numpy().astype(np.float64))
             _, tp, tR = self._tgt_np
             time_left = tgt.t - m.arrival_lead - t
-            update = self._tick % m.timing_period == 0 and time_left > dt
-            # Position: x = p - p* (base or target axes).
-            e = self._p - tp
-            x = tR.T @ e if m.position_frame == "target" else e
-            if update:
-                zero = torch.zeros(3, dtype=torch.float64)
-                x_dot = self.position_timing.step(torch.from_numpy(x), zero, time_left).x_dot.numpy()
+            if m.approach == "joint":
+                self._joint_approach(tgt, tp, tR)
             else:
-                x_dot = self.position_timing.boost * self._position_np(x[None])[0]
-            x_dot = _no_overshoot(x, x_dot, dt)
-            v = _cap_speed(tR @ x_dot if m.position_frame == "target" else x_dot, m.max_speed)
-            self._p = self._p + v * dt
-            # Orientation: xi_o = log(R*^T R), in the target frame.
-            xi_o = _log_rotation(tR.T @ self._R)
-            if update:
-                zero = torch.zeros(3, dtype=torch.float64)
-                w = self.orientation_timing.step(torch.from_numpy(xi_o), zero, time_left).x_dot.numpy()
-            else:
-                w = self.orientation_timing.boost * self._orientation_np(xi_o[None])[0]
-            w = _cap_speed(_no_overshoot(xi_o, w, dt), m.max_angular_speed)
-            self._R = tR @ _exp_rotation(xi_o + w * dt)
+                self._ds_approach(tp, tR, time_left)
             # Fingers: one tick of Algorithm 1 (CDS.step with the timed hand velocity), on the frozen
             # inference and slave models: xi_f~ = E[xi_f | |x + x_dot dt|], xi_f += alpha f_f(beta (xi_f - xi_f~)) dt.
             c = self.cds.config
@@ -1488,7 +1634,8 @@ class Catcher:
                     s = min(s, m.preshape)
             self.synergy = min(max(s, 0.0), 1.0)
         self._tick += 1
-        self._q = self.kin.dls_step(self._q, self._p, self._R, iters=m.ik_iters)
+        if tgt is None or m.approach == "ds":
+            self._q = self.kin.dls_step(self._q, self._p, self._R, iters=m.ik_iters)
         q_f = self.filter.step_numpy(self._q)
         q_prev = self.q_cmd
         self.q_cmd = self._clip(q_f, q_prev, dt, self.vel_limits)
@@ -1499,6 +1646,47 @@ class Catcher:
             np.any(self._q <= self.kin.lower + 1e-6) or np.any(self._q >= self.kin.upper - 1e-6)
         )
         return self.q_cmd.copy(), self.synergy
+
+    def _joint_approach(self, tgt: Target, tp: np.ndarray, tR: np.ndarray) -> None:
+        """``approach: joint``: one tick of the IK state straight toward the target's DLS solution, every
+        joint synchronized at ``joint_speed_fraction`` of its limit; the desired palm follows by FK."""
+        m = self.cfg.motion
+        if self._joint_goal[0] is not tgt:  # a new target: solve for it from where the IK state is
+            self._joint_goal = (tgt, self.kin.dls_step(self._q, tp, tR, iters=m.joint_iters))
+        goal = self._joint_goal[1]
+        d = goal - self._q
+        ticks = float(np.max(np.abs(d) / (m.joint_speed_fraction * self.vel_limits * self.cfg.control_dt)))
+        if ticks <= 1.0:  # there: from now on one DLS update a tick refines the solution
+            self._q = goal
+            self._joint_goal = (tgt, self.kin.dls_step(goal, tp, tR, iters=1))
+        else:
+            self._q = self._q + d / ticks
+        self._p, self._R, _ = self.kin.fk_jacobian(self._q)
+
+    def _ds_approach(self, tp: np.ndarray, tR: np.ndarray, time_left: float) -> None:
+        """``approach: ds``: one tick of the timed position and orientation DS moving the desired palm."""
+        m, dt = self.cfg.motion, self.cfg.control_dt
+        update = self._tick % m.timing_period == 0 and time_left > dt
+        # Position: x = p - p* (base or target axes).
+        e = self._p - tp
+        x = tR.T @ e if m.position_frame == "target" else e
+        if update:
+            zero = torch.zeros(3, dtype=torch.float64)
+            x_dot = self.position_timing.step(torch.from_numpy(x), zero, time_left).x_dot.numpy()
+        else:
+            x_dot = self.position_timing.boost * self._position_np(x[None])[0]
+        x_dot = _no_overshoot(x, x_dot, dt)
+        v = _cap_speed(tR @ x_dot if m.position_frame == "target" else x_dot, m.max_speed)
+        self._p = self._p + v * dt
+        # Orientation: xi_o = log(R*^T R), in the target frame.
+        xi_o = _log_rotation(tR.T @ self._R)
+        if update:
+            zero = torch.zeros(3, dtype=torch.float64)
+            w = self.orientation_timing.step(torch.from_numpy(xi_o), zero, time_left).x_dot.numpy()
+        else:
+            w = self.orientation_timing.boost * self._orientation_np(xi_o[None])[0]
+        w = _cap_speed(_no_overshoot(xi_o, w, dt), m.max_angular_speed)
+        self._R = tR @ _exp_rotation(xi_o + w * dt)
 
 
 # ---------------------------------------------------------------------- outcome of a throw
@@ -1577,6 +1765,7 @@ class ThrowResult:
             not checked (``unreachable_from: loop``).
         loop_feasible: a plan of the loop itself was feasible (on its forecasts).
         targets_followed: targets moved with the object (``follow_object``).
+        targets_sampled: targets set from grasp samples (``joint_reach.samples``).
         plans_not_in_time: feasible plans of which no slice could be reached in time from the arm's
             joints (``joint_reach``), so the target was not changed.
         stage_ms: median time of each stage of a measurement (``ekf_ms``, ``forecast_ms``,
@@ -1617,6 +1806,7 @@ class ThrowResult:
     loop_feasible: bool = False
     plans_not_in_time: int = 0
     targets_followed: int = 0
+    targets_sampled: int = 0
     stage_ms: dict[str, float] = dataclasses.field(default_factory=dict)
     frames: list[np.ndarray] = dataclasses.field(default_factory=list)
 
@@ -1832,6 +2022,7 @@ def run_throw(
         loop_feasible=catcher.ever_feasible,
         plans_not_in_time=catcher.n_not_in_time,
         targets_followed=catcher.n_followed,
+        targets_sampled=catcher.n_sampled,
         stage_ms={
             k: float(np.median(v))
             for k, v in catcher.timings.items()
