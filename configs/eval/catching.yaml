@@ -69,8 +69,9 @@ catcher:
                              # 10 -> 18); validation seed 2000 (40 per object): 47 vs 42 of 101
     samples: 0               # > 0: no target yet and none of the planner's slices in time: this many grasps drawn
                              # from the graspable space, moved to the slices, the feasible ones nearest in joint
-                             # time checked too. Off: with the true flight (forecast_source truth) 79 vs 68 of 148
-                             # (256 samples, McNemar p 0.013), with the forecasts 58 vs 58 (seed 1000), +0.3 ms a plan
+                             # time checked too. Off: 128 with approach joint caught 81 vs 68 of 148 with the true
+                             # flight (forecast_source truth; McNemar p 0.007) but 59 vs 58 (seed 1000) and 55 vs 53
+                             # of 121 (seed 3000) with the forecasts, and cost ~0.3 ms a plan (README)
     sample_slices: 8         # slices the samples are moved to (evenly spaced among those with time left)
     sample_checks: 8         # samples checked by DLS at most, nearest first by a linearized joint time
   follow_object: true         # no new plan in time: move the target with the object's new pose at t* (the same grasp),
@@ -112,9 +113,8 @@ catcher:
       seed: 0
     filter_omega: 60.0       # rad/s, critically damped joint filter
     approach: ds             # ds: the timed SEDS DS (the paper). joint: straight in joint space to the target's DLS
-                             # solution, all joints at joint_speed_fraction of their limits (what joint_reach times).
-                             # Truth forecasts: 75 vs 68 of 148; with samples on as well 85 vs 68 (p 0.001); with the
-                             # forecasts 59 vs 58 (seed 1000) and 55 vs 53 of 121 (seed 3000): see the README
+                             # solution, all joints at joint_speed_fraction of their limits (the path joint_reach
+                             # times). Alone, with the true flight: 75 vs 68 of 148; with the forecasts 60 vs 58
     joint_iters: 40
     joint_speed_fraction: 0.9
   control_dt: 0.002          # 500 Hz
