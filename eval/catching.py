@@ -24,7 +24,9 @@ loop with a DDP strategy on N CPU processes (a Dataset of throw seeds; ``predict
 true free flight of each throw (:meth:`~torchcatch.sim.catching_env.CatchingEnv.free_flight`, the
 simulator's physics from the same initial state) instead of forecasting it with the EKF and the learned
 dynamics, so that control failures (limits, bounced, late) can be told from forecast failures.
-``metrics.json`` says which source was used (``forecast_source``; with truth also ``diagnostic``).
+``--catcher.forecast_source true_state`` keeps the learned dynamics but forecasts them from the true state at
+each measurement instead of the EKF's estimate: between the two, state-estimation and model errors are told apart.
+``metrics.json`` says which source was used (``forecast_source``; for either diagnostic also ``diagnostic``).
 
 Model files (``models``): the object's learned dynamics, its graspable space, the robot's reachable space
 and the motion models. ``allow_stand_ins: true`` replaces a missing file by a stated stand-in (ballistic
@@ -484,6 +486,11 @@ def _metrics(cfg: CatchingEvalConfig, records: list[dict[str, Any]], wall: float
         out["diagnostic"] = (
             "forecast_source truth: the online loop was told the true free flight instead of forecasting it "
             "(EKF + learned dynamics); a diagnostic that separates control from forecast failures, not the result"
+        )
+    elif cfg.catcher.forecast_source == "true_state":
+        out["diagnostic"] = (
+            "forecast_source true_state: the learned dynamics forecast from the true state instead of the EKF's "
+            "estimate; a diagnostic that separates state-estimation from dynamics-model errors, not the result"
         )
     out["servo_kp"] = cfg.servo_kp
     out["velocity_preset"] = cfg.catcher.limits.velocity_preset

@@ -25,7 +25,8 @@ throw:                       # used for every object with throw_source: config
   viscosity: 1.8e-5
 catcher:
   forecast_source: model     # model: EKF + learned dynamics (the system). truth: DIAGNOSTIC only, the loop is
-                             # told the true free flight (separates control from forecast failures)
+                             # told the true free flight (separates control from forecast failures). true_state:
+                             # DIAGNOSTIC, the learned dynamics from the true state (separates EKF from model errors)
   measurement:               # mocap-like, as the recorded training throws (torchcatch.data.recording)
     rate_hz: 240.0           # OptiTrack rate of the paper
     position_noise_m: 0.0002   # OptiTrack-like, as the training recordings

@@ -600,6 +600,45 @@ def test_truth_forecast_is_the_true_flight_from_the_measurement_on(parts, seds):
         catcher.on_measurement(0.0, z)
 
 
+def test_true_state_forecast_is_the_learned_dynamics_from_the_true_state(parts, seds):
+    # With ballistic dynamics and a drag-free, spin-free throw the model is exact: forecasting it from the true
+    # state must give back the true flight (to RK4's accuracy), between the flight's grid points too.
+    from torchcatch.catching.online import Catcher, CatcherConfig
+    from torchcatch.flight import BallisticModel
+    from torchcatch.sim.throws import simulate_throw
+
+    chain, planner, cds = parts
+    cfg = CatcherConfig(forecast_source="true_state", forecast_dt=0.01, forecast_step=None, horizon_margin=None,
+                        forecast_horizon=0.3)  # fmt: skip
+    catcher = Catcher(chain, planner, BallisticModel(), seds, seds, cds, cfg, seed=0)
+    flight = simulate_throw("hammer", np.array([-2.0, 0.0, 0.9]), np.array([4.5, 0.0, 2.5]), np.zeros(3),
+                            density=0.0, viscosity=0.0, max_time=0.8)  # fmt: skip
+    z = np.concatenate([flight.pos[0], flight.quat[0]])
+    with pytest.raises(ConfigError, match="forecast_source 'true_state' needs the true flight"):
+        catcher.on_measurement(0.0, z)
+    catcher.set_true_flight(flight)
+    for t in (0.25, 0.2513):  # on the 2 ms grid and between its points
+        x = catcher._true_state(t)
+        k = int(t / flight.timestep)
+        w = t / flight.timestep - k
+        np.testing.assert_allclose(x[:3], (1 - w) * flight.pos[k] + w * flight.pos[k + 1], atol=1e-12)
+        np.testing.assert_allclose(np.linalg.norm(x[3:7]), 1.0, atol=1e-12)
+        times, zeta = catcher._forecast_from(x, t)
+        assert times.shape[0] == 31 and times[0] == pytest.approx(t)
+        # the ballistic truth from x: p + v s - g s^2 / 2
+        s_ = times - t
+        exact = x[:3] + x[7:10] * s_[:, None] + 0.5 * np.array([0.0, 0.0, -9.81]) * s_[:, None] ** 2
+        np.testing.assert_allclose(zeta[:, :3], exact, atol=1e-9)
+        if t == 0.25:
+            fc = catcher._true_forecast(t)
+            np.testing.assert_allclose(
+                zeta[:, :3], fc.position[0].numpy(), atol=1e-4
+            )  # the simulator's flight
+    cfg_bad = pytest.raises(ConfigError, match="key 'forecast_source': unknown choice 'oracle'")
+    with cfg_bad:
+        CatcherConfig(forecast_source="oracle")
+
+
 def test_fingers_wait_at_the_preshape_until_close_lead_before_t_star(parts, seds):
     from torchcatch.catching.online import Catcher, CatcherConfig, MotionConfig, Target
     from torchcatch.flight import BallisticModel

@@ -21,7 +21,9 @@ One :class:`Catcher` composes the real stages of DESIGN.md's data flow (paper Fi
 
 ``forecast_source: truth`` (:class:`CatcherConfig`) is a DIAGNOSTIC: stage 2's EKF and forecast are
 replaced by the true free flight (:meth:`Catcher.set_true_flight`), so that failures of the control
-stages can be told from forecast errors. It is never the system's result.
+stages can be told from forecast errors. ``true_state`` keeps the learned dynamics and forecasts them
+from the true state instead of the EKF's, telling the estimate's errors from the model's. Neither is
+ever the system's result.
 
 The loop is plain tensors and numpy arrays in, joint targets and a finger state out, so it can drive
 any simulator or robot at 500 Hz; :func:`run_throw` drives :class:`~torchcatch.sim.catching_env.CatchingEnv`
@@ -57,7 +59,7 @@ from torchcatch.ds import CDS, TimingController
 from torchcatch.exceptions import ConfigError, DataError, ShapeError
 from torchcatch.flight import EKFConfig, PoseEKF
 from torchcatch.flight.dynamics import GRAVITY
-from torchcatch.flight.forecast import Forecast, step_multiple
+from torchcatch.flight.forecast import Forecast, forecast, forecast_arrays, step_multiple
 from torchcatch.geometry import (
     axis_angle_to_matrix,
     gram_schmidt,
@@ -88,8 +90,8 @@ __all__ = [
 # Outcome classes of one throw (issue 9, item 3); "unreachable" throws are excluded from success rates.
 FAILURE_CLASSES = ("unreachable", "late", "bounced", "limits", "other")
 
-# Where the online loop's flight forecast comes from (CatcherConfig.forecast_source); "truth" is a diagnostic.
-FORECAST_SOURCES = ("model", "truth")
+# Where the online loop's flight forecast comes from (CatcherConfig.forecast_source); all but "model" are diagnostics.
+FORECAST_SOURCES = ("model", "truth", "true_state")
 
 # Which velocity the palm constraint opposes (CatcherConfig.palm_velocity).
 PALM_VELOCITIES = ("object", "grasp_point")
@@ -309,7 +311,10 @@ class CatcherConfig:
             the true future of the free flight (:meth:`Catcher.set_true_flight`, from the simulator's
             physics) sampled at ``forecast_dt`` from each measurement on, so control failures can be told
             from forecast failures; the measurements still decide when the planner runs (rate, dropouts,
-            visibility), the EKF is not run. Never the result.
+            visibility), the EKF is not run. ``"true_state"``: a DIAGNOSTIC too, the learned dynamics
+            forecast from the true state of the free flight at each measurement (interpolated on its
+            grid) instead of the EKF's estimate, which keeps running: the gap to ``"model"`` is the state
+            estimate's, the gap to ``"truth"`` the dynamics model's. Never the result.
     """
 
     measurement: RecordingConfig = dataclasses.field(default_factory=RecordingConfig)
@@ -333,7 +338,7 @@ class CatcherConfig:
     motion: MotionConfig = dataclasses.field(default_factory=MotionConfig)
     control_dt: float = 0.002
     limits: JointLimits = dataclasses.field(default_factory=JointLimits)
-    forecast_source: Literal["model", "truth"] = "model"
+    forecast_source: Literal["model", "truth", "true_state"] = "model"
 
     def __post_init__(self) -> None:
         if self.forecast_source not in FORECAST_SOURCES:
@@ -1209,21 +1214,22 @@ class Catcher:
             Whether the planner ran.
         """
         t_start = time.perf_counter()
-        truth = self.cfg.forecast_source == "truth"
-        if truth:
-            if self._true is None:
-                raise ConfigError(
-                    "forecast_source 'truth' needs the true flight: call Catcher.set_true_flight after reset"
-                )
-        elif self.ekf.t is None or self._init_t:
-            self._init_t.append(float(t))
-            self._init_z.append(np.asarray(z, dtype=np.float64))
-            if len(self._init_t) < self.cfg.ekf_init_frames:
-                return False
-            self.ekf.reset(np.asarray(self._init_t), np.stack(self._init_z))
-            self._init_t, self._init_z = [], []
-        else:
-            self.ekf.update(float(t), torch.as_tensor(z, dtype=torch.float64))
+        source = self.cfg.forecast_source
+        truth = source == "truth"
+        if source != "model" and self._true is None:
+            raise ConfigError(
+                f"forecast_source {source!r} needs the true flight: call Catcher.set_true_flight after reset"
+            )
+        if not truth:  # with the true flight the EKF is not run
+            if self.ekf.t is None or self._init_t:
+                self._init_t.append(float(t))
+                self._init_z.append(np.asarray(z, dtype=np.float64))
+                if len(self._init_t) < self.cfg.ekf_init_frames:
+                    return False
+                self.ekf.reset(np.asarray(self._init_t), np.stack(self._init_z))
+                self._init_t, self._init_z = [], []
+            else:
+                self.ekf.update(float(t), torch.as_tensor(z, dtype=torch.float64))
         t_ekf = time.perf_counter()
         if (
             self.target is not None
@@ -1237,6 +1243,8 @@ class Catcher:
             fc = self._true_forecast(float(t))
             zeta = fc.zeta[0].detach().cpu().numpy().astype(np.float64, copy=False)
             times = fc.t.detach().cpu().numpy().astype(np.float64, copy=False)
+        elif source == "true_state":
+            times, zeta = self._forecast_from(self._true_state(float(t)), float(t))
         else:  # NumPy in and out: torch's checks and tensors were ~0.2 ms of a ~0.5 ms forecast
             times, zeta = self.ekf.forecast_numpy(
                 self._catch_window(), dt=self.cfg.forecast_dt, step=self.cfg.forecast_step,
@@ -1549,6 +1557,37 @@ class Catcher:
             if self._within_reach_many(plan.slice_eta[plan.slice_feasible]).any():
                 return True
         return False
+
+    def _true_state(self, t: float) -> np.ndarray:
+        """``(14,)`` the true free flight's state at ``t``, linear between its grid points (unit quaternion)."""
+        t0, step, zeta = self._true
+        u = min(max((t - t0) / step, 0.0), zeta.shape[0] - 1.0)
+        i = min(int(u), zeta.shape[0] - 2)
+        w = u - i
+        x = ((1.0 - w) * zeta[i] + w * zeta[i + 1]).numpy().astype(np.float64)
+        x[3:7] /= np.linalg.norm(x[3:7])
+        return x
+
+    def _forecast_from(self, x: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(t (T,), zeta (T, 14))``: the learned dynamics forecast from the state ``x (14,)`` at ``t``, on the
+        loop's slices and steps (``forecast_source: true_state``)."""
+        cfg = self.cfg
+        out = forecast_arrays(
+            self.dynamics,
+            x,
+            self._catch_window(),
+            cfg.forecast_dt,
+            t,
+            cfg.forecast_step,
+            cfg.forecast_kernel_dtype,
+        )
+        if out is None:  # not a compiled model: the torch forecast, the same numbers
+            fc = forecast(
+                self.dynamics, torch.from_numpy(x)[None], self._catch_window(), cfg.forecast_dt, t,
+                step=cfg.forecast_step, kernel_dtype=cfg.forecast_kernel_dtype,
+            )  # fmt: skip
+            out = fc.t.numpy().astype(np.float64), fc.zeta[0].detach().numpy().astype(np.float64)
+        return out
 
     def _true_forecast(self, t: float) -> Forecast:
         """The true flight from ``t`` on, every ``forecast_dt`` for ``forecast_horizon`` (to its end)."""
@@ -1898,9 +1937,9 @@ def run_throw(
     env.reset()
     catcher.reset(env.arm_qpos(), seed=seed)
     true_flight = None
-    if catcher.cfg.forecast_source == "truth" or cfg.unreachable_from == "flight":
+    if catcher.cfg.forecast_source != "model" or cfg.unreachable_from == "flight":
         true_flight = env.free_flight(max_time=cfg.max_time + cfg.hold_time)
-    if catcher.cfg.forecast_source == "truth":  # diagnostic: the loop is told the true free flight
+    if catcher.cfg.forecast_source != "model":  # diagnostic: the loop is told the true free flight
         catcher.set_true_flight(true_flight)
     catchable = catcher.catchable(true_flight) if cfg.unreachable_from == "flight" else None
     dt = env.dt
