@@ -129,6 +129,10 @@ class CatchingEvalConfig:
             positions are in the paper's motion-capture frame, whose placement relative to the robot
             is not given. None: the release points as drawn.
         catcher: the online loop (measurement model, EKF, forecast, replanning, motion, joint limits).
+        close_lead: per-object ``catcher.motion.close_lead`` (s before t* the fingers are commanded
+            closed), for the objects named; the others keep ``catcher``'s. How early a hand must start
+            closing depends on what it closes on (the paper's finger coupling is learned per object from
+            human catches): a thin neck needs the fingers further closed when it arrives than a wide box.
         planner: the catch planner.
         classify: success rule and failure thresholds.
         models: model files.
@@ -158,6 +162,7 @@ class CatchingEvalConfig:
     data_config: str = "configs/data/{object}.yaml"
     aim: ThrowAim | None = dataclasses.field(default_factory=ThrowAim)
     catcher: CatcherConfig = dataclasses.field(default_factory=CatcherConfig)
+    close_lead: dict[str, float] = dataclasses.field(default_factory=dict)
     planner: PlannerConfig = dataclasses.field(default_factory=lambda: PlannerConfig(palm_axis="+x"))
     classify: ClassifyConfig = dataclasses.field(default_factory=ClassifyConfig)
     models: ModelPaths = dataclasses.field(default_factory=ModelPaths)
@@ -182,6 +187,18 @@ class CatchingEvalConfig:
             raise ConfigError(f"'throws' and 'workers' must be >= 1, got {self.throws} and {self.workers}")
         if self.video_throws < 0 or len(self.video_size) != 2:
             raise ConfigError("'video_throws' must be >= 0 and 'video_size' two integers (width, height)")
+        for name, lead in self.close_lead.items():
+            if name not in _ALL_OBJECTS:
+                raise ConfigError(f"key 'close_lead': {unknown('object', name, _ALL_OBJECTS)}")
+            if not (math.isfinite(lead) and lead >= 0):
+                raise ConfigError(f"key 'close_lead.{name}': expected a time >= 0 (s), got {lead!r}")
+
+    def catcher_for(self, name: str) -> CatcherConfig:
+        """The online loop's config for object ``name``: ``catcher`` with its ``close_lead`` if one is set."""
+        if name not in self.close_lead:
+            return self.catcher
+        motion = dataclasses.replace(self.catcher.motion, close_lead=self.close_lead[name])
+        return dataclasses.replace(self.catcher, motion=motion)
 
     @property
     def object_list(self) -> list[str]:
@@ -322,7 +339,14 @@ class ThrowRunner:
             planner = CatchPlanner(_load_grasp(self.cfg, name, self.used), reach, self.cfg.planner)
             dynamics = _load_dynamics(self.cfg, name, self.used)
             catcher = Catcher(
-                chain, planner, dynamics, pos, ori, cds, self.cfg.catcher, home_qpos=self.cfg.home_qpos
+                chain,
+                planner,
+                dynamics,
+                pos,
+                ori,
+                cds,
+                self.cfg.catcher_for(name),
+                home_qpos=self.cfg.home_qpos,
             )
             w, h = self.cfg.video_size
             from torchcatch.sim.robot import controller_config
@@ -495,6 +519,7 @@ def _metrics(cfg: CatchingEvalConfig, records: list[dict[str, Any]], wall: float
     out["servo_kp"] = cfg.servo_kp
     out["velocity_preset"] = cfg.catcher.limits.velocity_preset
     out["throw_preset"] = {name: throw_for(cfg, name).preset for name in cfg.object_list}
+    out["close_lead"] = {name: cfg.catcher_for(name).motion.close_lead for name in cfg.object_list}
     out["workers"] = cfg.workers
     out["wall_s"] = wall
     out["models"] = records[0].get("models", {}) if records else {}

@@ -38,6 +38,23 @@ def test_config_rejects_unknown_objects_and_keys():
         config.from_dict(CatchingEvalConfig, {"throwz": 3})
 
 
+def test_close_lead_per_object_overrides_the_motion_config_of_that_object_only():
+    from eval.catching import CatchingEvalConfig
+
+    cfg = config.from_dict(
+        CatchingEvalConfig, {"catcher": {"motion": {"close_lead": 0.03}}, "close_lead": {"water_bottle": 0.045}}
+    )
+    assert cfg.catcher_for("water_bottle").motion.close_lead == 0.045
+    assert cfg.catcher_for("water_bottle").motion.preshape == cfg.catcher.motion.preshape  # the rest kept
+    assert cfg.catcher_for("box") is cfg.catcher and cfg.catcher.motion.close_lead == 0.03
+    with pytest.raises(ConfigError, match="key 'close_lead': unknown object 'botle'"):
+        config.from_dict(CatchingEvalConfig, {"close_lead": {"botle": 0.04}})
+    with pytest.raises(ConfigError, match=r"key 'close_lead.box': expected a time >= 0 \(s\), got -0.01"):
+        config.from_dict(CatchingEvalConfig, {"close_lead": {"box": -0.01}})
+    with pytest.raises(ConfigError, match="key 'close_lead.box': expected float"):
+        config.from_dict(CatchingEvalConfig, {"close_lead": {"box": "soon"}})
+
+
 def test_shipped_config_loads():
     from eval.catching import _REPO, CatchingEvalConfig
 
