@@ -852,6 +852,33 @@ def test_a_plan_is_followed_only_if_the_joints_get_there_in_time(parts, seds):
         JointReachConfig(speed_fraction=0.0)
 
 
+def test_follow_late_lets_a_correction_be_late_by_that_much_and_no_more(parts, seds):
+    from torchcatch.catching.online import Catcher, CatcherConfig, JointReachConfig
+    from torchcatch.flight import BallisticModel
+    from torchcatch.geometry import pose9_from_pR
+
+    chain, planner, cds = parts
+    cfg = CatcherConfig(follow_object=True, follow_late=0.1, joint_reach=JointReachConfig(speed_fraction=1.0))
+    catcher = Catcher(chain, planner, BallisticModel(), seds, seds, cds, cfg)
+    catcher.reset(catcher.home)
+    q_far = torch.tensor(IIWA_HOME, dtype=torch.float64) + torch.tensor([0.8, 0.3, 0.0, -0.4, 0.0, 0.0, 0.0])
+    p, R = chain.fk(q_far[None])
+    eta = pose9_from_pR(p[0], R[0]).numpy()
+    needs = np.full(1, np.inf)
+    catcher._first_in_time(eta[None], np.zeros(1), needs)
+    need, lead = float(needs[0]), catcher.cfg.motion.arrival_lead
+    assert 0.2 < need < 1.0
+    assert catcher._in_time(eta, lead + need + 0.01, 0.0)
+    short = lead + need - 0.05  # the joints need 50 ms more than the time left
+    assert not catcher._in_time(eta, short, 0.0)
+    assert catcher._in_time(eta, short, 0.0, late=cfg.follow_late)
+    assert not catcher._in_time(eta, lead + need - 0.15, 0.0, late=cfg.follow_late)
+    assert catcher._in_time(eta, lead, 0.0, late=math.inf)  # any correction the IK converges to
+    for bad in (-0.01, math.nan):
+        with pytest.raises(ConfigError, match="key 'follow_late': expected a time >= 0"):
+            CatcherConfig(follow_late=bad)
+
+
 def test_without_a_target_the_least_late_pose_is_taken_up_to_first_target_excess(parts, seds):
     from torchcatch.catching.online import Catcher, CatcherConfig, JointReachConfig, Target
     from torchcatch.flight import BallisticModel

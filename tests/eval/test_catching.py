@@ -42,7 +42,8 @@ def test_close_lead_per_object_overrides_the_motion_config_of_that_object_only()
     from eval.catching import CatchingEvalConfig
 
     cfg = config.from_dict(
-        CatchingEvalConfig, {"catcher": {"motion": {"close_lead": 0.03}}, "close_lead": {"water_bottle": 0.045}}
+        CatchingEvalConfig,
+        {"catcher": {"motion": {"close_lead": 0.03}}, "close_lead": {"water_bottle": 0.045}},
     )
     assert cfg.catcher_for("water_bottle").motion.close_lead == 0.045
     assert cfg.catcher_for("water_bottle").motion.preshape == cfg.catcher.motion.preshape  # the rest kept

@@ -297,6 +297,10 @@ class CatcherConfig:
             object, at the object's pose the new forecast gives for t*, if that pose is feasible
             (:meth:`~torchcatch.catching.CatchPlanner.pose_feasible`) and the arm gets there in time
             (``joint_reach``). Without it an early target whose forecast was off is kept until the freeze.
+        follow_late: how late (s) a ``follow_object`` correction may be by the joint-time check and still
+            be taken: the arm then gets only part of the way by t*, which still moves the palm toward the
+            object's newest forecast instead of leaving it on a stale one. 0: only corrections in time.
+            The IK must still converge to the corrected pose (``joint_reach``'s tolerances).
         palm_velocity: the velocity the palm must oppose (eq. 12) on every slice the loop plans on or
             checks. ``"object"``: the object frame's linear velocity (the paper). ``"grasp_point"``: the
             velocity ``v + omega x R r_g`` of the object's point at the graspable space's mean palm
@@ -334,6 +338,7 @@ class CatcherConfig:
     replan: ReplanConfig = dataclasses.field(default_factory=ReplanConfig)
     joint_reach: JointReachConfig | None = dataclasses.field(default_factory=JointReachConfig)
     follow_object: bool = False
+    follow_late: float = 0.0
     palm_velocity: Literal["object", "grasp_point"] = "object"
     motion: MotionConfig = dataclasses.field(default_factory=MotionConfig)
     control_dt: float = 0.002
@@ -353,6 +358,8 @@ class CatcherConfig:
             )
         if self.ekf_init_frames < 1:
             raise ConfigError(f"key 'ekf_init_frames': expected an int >= 1, got {self.ekf_init_frames!r}")
+        if not (self.follow_late >= 0):  # inf allowed: any correction the IK converges to
+            raise ConfigError(f"key 'follow_late': expected a time >= 0 (s), got {self.follow_late!r}")
         for name in ("forecast_dt", "forecast_horizon", "max_slice_distance", "control_dt"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
@@ -1353,7 +1360,7 @@ class Catcher:
                 torch.from_numpy(eta), torch.from_numpy(zeta[k, :3]), torch.from_numpy(R_obj),
                 torch.from_numpy(self._palm_velocity(zeta[k : k + 1], R_obj[None])[0]),
             )
-            and self._in_time(eta, t_star, t)
+            and self._in_time(eta, t_star, t, late=self.cfg.follow_late)
         )  # fmt: skip
         if ok:
             self.target = Target(
@@ -1369,11 +1376,13 @@ class Catcher:
             return zeta[:, 7:10]
         return point_velocity(zeta[:, 7:10], zeta[:, 3:7], zeta[:, 10:14], R, self._grasp_point)
 
-    def _in_time(self, eta: np.ndarray, t_star: float, t: float) -> bool:
-        """Whether the arm gets from its commanded joints to the pose ``eta (9,)`` by ``t*`` (``joint_reach``)."""
+    def _in_time(self, eta: np.ndarray, t_star: float, t: float, late: float = 0.0) -> bool:
+        """Whether the arm gets from its commanded joints to the pose ``eta (9,)`` by ``t*`` (``joint_reach``),
+        or at most ``late`` seconds after."""
         if self.cfg.joint_reach is None:
             return True
-        return self._first_in_time(eta[None], np.array([t_star - t - self.cfg.motion.arrival_lead])) == 0
+        budget = t_star - t - self.cfg.motion.arrival_lead + late
+        return self._first_in_time(eta[None], np.array([budget])) == 0
 
     def _first_in_time(self, etas: np.ndarray, budgets: np.ndarray, needs: np.ndarray | None = None) -> int:
         """:meth:`ArmKinematics.first_in_time` from the commanded joints with ``joint_reach``'s options;
