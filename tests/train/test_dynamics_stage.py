@@ -122,3 +122,22 @@ def test_trained_model_beats_ballistic_at_0_1s(stage):
             errs[name].append((end - truth).norm(dim=1))
     svr, ballistic = (float(torch.cat(errs[n]).mean()) for n in ("svr", "ballistic"))
     assert svr < 0.7 * ballistic, (svr, ballistic)
+
+
+@pytest.mark.parametrize("name", ["bottle", "water_bottle", "box", "hammer", "racket"])
+def test_shipped_model_was_trained_with_the_shipped_config(name):
+    import json
+
+    from safetensors import safe_open
+
+    from torchcatch import config
+
+    cfg = config.load(DynamicsConfig, f"configs/dynamics/{name}.yaml")
+    with safe_open(f"models/dynamics/{name}.safetensors", "pt") as f:
+        header = json.loads(f.metadata()["torchcatch"])
+    shipped, trained = config.to_dict(cfg), header["config"]
+    # Everything that decides the data, the samples and the fit (not logging or progress bars).
+    for key in ("object", "seed", "data_config", "max_train_throws", "max_samples", "stride", "inputs",
+                "preprocess", "grid"):  # fmt: skip
+        assert trained[key] == shipped[key], f"{name}: models/dynamics was trained with another {key!r}"
+    assert header["meta"]["object"] == name
