@@ -581,6 +581,7 @@ def run(cfg: CatchingEvalConfig) -> dict[str, Any]:
     torch.set_num_threads(1)
     t0 = time.perf_counter()
     cfg.out_dir.mkdir(parents=True, exist_ok=True)
+    write_text(cfg.out_dir / "config.yaml", config.dump(cfg))  # what ran (eval.compare_catching diffs it)
     throw_dir = cfg.out_dir / "throws"
     throw_dir.mkdir(exist_ok=True)
     for old in throw_dir.glob("*.json"):

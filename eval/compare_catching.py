@@ -8,6 +8,10 @@ the exact McNemar p-value of those discordant pairs (the chance of a split at le
 change did nothing). A difference of a few throws in 150 is usually within it; the outcome transitions
 (``success -> bounced``, ...) say where the change acted.
 
+Each run's ``config.yaml`` (written by ``eval.catching``) is compared too: ``config_diff`` lists every
+setting that differs (``{key: [a, b]}``, output and logging options left out), so that a comparison says
+what changed between the runs and not only what the runs were named.
+
 Writes ``comparison.json`` in ``--out_dir`` (default: RUN_B) and prints it as the last stdout line.
 """
 
@@ -20,9 +24,14 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import yaml
+
 from eval.common import mcnemar_exact_p, wilson_interval
 from torchcatch.exceptions import ConfigError, DataError
 from torchcatch.io import read_json, write_json
+
+# Settings that do not change which throws are caught.
+_NOT_COMPARED = ("out_dir", "progress_bar", "workers", "video_throws", "video_fps", "video_size", "camera")
 
 
 def load_run(run: str | Path) -> tuple[dict[str, Any], dict[tuple[str, int], str]]:
@@ -46,6 +55,26 @@ def load_run(run: str | Path) -> tuple[dict[str, Any], dict[tuple[str, int], str
             raise DataError(f"{files[1]}:{n}: a throw record needs 'object', 'index' and 'outcome'")
         outcomes[(rec["object"], int(rec["index"]))] = rec["outcome"]
     return metrics, outcomes
+
+
+def _flat(d: Any, prefix: str = "") -> dict[str, Any]:
+    if not isinstance(d, dict):
+        return {prefix[:-1]: d}
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        out.update(_flat(v, f"{prefix}{k}."))
+    return out
+
+
+def config_diff(run_a: str | Path, run_b: str | Path) -> dict[str, list[Any]] | None:
+    """``{dotted key: [value in A, value in B]}`` of the settings that differ between the runs' ``config.yaml``;
+    None when a run has none (written by ``eval.catching`` since it records its config)."""
+    paths = Path(run_a) / "config.yaml", Path(run_b) / "config.yaml"
+    if not all(p.is_file() for p in paths):
+        return None
+    fa, fb = (_flat(yaml.safe_load(p.read_text()) or {}) for p in paths)
+    keys = sorted(set(fa) | set(fb))
+    return {k: [fa.get(k), fb.get(k)] for k in keys if k not in _NOT_COMPARED and fa.get(k) != fb.get(k)}
 
 
 def _paired(a: dict[tuple[str, int], str], b: dict[tuple[str, int], str], keys: list) -> dict[str, Any]:
@@ -95,6 +124,7 @@ def compare(run_a: str | Path, run_b: str | Path) -> dict[str, Any]:
         "excluded_a_only": sum(a[k] == "unreachable" and b[k] != "unreachable" for k in keys),
         "excluded_b_only": sum(b[k] == "unreachable" and a[k] != "unreachable" for k in keys),
         "transitions": dict(transitions.most_common()),
+        "config_diff": config_diff(run_a, run_b),
     }
 
 
@@ -114,6 +144,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--out_dir", default=None, help="where comparison.json goes (default: RUN_B)")
     args = ap.parse_args(argv)
     c = compare(args.run_a, args.run_b)
+    diff = c["config_diff"]
+    if diff is None:
+        print("config: not compared (a run without config.yaml)", file=sys.stderr)
+    else:
+        changed = ", ".join(f"{k}: {va!r} -> {vb!r}" for k, (va, vb) in diff.items())
+        print(f"config: {changed or 'the same'}", file=sys.stderr)
     print(_table(c), file=sys.stderr)
     out = Path(args.out_dir if args.out_dir is not None else args.run_b)
     write_json(out / "comparison.json", c)  # not metrics.json: RUN_B's own metrics stay as they are

@@ -91,6 +91,7 @@ def test_one_throw_of_one_object(tmp_path):
     cfg = config.from_dict(CatchingEvalConfig, overrides)
     metrics = run(cfg)
     saved = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert config.load(CatchingEvalConfig, tmp_path / "out" / "config.yaml") == cfg  # what ran, round-tripped
     assert saved["success_rate_overall"] == metrics["success_rate_overall"]
     for key in ("success_rate", "success_rate_overall", "failures", "excluded_unreachable", "plan_ms_median",
                 "plan_ms_p99", "tick_ms_median", "tick_ms_p99"):  # fmt: skip

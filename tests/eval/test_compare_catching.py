@@ -89,3 +89,24 @@ def test_compare_refuses_runs_of_other_throws_or_without_outputs(tmp_path):
     (tmp_path / "e" / "throws.jsonl").write_text('{"object": "bottle"}\n')
     with pytest.raises(DataError, match="throws.jsonl:1: a throw record needs"):
         compare(tmp_path / "a", tmp_path / "e")
+
+
+def test_compare_names_the_settings_that_differ_between_the_runs_configs(tmp_path):
+    from eval.catching import CatchingEvalConfig
+    from eval.compare_catching import compare
+    from torchcatch import config
+
+    outcomes = {("bottle", 0): "success"}
+    for name, overrides in (
+        ("a", {"out_dir": "runs/a", "workers": 1}),
+        ("b", {"out_dir": "runs/b", "workers": 2, "catcher": {"follow_late": 0.1}, "close_lead": {"box": 0.04}}),
+    ):  # fmt: skip
+        _run(tmp_path / name, 1000, outcomes)
+        cfg = config.from_dict(CatchingEvalConfig, overrides)
+        (tmp_path / name / "config.yaml").write_text(config.dump(cfg))
+    c = compare(tmp_path / "a", tmp_path / "b")
+    # output folders and worker counts do not change what is caught: not listed
+    assert c["config_diff"] == {"catcher.follow_late": [0.0, 0.1], "close_lead.box": [None, 0.04]}
+    assert compare(tmp_path / "a", tmp_path / "a")["config_diff"] == {}
+    (tmp_path / "a" / "config.yaml").unlink()  # a run from before config.yaml was written
+    assert compare(tmp_path / "a", tmp_path / "b")["config_diff"] is None
