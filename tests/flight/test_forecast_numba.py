@@ -26,7 +26,14 @@ forecast_module = importlib.import_module("torchcatch.flight.forecast")  # the p
 
 MODELS = Path(__file__).resolve().parents[2] / "models" / "dynamics"
 SHIPPED = sorted(p.stem for p in MODELS.glob("*.safetensors"))
-ATOL = 1e-10  # the paths differ by the order of the RBF sums only: ~1e-13 over a 1-s forecast
+ATOL = 1e-10  # the paths differ by the order of the RBF sums only: ~1e-13 over a 1-s forecast at C <= 30
+
+
+def _rounding(model) -> float:
+    """How much larger than at C = 30 the rounding of a model's RBF sums can be: the dual coefficients are bounded
+    by C, and a sum of terms up to C that cancels to an acceleration of order one keeps eps * C of it (the shipped
+    models' C is 10-1000; at C 1000 the paths differ by up to 3e-10 and float32 moves a forecast by up to 1.5 mm)."""
+    return max(1.0, float(model.hparams.get("C", 30.0)) / 30.0)
 
 
 @pytest.fixture(scope="module")
@@ -135,8 +142,10 @@ def test_float32_kernels_move_a_forecast_by_micrometres(name, shipped, compiled)
     f32 = forecast(model, z0, 0.6, step=0.02, kernel_dtype="float32")
     assert f32.zeta.dtype == torch.float64 and f32.zeta.shape == ref.zeta.shape
     d = (f32.zeta - ref.zeta)[..., :7]
-    assert 0 < float(d[..., :3].norm(dim=-1).max()) < 1e-4  # float32 did run, and moved it < 0.1 mm
-    assert float(d[..., 3:7].norm(dim=-1).max()) < 1e-3
+    # float32 did run, and moved it < 0.1 mm at C <= 30 (bound scaled with C; the forecast's own error 0.6 s
+    # ahead is centimetres)
+    assert 0 < float(d[..., :3].norm(dim=-1).max()) < 1e-4 * _rounding(model)
+    assert float(d[..., 3:7].norm(dim=-1).max()) < 2e-4 * _rounding(model)  # 3e-3 (0.4 deg) at C 1000
     with pytest.raises(ConfigError, match="kernel_dtype must be 'float64' or 'float32', got 'float16'"):
         forecast(model, z0, 0.6, kernel_dtype="float16")
 
@@ -150,7 +159,7 @@ def test_shipped_body_model_numba_equals_torchscript(name, batch, shipped, compi
     for horizon, n_slices in ((1.0, 101), (0.237, 25)):  # a multiple of dt, and a shortened last step
         fast = forecast(model, z0, horizon, backend="numba")
         assert fast.zeta.shape == (batch, n_slices, 14) and float(fast.t[-1]) == horizon
-        _assert_same(fast, forecast(model, z0, horizon, backend="torch"))
+        _assert_same(fast, forecast(model, z0, horizon, backend="torch"), ATOL * _rounding(model))
 
 
 def test_shipped_body_model_numba_equals_the_generic_integrator(shipped, compiled):
@@ -188,11 +197,11 @@ def test_auto_runs_numba_for_float64_and_torchscript_otherwise(shipped, compiled
     monkeypatch.setattr(_forecast_numba, "rbf_rk4", lambda *a: calls.append(1) or kernel(*a))
     fc = forecast(model, z0, 0.3)
     assert calls == [1]
-    _assert_same(fc, forecast(model, z0, 0.3, backend="torch"))
+    _assert_same(fc, forecast(model, z0, 0.3, backend="torch"), ATOL * _rounding(model))
     # float32: TorchScript in float32 (numba is float64 only)
     fc32 = forecast(model, z0.float(), 0.3)
     assert calls == [1] and fc32.zeta.dtype == torch.float32
-    torch.testing.assert_close(fc32.zeta, fc.zeta.float(), rtol=0, atol=1e-4)
+    torch.testing.assert_close(fc32.zeta, fc.zeta.float(), rtol=0, atol=2e-4 * _rounding(model))
     # without numba, auto falls back to TorchScript and backend="numba" says what is missing
     monkeypatch.setattr(forecast_module, "_numba_kernels", lambda: None)
     _assert_same(forecast(model, z0, 0.3), fc)
@@ -269,10 +278,11 @@ def test_fast_jacobian_of_shipped_body_models_equals_autograd(name, shipped, com
     calls = _count_calls(monkeypatch, "rbf_jacobian")
     J = fast_jacobian(model, z)
     assert calls == [1] and J.shape == (3, 7, 14) and J.dtype == torch.float64
-    # Analytic against autograd through forward: rounding only (measured ~2e-12 on entries up to ~30).
-    torch.testing.assert_close(J, autograd_jacobian(model, z), rtol=0, atol=1e-10)
-    # ObjectDynamics.jacobian of a body model is central differences, ~1e-6 off.
-    torch.testing.assert_close(J, model.jacobian(z), rtol=0, atol=2e-5)
+    # Analytic against autograd through forward: rounding only (measured ~2e-12 on entries up to ~30 at C 30,
+    # 1.5e-10 on entries up to ~180 at C 1000).
+    torch.testing.assert_close(J, autograd_jacobian(model, z), rtol=0, atol=1e-10 * _rounding(model))
+    # ObjectDynamics.jacobian of a body model is central differences, ~1e-6 of the largest entry off.
+    torch.testing.assert_close(J, model.jacobian(z), rtol=0, atol=2e-6 * float(J.abs().max()))
 
 
 def test_fast_jacobian_of_a_state_model_equals_the_closed_form_and_autograd(state_model, compiled):
