@@ -48,7 +48,8 @@ catcher:
   forecast_step: 0.03        # s; RK4 step (slices between steps interpolated). A 0.5-s bottle forecast: 0.17 ms
                              # (10 ms steps 0.63, 20 ms 0.24); against 10 ms steps 0.03-0.18 mm off (racket
                              # 2.6 mm, quaternion 4e-3), far below the forecast's own error (20 ms: 0.01-0.5 mm)
-  forecast_kernel_dtype: float32  # the RBF loops over the support vectors in float32: ~0.7 of the cost, <0.05 mm
+  forecast_kernel_dtype: float32  # the RBF loops over the support vectors in float32: ~0.7 of the cost; 0.6 s ahead
+                             # 0.03-1.5 mm off with the shipped models (C up to 1000); float64: 64 vs 65 of 148 caught
   forecast_horizon: 1.0      # s past the measurement, cut where the object reaches floor_z
   floor_z: 0.05
   max_slice_distance: 1.5    # m from the base; farther slices cannot be reached
@@ -78,6 +79,9 @@ catcher:
   follow_object: true         # no new plan in time: move the target with the object's new pose at t* (the same grasp),
                                # if feasible and in time. Validation seed 2000 (40 per object) 31 vs 29 of 101; seed
                                # 1000 (50 per object) 52 vs 47 of 148 (5 bounced throws caught, none lost)
+  follow_late: 0.0             # s; > 0: such a correction may be this late by the joint check (the arm gets part of the way
+                               # instead of staying on a target set 0.3-0.5 s before t*). 0.1: seed 1000 68 vs 65 of 148,
+                               # seed 2000 49 vs 47 of 101, seed 3000 57 vs 59 of 121: no gain where it was not chosen
   palm_velocity: object      # eq. 12 opposes the frame's v (the paper). grasp_point (v + w x R r_g, the mean grasp's
                              # point) caught 63 vs 58, 47 vs 47 and 48 vs 52 on the throws counted either way of
                              # seeds 1000, 2000 and 3000: no gain over three seeds, +0.04 ms a plan
