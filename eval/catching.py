@@ -522,7 +522,7 @@ def _metrics(cfg: CatchingEvalConfig, records: list[dict[str, Any]], wall: float
     out["close_lead"] = {name: cfg.catcher_for(name).motion.close_lead for name in cfg.object_list}
     out["workers"] = cfg.workers
     out["wall_s"] = wall
-    out["models"] = records[0].get("models", {}) if records else {}
+    out["models"] = {k: v for r in records for k, v in r.get("models", {}).items()}  # every object's files
     out["warnings"] = sorted({w for r in records for w in r.get("warnings", {})})
     return out
 
