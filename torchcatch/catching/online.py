@@ -59,7 +59,7 @@ from torchcatch.ds import CDS, TimingController
 from torchcatch.exceptions import ConfigError, DataError, ShapeError
 from torchcatch.flight import EKFConfig, PoseEKF
 from torchcatch.flight.dynamics import GRAVITY
-from torchcatch.flight.forecast import Forecast, forecast, forecast_arrays, step_multiple
+from torchcatch.flight.forecast import Forecast, forecast_numpy, step_multiple
 from torchcatch.geometry import (
     axis_angle_to_matrix,
     gram_schmidt,
@@ -1581,7 +1581,7 @@ class Catcher:
         """``(t (T,), zeta (T, 14))``: the learned dynamics forecast from the state ``x (14,)`` at ``t``, on the
         loop's slices and steps (``forecast_source: true_state``)."""
         cfg = self.cfg
-        out = forecast_arrays(
+        return forecast_numpy(
             self.dynamics,
             x,
             self._catch_window(),
@@ -1590,13 +1590,6 @@ class Catcher:
             cfg.forecast_step,
             cfg.forecast_kernel_dtype,
         )
-        if out is None:  # not a compiled model: the torch forecast, the same numbers
-            fc = forecast(
-                self.dynamics, torch.from_numpy(x)[None], self._catch_window(), cfg.forecast_dt, t,
-                step=cfg.forecast_step, kernel_dtype=cfg.forecast_kernel_dtype,
-            )  # fmt: skip
-            out = fc.t.numpy().astype(np.float64), fc.zeta[0].detach().numpy().astype(np.float64)
-        return out
 
     def _true_forecast(self, t: float) -> Forecast:
         """The true flight from ``t`` on, every ``forecast_dt`` for ``forecast_horizon`` (to its end)."""

@@ -27,7 +27,7 @@ from torchcatch.flight.forecast import (
     _numba_kernels,
     fast_rk4_step,
     forecast,
-    forecast_arrays,
+    forecast_numpy,
     project_quaternion_,
     rbf_expansion,
 )
@@ -483,10 +483,4 @@ class PoseEKF:
         """:meth:`forecast` as NumPy arrays ``(t (T,), zeta (T, 14))``: the same numbers, on the compiled
         path without tensors when it can run (:func:`~torchcatch.flight.forecast.forecast_arrays`)."""
         self._need()
-        out = forecast_arrays(self.model, self._xn, horizon, dt, float(self.t), step, kernel_dtype)
-        if out is not None:
-            return out
-        fc = self.forecast(horizon, dt, step, kernel_dtype)
-        return fc.t.detach().cpu().numpy().astype(np.float64), fc.zeta[0].detach().cpu().numpy().astype(
-            np.float64
-        )
+        return forecast_numpy(self.model, self._xn, horizon, dt, float(self.t), step, kernel_dtype)

@@ -555,6 +555,29 @@ def forecast_arrays(
     return out_t, out[0]
 
 
+def forecast_numpy(
+    model: AccelerationModel,
+    x0: np.ndarray,
+    horizon: float,
+    dt: float,
+    t0: float,
+    step: float | None = None,
+    kernel_dtype: str = "float64",
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`forecast` of one float64 state ``x0 (14,)`` as NumPy arrays ``(t (T,), zeta (T, 14))``: on the
+    compiled path without tensors (:func:`forecast_arrays`) when it can run, else through :func:`forecast`
+    (the same numbers)."""
+    out = forecast_arrays(model, x0, horizon, dt, t0, step, kernel_dtype)
+    if out is not None:
+        return out
+    fc = forecast(
+        model, torch.from_numpy(x0)[None], horizon, dt=dt, t0=t0, step=step, kernel_dtype=kernel_dtype
+    )
+    return fc.t.detach().cpu().numpy().astype(np.float64), fc.zeta[0].detach().cpu().numpy().astype(
+        np.float64
+    )
+
+
 @torch.no_grad()
 def fast_rk4_step(model: AccelerationModel, zeta: Tensor, h: float) -> Tensor:
     """:func:`rk4_step` (same method, same numbers to rounding), in the compiled kernel when it can run.
