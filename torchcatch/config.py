@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import enum
+import re
 import types
 import typing
 from collections.abc import Mapping, Sequence
@@ -24,6 +25,9 @@ from typing import Any, TypeVar
 import yaml
 
 from torchcatch.exceptions import ConfigError
+
+# A number in exponent notation without a dot (1e-5, 3E+2): a string to YAML 1.1, a float to Python and to YAML 1.2.
+_EXPONENT_FLOAT = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)[eE][+-]?\d+")
 
 T = TypeVar("T")
 
@@ -100,6 +104,8 @@ def _convert(value: Any, tp: Any, key: str) -> Any:
             raise ConfigError(f"key '{key}': expected int, got {value!r}")
         return value
     if tp is float:
+        if isinstance(value, str) and _EXPONENT_FLOAT.fullmatch(value.strip()):
+            return float(value)  # YAML 1.1 (PyYAML) reads 1e-5, without a dot, as a string
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"key '{key}': expected float, got {value!r}")
         return float(value)

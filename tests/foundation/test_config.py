@@ -62,6 +62,20 @@ def test_bad_values_name_the_key(data, message):
         from_dict(Stage, data)
 
 
+def test_exponent_floats_without_a_dot_are_floats(tmp_path):
+    # PyYAML (YAML 1.1) reads 1e-5 as the string '1e-5', in a file and on the command line alike
+    path = tmp_path / "stage.yaml"
+    path.write_text("solver:\n  C: 1e-5\n")
+    assert load(Stage, path).solver.C == 1e-5
+    assert parse_cli(Stage, ["--config", str(path), "--solver.C", "3E+2"]).solver.C == 300.0
+    assert from_dict(Stage, {"ranges": ["-2e3", 1]}).ranges == [-2000.0, 1.0]
+    for bad in ("1e", "e5", "1e-5x", "one"):
+        with pytest.raises(ConfigError, match="key 'solver.C': expected float"):
+            from_dict(Stage, {"solver": {"C": bad}})
+    with pytest.raises(ConfigError, match="key 'seed': expected int"):  # only floats take them
+        from_dict(Stage, {"seed": "1e3"})
+
+
 def test_missing_file(tmp_path):
     with pytest.raises(ConfigError, match="config file not found"):
         load(Stage, tmp_path / "nope.yaml")
