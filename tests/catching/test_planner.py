@@ -543,6 +543,16 @@ def test_feasible_plans_keep_the_wrist_in_the_shipped_reach_models_shell(backend
         n_outside_without += bool(b.feasible and not reach.shell.contains(b.eta.double()))
     assert n_feasible >= 3  # the shell leaves plans to make
     assert n_outside_without >= 1  # and without it some chosen plans are unreachable
+    # pose_feasible, one pose at a time, gives the search's verdict on every slice, the shell included
+    exact = CatchPlanner(grasp, reach, PlannerConfig(dtype="float64", prune_slices=False, **cfg))
+    n_shell = 0
+    for t, p, R, v in _throws_at_the_iiwa(4, 1):
+        a = exact.plan(t, p, R, v, hand)
+        for k in range(len(t)):
+            verdict = exact.pose_feasible(a.slice_eta[k], p[k], R[k], v[k])
+            assert verdict == bool(a.slice_feasible[k])
+            n_shell += not bool(reach.shell.contains(a.slice_eta[k]))
+    assert n_shell >= 1  # some verdicts were the shell's
 
 
 def test_slice_stride_searches_coarse_slices_then_the_choice_neighbours() -> None:
@@ -636,7 +646,8 @@ def test_grasp_samples_are_orthonormal_graspable_and_seeded() -> None:
 
 
 def test_moved_samples_and_their_feasibility_are_the_searchs() -> None:
-    # Samples moved to random slices (eq. 5) and judged in NumPy, against pose_feasible pose by pose.
+    # Samples moved to random slices (eq. 5) and judged in NumPy, against the torch backend's pose_feasible
+    # pose by pose (the compiled backend's pose_feasible shares samples_feasible's palm and shell rules).
     from eval.bench_planner import _rotvec_to_matrix
 
     rng = np.random.default_rng(22)
@@ -664,8 +675,9 @@ def test_moved_samples_and_their_feasibility_are_the_searchs() -> None:
     log_r = planner.reach_log_prob(etas)
     ours = planner.samples_feasible(etas, v, log_r)
     S = x.shape[0]
+    torch_planner = _planner(grasp, reach, thr, dtype="float64", backend="torch")
     ref = np.array([
-        planner.pose_feasible(*(torch.from_numpy(a) for a in (e, P[i // S], R[i // S], u)))
+        torch_planner.pose_feasible(*(torch.from_numpy(a) for a in (e, P[i // S], R[i // S], u)))
         for i, (e, u) in enumerate(zip(etas, v, strict=True))
     ])  # fmt: skip
     np.testing.assert_array_equal(ours, ref)

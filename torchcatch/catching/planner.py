@@ -1819,19 +1819,24 @@ class CatchPlanner:
         Args:
             eta: (9,) pose [p; R[:, 0]; R[:, 1]] with orthonormal columns.
             obj_p: (3,) object position.  obj_R: (3, 3) object rotation.  obj_v: (3,) object velocity.
+            (Tensors or arrays.)
         """
-        eta = eta.to(torch.float64).reshape(1, 9)
-        obj_p, obj_R = obj_p.to(torch.float64).reshape(1, 3), obj_R.to(torch.float64).reshape(1, 3, 3)
-        if self._nb is not None:  # compiled: a few microseconds against ~60 for the torch evaluation
+        if self._nb is not None:  # compiled densities and the NumPy rule: ~20 us against ~0.7 ms in torch
             nb = self._nb
-            lg, lr = _nb_pose_log_probs(
-                eta[0].numpy(), obj_R[0].numpy(), obj_p[0].numpy(), nb[0], nb[1], nb[2], nb[6], nb[7], nb[8]
+            e = np.ascontiguousarray(np.asarray(eta, dtype=np.float64).reshape(9))
+            R = np.ascontiguousarray(np.asarray(obj_R, dtype=np.float64).reshape(3, 3))
+            p = np.ascontiguousarray(np.asarray(obj_p, dtype=np.float64).reshape(3))
+            lg, lr = _nb_pose_log_probs(e, R, p, nb[0], nb[1], nb[2], nb[6], nb[7], nb[8])
+            v = np.asarray(obj_v, dtype=np.float64).reshape(1, 3)
+            return bool(
+                lg >= self.grasp_log_threshold and self.samples_feasible(e[None], v, np.array([lr]))[0]
             )
-            lg, lr = torch.tensor([lg]), torch.tensor([lr])
-        else:  # as the torch search evaluates them, in its dtype
-            dt = self.dtype
-            lg, lr = self._log_probs(eta.to(dt), obj_R.to(dt), obj_p.to(dt))
-        v = obj_v.to(torch.float64).reshape(1, 3)
+        eta = torch.as_tensor(eta, dtype=torch.float64).reshape(1, 9)
+        obj_p = torch.as_tensor(obj_p, dtype=torch.float64).reshape(1, 3)
+        obj_R = torch.as_tensor(obj_R, dtype=torch.float64).reshape(1, 3, 3)
+        dt = self.dtype  # as the torch search evaluates them, in its dtype
+        lg, lr = self._log_probs(eta.to(dt), obj_R.to(dt), obj_p.to(dt))
+        v = torch.as_tensor(obj_v, dtype=torch.float64).reshape(1, 3)
         palm_cos = _palm_cos(
             eta, _incoming(v), v.norm(dim=-1, keepdim=True) > _TINY_SPEED, self._palm_col, self._palm_sign
         )
