@@ -62,7 +62,6 @@ from torchcatch.flight.dynamics import GRAVITY
 from torchcatch.flight.forecast import Forecast, forecast_numpy, step_multiple
 from torchcatch.geometry import (
     axis_angle_to_matrix,
-    gram_schmidt,
     matrix_to_axis_angle,
     pose9_from_pR,
     quat_to_matrix,
@@ -1331,10 +1330,10 @@ class Catcher:
 
     def _set_target(self, choice: _Choice, plan: PlanResult, obj_p: np.ndarray, obj_R: np.ndarray) -> None:
         """Make ``choice`` the target; ``obj_p (T, 3)``, ``obj_R (T, 3, 3)``: the planned slices' object poses."""
-        eta = choice.eta
+        e = choice.eta.numpy()  # NumPy: torch's gram_schmidt and clone took ~0.15 ms of a plan
         self.target = Target(
-            p=eta[:3].clone(), R=gram_schmidt(eta[3:6], eta[6:9]), t=choice.t, plan=plan,
-            object_p=obj_p[choice.k].copy(), object_R=obj_R[choice.k],
+            p=torch.from_numpy(e[:3].copy()), R=torch.from_numpy(_gram_schmidt(e[3:6], e[6:9])), t=choice.t,
+            plan=plan, object_p=obj_p[choice.k].copy(), object_R=obj_R[choice.k],
         )  # fmt: skip
 
     def _follow_object(self, times: np.ndarray, zeta: np.ndarray, t: float) -> bool:
@@ -1622,8 +1621,15 @@ class Catcher:
         return ok
 
     def _within_reach(self, eta: torch.Tensor | np.ndarray) -> bool:
-        """:meth:`_within_reach_many` of one pose ``eta (9,)``."""
-        return bool(self._within_reach_many(np.asarray(eta, dtype=np.float64)[None])[0])
+        """:meth:`_within_reach_many` of one pose ``eta (9,)`` (in scalars: the array ops took ~50 us)."""
+        x, y, z = (float(v) for v in eta[:3])
+        cfg = self.cfg
+        if cfg.min_catch_height is not None and not z >= cfg.min_catch_height:
+            return False
+        if cfg.max_palm_reach is not None:
+            c = self._reach_center
+            return math.sqrt((x - c[0]) ** 2 + (y - c[1]) ** 2 + (z - c[2]) ** 2) <= cfg.max_palm_reach
+        return True
 
     # ------------------------------------------------------------------ desired palm pose and IK state
     @property

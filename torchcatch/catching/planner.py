@@ -1421,31 +1421,8 @@ def _nb_search(
         lgt = _nb_logsumexp(lg, _nb_log_dens(x_obj, mu_g, P_g, c_g, lg, gsc))
         lrt = _nb_logsumexp(lr, _nb_log_dens(e, mu_r, P_r, c_r, lr, gsc))
         out[t, 18], out[t, 19] = lgt, lrt
-        if moving[t]:
-            if col == 0:
-                n0, n1, n2 = e[3], e[4], e[5]
-            elif col == 1:
-                n0, n1, n2 = e[6], e[7], e[8]
-            else:
-                n0, n1, n2 = (
-                    e[4] * e[8] - e[5] * e[7],
-                    e[5] * e[6] - e[3] * e[8],
-                    e[3] * e[7] - e[4] * e[6],
-                )
-            palm = sign * (n0 * u[t, 0] + n1 * u[t, 1] + n2 * u[t, 2])
-        else:
-            palm = 1.0
+        palm, in_shell = _nb_palm_and_shell(e, u[t], moving[t], col, sign, shell)
         out[t, 20] = palm
-        in_shell = True
-        if shell[0] > 0.0:  # wrist centre p + R offset within [r_min, r_max] of the shoulder
-            c2x = e[4] * e[8] - e[5] * e[7]
-            c2y = e[5] * e[6] - e[3] * e[8]
-            c2z = e[3] * e[7] - e[4] * e[6]
-            wx = e[0] + e[3] * shell[1] + e[6] * shell[2] + c2x * shell[3] - shell[4]
-            wy = e[1] + e[4] * shell[1] + e[7] * shell[2] + c2y * shell[3] - shell[5]
-            wz = e[2] + e[5] * shell[1] + e[8] * shell[2] + c2z * shell[3] - shell[6]
-            dist = math.sqrt(wx * wx + wy * wy + wz * wz)
-            in_shell = shell[7] <= dist <= shell[8]
         feasible = lgt >= thr_g and lrt >= thr_r and palm >= palm_d and in_shell
         out[t, 22] = 1.0 if feasible else 0.0
         if not skip:
@@ -1468,6 +1445,52 @@ def _nb_pose_log_probs(e, Rt, pt, mu_g, P_g, c_g, mu_r, P_r, c_r):
         _nb_logsumexp(lg, _nb_log_dens(x, mu_g, P_g, c_g, lg, d)),
         _nb_logsumexp(lr, _nb_log_dens(e, mu_r, P_r, c_r, lr, d)),
     )
+
+
+def _nb_palm_and_shell(e, u, moving, col, sign, shell):
+    """``(palm_cos, in_shell)`` of the pose ``e (9,)``: dot(palm normal, u) for the incoming direction ``u (3,)``
+    (1 when not ``moving``), and whether the wrist centre ``p + R offset`` lies within ``[r_min, r_max]`` of
+    the shoulder (``shell`` = [on, offset, centre, r_min, r_max]; True when off)."""
+    if moving:
+        if col == 0:
+            n0, n1, n2 = e[3], e[4], e[5]
+        elif col == 1:
+            n0, n1, n2 = e[6], e[7], e[8]
+        else:
+            n0, n1, n2 = (
+                e[4] * e[8] - e[5] * e[7],
+                e[5] * e[6] - e[3] * e[8],
+                e[3] * e[7] - e[4] * e[6],
+            )
+        palm = sign * (n0 * u[0] + n1 * u[1] + n2 * u[2])
+    else:
+        palm = 1.0
+    in_shell = True
+    if shell[0] > 0.0:
+        c2x = e[4] * e[8] - e[5] * e[7]
+        c2y = e[5] * e[6] - e[3] * e[8]
+        c2z = e[3] * e[7] - e[4] * e[6]
+        wx = e[0] + e[3] * shell[1] + e[6] * shell[2] + c2x * shell[3] - shell[4]
+        wy = e[1] + e[4] * shell[1] + e[7] * shell[2] + c2y * shell[3] - shell[5]
+        wz = e[2] + e[5] * shell[1] + e[8] * shell[2] + c2z * shell[3] - shell[6]
+        dist = math.sqrt(wx * wx + wy * wy + wz * wz)
+        in_shell = shell[7] <= dist <= shell[8]
+    return palm, in_shell
+
+
+def _nb_pose_feasible(e, Rt, pt, v, mu_g, P_g, c_g, mu_r, P_r, c_r, thr_g, thr_r, col, sign, palm_d, shell):
+    """The search's feasibility verdict on one pose ``e (9,)`` at one slice (object rotation ``Rt``, position
+    ``pt``, velocity ``v``): both thresholds, the palm cone and the shell."""
+    lg, lr = _nb_pose_log_probs(e, Rt, pt, mu_g, P_g, c_g, mu_r, P_r, c_r)
+    u = np.zeros(3)
+    s2 = v[0] ** 2 + v[1] ** 2 + v[2] ** 2
+    moving = s2 > _TINY_SPEED**2
+    if moving:
+        s = -1.0 / math.sqrt(s2)
+        for a in range(3):
+            u[a] = v[a] * s
+    palm, in_shell = _nb_palm_and_shell(e, u, moving, col, sign, shell)
+    return lg >= thr_g and lr >= thr_r and palm >= palm_d and in_shell
 
 
 def _nb_choose(out, mask, best_only):
@@ -1504,6 +1527,8 @@ if _jit is not None:
     _nb_valid = _jit(_nb_valid)
     _nb_choose = _jit(_nb_choose)
     _nb_pose_log_probs = _jit(_nb_pose_log_probs)
+    _nb_palm_and_shell = _jit(_nb_palm_and_shell)
+    _nb_pose_feasible = _jit(_nb_pose_feasible)
     _nb_search = _jit(_nb_search)
 
 
@@ -1821,16 +1846,17 @@ class CatchPlanner:
             obj_p: (3,) object position.  obj_R: (3, 3) object rotation.  obj_v: (3,) object velocity.
             (Tensors or arrays.)
         """
-        if self._nb is not None:  # compiled densities and the NumPy rule: ~20 us against ~0.7 ms in torch
+        if self._nb is not None:  # compiled: a few microseconds against ~0.7 ms in torch
             nb = self._nb
-            e = np.ascontiguousarray(np.asarray(eta, dtype=np.float64).reshape(9))
-            R = np.ascontiguousarray(np.asarray(obj_R, dtype=np.float64).reshape(3, 3))
-            p = np.ascontiguousarray(np.asarray(obj_p, dtype=np.float64).reshape(3))
-            lg, lr = _nb_pose_log_probs(e, R, p, nb[0], nb[1], nb[2], nb[6], nb[7], nb[8])
-            v = np.asarray(obj_v, dtype=np.float64).reshape(1, 3)
             return bool(
-                lg >= self.grasp_log_threshold and self.samples_feasible(e[None], v, np.array([lr]))[0]
-            )
+                _nb_pose_feasible(
+                    *(np.ascontiguousarray(np.asarray(x, dtype=np.float64)).reshape(sh)
+                      for x, sh in ((eta, 9), (obj_R, (3, 3)), (obj_p, 3), (obj_v, 3))),
+                    nb[0], nb[1], nb[2], nb[6], nb[7], nb[8], float(self.grasp_log_threshold),
+                    float(self.reach_log_threshold), self._palm_col, float(self._palm_sign), float(self.cfg.palm_d),
+                    self._shell_arr,
+                )
+            )  # fmt: skip
         eta = torch.as_tensor(eta, dtype=torch.float64).reshape(1, 9)
         obj_p = torch.as_tensor(obj_p, dtype=torch.float64).reshape(1, 3)
         obj_R = torch.as_tensor(obj_R, dtype=torch.float64).reshape(1, 3, 3)
