@@ -58,6 +58,8 @@ def _convert(value: Any, tp: Any, key: str) -> Any:
                 return _convert(value, arg, key)
             except ConfigError as err:
                 errors.append(str(err))
+        if len(errors) == 1:  # X | None: X's own error names the key inside it that was wrong
+            raise ConfigError(errors[0])
         raise ConfigError(f"key '{key}': expected {_type_name(tp)}, got {value!r}")
     if origin is typing.Literal:
         if value not in args:
@@ -228,9 +230,22 @@ def _leaves(cls: type, prefix: str = "") -> list[tuple[str, Any, Any]]:
             default = dataclasses.MISSING
         if dataclasses.is_dataclass(tp):
             out.extend(_leaves(tp, f"{prefix}{name}."))
-        else:
-            out.append((prefix + name, tp, default))
+            continue
+        out.append((prefix + name, tp, default))
+        section = _optional_section(tp)
+        if section is not None:  # X | None: the section itself (null switches it off) and X's keys
+            out.extend(_leaves(section, f"{prefix}{name}."))
     return out
+
+
+def _optional_section(tp: Any) -> type | None:
+    """The dataclass X of an annotation ``X | None``, else None."""
+    if typing.get_origin(tp) not in (typing.Union, types.UnionType):
+        return None
+    args = [a for a in typing.get_args(tp) if a is not type(None)]
+    if len(args) == 1 and len(typing.get_args(tp)) == 2 and dataclasses.is_dataclass(args[0]):
+        return args[0]
+    return None
 
 
 def _cli_value(text: str) -> Any:

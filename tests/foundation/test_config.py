@@ -76,6 +76,31 @@ def test_exponent_floats_without_a_dot_are_floats(tmp_path):
         from_dict(Stage, {"seed": "1e3"})
 
 
+@dataclasses.dataclass
+class WithSection:
+    solver: Solver | None = dataclasses.field(default_factory=Solver)
+    extra: Solver | None = None
+
+
+def test_cli_reaches_into_optional_sections(tmp_path, capsys):
+    # An `X | None` section takes its own keys on the command line, and null switches it off.
+    cfg = parse_cli(WithSection, ["--solver.max_iter", "7", "--extra.C", "2.5"])
+    assert cfg.solver == Solver(max_iter=7) and cfg.extra == Solver(C=2.5)  # a section off by default is made
+    assert parse_cli(WithSection, ["--solver", "null"]).solver is None
+    path = tmp_path / "c.yaml"
+    path.write_text("solver: null\n")
+    assert parse_cli(WithSection, ["--config", str(path)]).solver is None
+    assert parse_cli(WithSection, ["--config", str(path), "--solver.C", "3"]).solver == Solver(C=3.0)
+    # the key inside the section that was wrong is the one named
+    with pytest.raises(ConfigError, match=r"key 'solver.max_iter': expected int, got 'many'"):
+        parse_cli(WithSection, ["--solver.max_iter", "many"])
+    with pytest.raises(ConfigError, match=r"unknown key 'solver.lr'"):
+        from_dict(WithSection, {"solver": {"lr": 1}})
+    with pytest.raises(SystemExit):
+        parse_cli(WithSection, ["--help"])
+    assert "--extra.max_iter" in capsys.readouterr().out
+
+
 def test_missing_file(tmp_path):
     with pytest.raises(ConfigError, match="config file not found"):
         load(Stage, tmp_path / "nope.yaml")
