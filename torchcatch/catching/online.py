@@ -52,6 +52,7 @@ import mujoco
 import numpy as np
 import torch
 
+from torchcatch.catching import _slices_numba as _slices
 from torchcatch.catching.planner import CatchPlanner, PlanResult
 from torchcatch.catching.replanning import ReplanConfig, should_replan
 from torchcatch.data.recording import RecordingConfig
@@ -1141,7 +1142,7 @@ class Catcher:
         )
         # _catch_window's time grid and the fall under gravity at its times
         t = np.arange(0.0, cfg.forecast_horizon + 1e-9, 0.02)
-        self._window_grid = (t[:, None], 0.5 * GRAVITY * t**2)
+        self._window_grid = (t, 0.5 * GRAVITY * t**2)
         self.timings: dict[str, list[float]] = {}
         self.reset(self.home)
 
@@ -1256,23 +1257,26 @@ class Catcher:
                 self._catch_window(), dt=self.cfg.forecast_dt, step=self.cfg.forecast_step,
                 kernel_dtype=self.cfg.forecast_kernel_dtype,
             )  # fmt: skip
-        # The slices in NumPy (a few microseconds; the same steps in torch ops took ~0.25 ms a plan).
-        pos = zeta[:, :3]
-        near = _plannable(pos, self.cfg)
+        # The slices planned on (those of :func:`_plannable`, compiled: in NumPy these steps took ~0.1 ms).
         # A slice closer in time than the replanning cut-off cannot be reached any more: planning on it
         # would switch the arm to a target it has no time to get to, and then freeze there.
         # Distances and the ascent's start are the commanded arm's palm (where the arm is), not the
-        # desired pose (which leads it).
+        # desired pose (which leads it). Without a target yet, a throw that is in reach but too fast is
+        # still planned on (with ``classify.unreachable_from: loop`` it then counts as late, not
+        # unreachable; ``joint_reach`` drops its slices that have no time left); with one, only slices the
+        # palm can get to in time.
+        cfg = self.cfg
+        zeta = np.ascontiguousarray(zeta, dtype=np.float64)
+        pos = zeta[:, :3]
         p_arm, R_arm, J_arm = self.kin.fk_jacobian(self.q_cmd)
-        lead = self.cfg.replan.stop_before_contact
-        if self.cfg.palm_speed is not None:
-            d = pos - p_arm
-            lead = lead + np.sqrt(np.einsum("ij,ij->i", d, d)) / self.cfg.palm_speed
-        timely = near & (times - t >= lead)
-        # Without a target yet, a throw that is in reach but too fast is still planned on (with
-        # ``classify.unreachable_from: loop`` it then counts as late, not unreachable; ``joint_reach``
-        # drops its slices that have no time left); with one, only slices the palm can get to in time.
-        idx = np.flatnonzero(timely if self.target is not None or timely.any() else near)
+        idx = np.empty(len(times), dtype=np.int64)
+        n = _slices.plan_slices(
+            np.ascontiguousarray(times, dtype=np.float64), pos, float(t), p_arm, cfg.floor_z,
+            cfg.max_slice_distance**2, -np.inf if cfg.min_catch_height is None else cfg.min_catch_height,
+            cfg.replan.stop_before_contact, 0.0 if cfg.palm_speed is None else cfg.palm_speed,
+            self.target is not None, idx,
+        )  # fmt: skip
+        idx = idx[:n]
         t_fc = time.perf_counter()
         self.timings["ekf_ms"].append((t_ekf - t_start) * 1e3)
         self.timings["forecast_ms"].append((t_fc - t_ekf) * 1e3)
@@ -1283,7 +1287,8 @@ class Catcher:
         # eta = [p; R e1; R e2] in NumPy (pose9_from_pR's checks and torch ops took ~30 us)
         hand_eta = torch.from_numpy(np.concatenate((p_arm, R_arm[:, 0], R_arm[:, 1])))
         slice_t = torch.from_numpy(times[idx])
-        slice_R = _quat_matrices(zeta[idx, 3:7])
+        slice_R = np.empty((n, 3, 3))
+        _slices.quat_matrices(zeta[:, 3:7], idx, n, slice_R)
         slice_v = self._palm_velocity(zeta[idx], slice_R)
         plan = self.planner.plan(
             slice_t,
@@ -1498,18 +1503,13 @@ class Catcher:
         cfg = self.cfg
         if cfg.horizon_margin is None:
             return cfg.forecast_horizon
-        x = self.ekf.state.numpy()
+        x = np.ascontiguousarray(self.ekf.state.numpy(), dtype=np.float64)
         t, fall = self._window_grid
-        p = x[:3] + t * x[7:10]
-        p[:, 2] += fall
-        inside = np.einsum("ij,ij->i", p, p) <= cfg.max_slice_distance**2
-        gone = p[:, 2] < cfg.floor_z
-        if inside.any():  # left the sphere after entering it
-            first = int(inside.argmax())
-            gone[first:] |= ~inside[first:]
-        if not gone.any():
+        # compiled: the same grid in NumPy took ~50 us
+        i = _slices.window_end(x, t, fall, cfg.max_slice_distance**2, cfg.floor_z)
+        if i < 0:
             return cfg.forecast_horizon
-        return float(min(cfg.forecast_horizon, t[int(gone.argmax()), 0] + cfg.horizon_margin))
+        return float(min(cfg.forecast_horizon, t[i] + cfg.horizon_margin))
 
     def set_true_flight(self, flight: Any) -> None:
         """Give the true free flight of this throw, for ``forecast_source: truth`` (a diagnostic).

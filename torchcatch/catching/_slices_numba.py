@@ -1,0 +1,94 @@
+"""The online loop's per-measurement slice bookkeeping (:meth:`~torchcatch.catching.online.Catcher.on_measurement`)
+as compiled numba kernels: how far to forecast, which forecast slices to plan on, and their rotation matrices.
+
+Each of these was a handful of NumPy calls on ~50 x 3 arrays, a few microseconds each: ~0.15 ms of a plan that
+the loop must finish in 1 ms. The NumPy versions in :mod:`torchcatch.catching.online` (``_plannable``,
+``_quat_matrices``, ``Catcher._catch_window``'s grid) are the reference; the tests check that these agree.
+
+Arrays are float64 and C-contiguous (``cache=True``: compiled once, loaded from disk in a new process).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+
+__all__ = ["window_end", "plan_slices", "quat_matrices"]
+
+_jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+
+
+@_jit
+def window_end(x, t, fall, r2, floor_z):
+    """The first index ``i`` at which the ballistic flight of the state ``x (14,)``, ``p = x[:3] + t[i] x[7:10]``
+    with ``fall[i]`` added to its height, is below ``floor_z`` or has left the sphere ``|p|^2 <= r2`` after
+    entering it; -1 if it never does on the grid ``t``."""
+    entered = False
+    for i in range(t.shape[0]):
+        px = x[0] + t[i] * x[7]
+        py = x[1] + t[i] * x[8]
+        pz = x[2] + t[i] * x[9] + fall[i]
+        if pz < floor_z:
+            return i
+        if px * px + py * py + pz * pz <= r2:
+            entered = True
+        elif entered:
+            return i
+    return -1
+
+
+@_jit
+def plan_slices(times, pos, t, p_arm, floor_z, r2_max, min_height, lead0, palm_speed, has_target, idx):
+    """The slices a measurement at ``t`` plans on, written to ``idx (T,)``; returns their count.
+
+    A slice is *near* if it comes before the first slice below ``floor_z``, lies within ``sqrt(r2_max)`` of the
+    base and not below ``min_height`` (-inf: no cut); *timely* if also ``times[k] - t >= lead0 + |pos[k] - p_arm|
+    / palm_speed`` (``palm_speed`` <= 0: ``lead0`` alone). The timely ones are returned if there are any or the
+    loop ``has_target``, else the near ones.
+    """
+    T = times.shape[0]
+    n_timely = 0
+    below = False
+    for k in range(T):
+        x, y, z = pos[k, 0], pos[k, 1], pos[k, 2]
+        below = below or z < floor_z
+        if below or not (x * x + y * y + z * z <= r2_max) or not (z >= min_height):
+            continue
+        lead = lead0
+        if palm_speed > 0.0:
+            dx, dy, dz = x - p_arm[0], y - p_arm[1], z - p_arm[2]
+            lead = lead0 + math.sqrt(dx * dx + dy * dy + dz * dz) / palm_speed
+        if times[k] - t >= lead:
+            idx[n_timely] = k
+            n_timely += 1
+    if n_timely > 0 or has_target:
+        return n_timely
+    n = 0
+    below = False
+    for k in range(T):
+        x, y, z = pos[k, 0], pos[k, 1], pos[k, 2]
+        below = below or z < floor_z
+        if not below and x * x + y * y + z * z <= r2_max and z >= min_height:
+            idx[n] = k
+            n += 1
+    return n
+
+
+@_jit
+def quat_matrices(q, idx, n, out):
+    """``out[:n] (n, 3, 3)``: the rotation matrices of the quaternions ``q[idx[:n]]`` (w, x, y, z; a non-unit
+    quaternion gives the matrix of ``q / |q|``)."""
+    for i in range(n):
+        k = idx[i]
+        w, a, b, c = q[k, 0], q[k, 1], q[k, 2], q[k, 3]
+        s = 2.0 / (w * w + a * a + b * b + c * c)
+        out[i, 0, 0] = 1.0 - s * (b * b + c * c)
+        out[i, 0, 1] = s * (a * b - w * c)
+        out[i, 0, 2] = s * (a * c + w * b)
+        out[i, 1, 0] = s * (a * b + w * c)
+        out[i, 1, 1] = 1.0 - s * (a * a + c * c)
+        out[i, 1, 2] = s * (b * c - w * a)
+        out[i, 2, 0] = s * (a * c - w * b)
+        out[i, 2, 1] = s * (b * c + w * a)
+        out[i, 2, 2] = 1.0 - s * (a * a + b * b)
