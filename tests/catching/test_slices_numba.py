@@ -65,9 +65,9 @@ def test_quat_matrices_are_the_rotations_of_the_normalized_quaternions() -> None
     idx = np.sort(rng.choice(60, 25, replace=False)).astype(np.int64)
     out = np.empty((25, 3, 3))
     nb.quat_matrices(zeta[:, 3:7], idx, 25, out)  # a strided view, as the loop passes it
-    np.testing.assert_allclose(out, _quat_matrices(q[idx]), rtol=0, atol=1e-15)
     ref = quat_to_matrix(torch.from_numpy(q[idx] / np.linalg.norm(q[idx], axis=1, keepdims=True))).numpy()
     np.testing.assert_allclose(out, ref, rtol=0, atol=1e-14)
+    np.testing.assert_array_equal(_quat_matrices(q[idx]), out)  # the loop's helper is this kernel
     np.testing.assert_allclose(
         out @ np.swapaxes(out, 1, 2), np.broadcast_to(np.eye(3), (25, 3, 3)), atol=1e-14
     )
@@ -96,3 +96,31 @@ def test_window_end_is_where_the_ballistic_estimate_leaves_the_slices() -> None:
         assert nb.window_end(x, t, fall, r2, floor_z) == ref
         kinds.add("never" if ref < 0 else "floor" if p[ref, 2] < floor_z else "left")
     assert kinds == {"never", "floor", "left"}
+
+
+@pytest.mark.parametrize("max_reach, min_height", [(0.97, 0.25), (None, 0.25), (0.97, None), (None, None)])
+def test_within_reach_is_the_distance_and_height_cut(
+    max_reach, min_height, parts_free_center=(0.0, 0.0, 0.34)
+):
+    rng = np.random.default_rng(3)
+    etas = rng.uniform(-1.2, 1.2, (500, 9))
+    etas[::50, 2] = np.nan  # a NaN position is never within reach
+    center = np.asarray(parts_free_center)
+    out = np.empty(500, dtype=np.bool_)
+    nb.within_reach(
+        etas,
+        center,
+        np.inf if max_reach is None else max_reach,
+        -np.inf if min_height is None else min_height,
+        out,
+    )
+    ref = np.ones(500, dtype=bool)
+    if min_height is not None:
+        ref &= etas[:, 2] >= min_height
+    if max_reach is not None:
+        ref &= np.linalg.norm(etas[:, :3] - center, axis=1) <= max_reach
+    else:
+        ref &= np.isfinite(etas[:, 2])
+    np.testing.assert_array_equal(out, ref)
+    if max_reach is not None or min_height is not None:
+        assert 50 <= out.sum() <= 450  # both sides of the cut occur

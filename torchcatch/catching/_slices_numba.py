@@ -14,7 +14,7 @@ import math
 
 import numba
 
-__all__ = ["window_end", "plan_slices", "quat_matrices"]
+__all__ = ["window_end", "plan_slices", "quat_matrices", "within_reach"]
 
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
@@ -92,3 +92,13 @@ def quat_matrices(q, idx, n, out):
         out[i, 2, 0] = s * (a * c - w * b)
         out[i, 2, 1] = s * (b * c + w * a)
         out[i, 2, 2] = 1.0 - s * (a * a + b * b)
+
+
+@_jit
+def within_reach(etas, center, max_reach, min_height, out):
+    """``out (K,)``: whether each palm position ``etas[k, :3]`` lies within ``max_reach`` of ``center (3,)``
+    (``max_reach`` = inf: no cut) and not below ``min_height`` (-inf: no cut)."""
+    for k in range(etas.shape[0]):
+        x, y, z = etas[k, 0], etas[k, 1], etas[k, 2]
+        dx, dy, dz = x - center[0], y - center[1], z - center[2]
+        out[k] = z >= min_height and math.sqrt(dx * dx + dy * dy + dz * dz) <= max_reach

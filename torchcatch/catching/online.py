@@ -425,12 +425,12 @@ _FOLLOW_MIN_TRACE = 1.0 + 2.0 * math.cos(0.01)
 
 def _quat_matrices(q: np.ndarray) -> np.ndarray:
     """``(T, 3, 3)`` rotation matrices of the quaternions ``q (T, 4)`` (w, x, y, z), as
-    :func:`~torchcatch.geometry.quat_to_matrix` (a non-unit ``q`` gives the matrix of ``q / |q|``)."""
-    # R is the identity plus a fixed linear map of the products O = 2 q q^T / |q|^2: three array ops
-    # (~5 us for 40 slices, against ~40 us for the nine entries written out).
-    n = q * np.sqrt(2.0 / np.einsum("ij,ij->i", q, q))[:, None]
-    O = (n[:, :, None] * n[:, None, :]).reshape(-1, 16)
-    return (O @ _QUAT_TO_MATRIX + _EYE9).reshape(-1, 3, 3)
+    :func:`~torchcatch.geometry.quat_to_matrix` (a non-unit ``q`` gives the matrix of ``q / |q|``); compiled
+    (:func:`torchcatch.catching._slices_numba.quat_matrices`: its NumPy version's array ops took ~40 us)."""
+    q = np.asarray(q, dtype=np.float64).reshape(-1, 4)
+    out = np.empty((q.shape[0], 3, 3))
+    _slices.quat_matrices(q, np.arange(q.shape[0]), q.shape[0], out)
+    return out
 
 
 def point_velocity(
@@ -461,30 +461,6 @@ def point_velocity(
     out[:, 1] += oz * ux - ox * uz
     out[:, 2] += ox * uy - oy * ux
     return out
-
-
-def _quat_to_matrix_map() -> np.ndarray:
-    """(16, 9): row 4a + b holds the coefficients of O_ab = 2 q_a q_b / |q|^2 in R - I, (w, x, y, z)."""
-    M = np.zeros((4, 4, 3, 3))
-    w, x, y, z = range(4)
-    for i, j, terms in (
-        (0, 0, ((y, y, -1), (z, z, -1))),
-        (0, 1, ((x, y, 1), (z, w, -1))),
-        (0, 2, ((x, z, 1), (y, w, 1))),
-        (1, 0, ((x, y, 1), (z, w, 1))),
-        (1, 1, ((x, x, -1), (z, z, -1))),
-        (1, 2, ((y, z, 1), (x, w, -1))),
-        (2, 0, ((x, z, 1), (y, w, -1))),
-        (2, 1, ((y, z, 1), (x, w, 1))),
-        (2, 2, ((x, x, -1), (y, y, -1))),
-    ):
-        for a, b, c in terms:
-            M[a, b, i, j] = c
-    return M.reshape(16, 9)
-
-
-_QUAT_TO_MATRIX = _quat_to_matrix_map()
-_EYE9 = np.eye(3).reshape(9)
 
 
 def plan_true_flight(
@@ -1611,25 +1587,18 @@ class Catcher:
         target beyond the stretched arm would leave the IK stuck short of it (the elbow straight), and
         one near the floor puts the hand on it.
         """
-        p = np.asarray(etas, dtype=np.float64)[:, :3]
-        ok = np.ones(len(p), dtype=bool)
-        if self.cfg.min_catch_height is not None:
-            ok &= p[:, 2] >= self.cfg.min_catch_height
-        if self.cfg.max_palm_reach is not None:
-            d = p - self._reach_center
-            ok &= np.sqrt(np.einsum("ij,ij->i", d, d)) <= self.cfg.max_palm_reach
-        return ok
+        etas = np.ascontiguousarray(np.asarray(etas, dtype=np.float64).reshape(-1, 9))
+        out = np.empty(etas.shape[0], dtype=np.bool_)
+        cfg = self.cfg
+        _slices.within_reach(  # compiled: in NumPy its ~6 calls took ~40 us
+            etas, self._reach_center, math.inf if cfg.max_palm_reach is None else cfg.max_palm_reach,
+            -math.inf if cfg.min_catch_height is None else cfg.min_catch_height, out,
+        )  # fmt: skip
+        return out
 
     def _within_reach(self, eta: torch.Tensor | np.ndarray) -> bool:
-        """:meth:`_within_reach_many` of one pose ``eta (9,)`` (in scalars: the array ops took ~50 us)."""
-        x, y, z = (float(v) for v in eta[:3])
-        cfg = self.cfg
-        if cfg.min_catch_height is not None and not z >= cfg.min_catch_height:
-            return False
-        if cfg.max_palm_reach is not None:
-            c = self._reach_center
-            return math.sqrt((x - c[0]) ** 2 + (y - c[1]) ** 2 + (z - c[2]) ** 2) <= cfg.max_palm_reach
-        return True
+        """:meth:`_within_reach_many` of one pose ``eta (9,)``."""
+        return bool(self._within_reach_many(eta)[0])
 
     # ------------------------------------------------------------------ desired palm pose and IK state
     @property
