@@ -1212,7 +1212,7 @@ class Catcher:
                 self.ekf.reset(np.asarray(self._init_t), np.stack(self._init_z))
                 self._init_t, self._init_z = [], []
             else:
-                self.ekf.update(float(t), torch.as_tensor(z, dtype=torch.float64))
+                self.ekf.update(float(t), np.asarray(z, dtype=np.float64))  # NumPy: read without a torch call
         t_ekf = time.perf_counter()
         if (
             self.target is not None
