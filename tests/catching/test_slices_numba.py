@@ -27,6 +27,17 @@ def _flights(rng: np.random.Generator, n: int) -> list[tuple[np.ndarray, np.ndar
     return out
 
 
+def _near_reference(pos: np.ndarray, cfg: CatcherConfig) -> np.ndarray:
+    """The NumPy steps the near-slice kernel replaced: before the first slice below the floor, in range, high enough."""
+    below = np.flatnonzero(pos[:, 2] < cfg.floor_z)
+    ok = np.einsum("ij,ij->i", pos, pos) <= cfg.max_slice_distance**2
+    if cfg.min_catch_height is not None:
+        ok &= pos[:, 2] >= cfg.min_catch_height
+    if below.size:
+        ok[below[0] :] = False
+    return ok
+
+
 @pytest.mark.parametrize("min_height", [0.25, None])
 @pytest.mark.parametrize("palm_speed", [1.5, None])
 def test_plan_slices_are_the_numpy_selection(min_height, palm_speed) -> None:
@@ -39,7 +50,10 @@ def test_plan_slices_are_the_numpy_selection(min_height, palm_speed) -> None:
         p_arm = rng.uniform(-0.6, 0.6, 3) + np.array([0.0, 0.0, 0.7])
         for has_target in (False, True):
             # the reference: on_measurement's NumPy steps
-            near = _plannable(pos, cfg)
+            near = _near_reference(pos, cfg)
+            np.testing.assert_array_equal(
+                _plannable(pos, cfg), near
+            )  # plannable_slices' path is the same kernel
             lead = cfg.replan.stop_before_contact
             if palm_speed is not None:
                 d = pos - p_arm

@@ -1,11 +1,12 @@
 """The online loop's per-measurement slice bookkeeping (:meth:`~torchcatch.catching.online.Catcher.on_measurement`)
-as compiled numba kernels: how far to forecast, which forecast slices to plan on, and their rotation matrices.
+as compiled numba kernels: how far to forecast, which forecast slices to plan on, their rotation matrices and
+which planned palms are within reach.
 
 Each of these was a handful of NumPy calls on ~50 x 3 arrays, a few microseconds each: ~0.15 ms of a plan that
-the loop must finish in 1 ms. The NumPy versions in :mod:`torchcatch.catching.online` (``_plannable``,
-``_quat_matrices``, ``Catcher._catch_window``'s grid) are the reference; the tests check that these agree.
+the loop must finish in 1 ms. ``tests/catching/test_slices_numba.py`` checks them against the NumPy steps they
+replaced.
 
-Arrays are float64 and C-contiguous (``cache=True``: compiled once, loaded from disk in a new process).
+Arrays are float64 (``cache=True``: compiled once, loaded from disk in a new process).
 """
 
 from __future__ import annotations
@@ -13,8 +14,9 @@ from __future__ import annotations
 import math
 
 import numba
+import numpy as np
 
-__all__ = ["window_end", "plan_slices", "quat_matrices", "within_reach"]
+__all__ = ["window_end", "near_slices", "plan_slices", "quat_matrices", "within_reach"]
 
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
@@ -39,40 +41,48 @@ def window_end(x, t, fall, r2, floor_z):
 
 
 @_jit
-def plan_slices(times, pos, t, p_arm, floor_z, r2_max, min_height, lead0, palm_speed, has_target, idx):
-    """The slices a measurement at ``t`` plans on, written to ``idx (T,)``; returns their count.
-
-    A slice is *near* if it comes before the first slice below ``floor_z``, lies within ``sqrt(r2_max)`` of the
-    base and not below ``min_height`` (-inf: no cut); *timely* if also ``times[k] - t >= lead0 + |pos[k] - p_arm|
-    / palm_speed`` (``palm_speed`` <= 0: ``lead0`` alone). The timely ones are returned if there are any or the
-    loop ``has_target``, else the near ones.
-    """
-    T = times.shape[0]
-    n_timely = 0
-    below = False
-    for k in range(T):
-        x, y, z = pos[k, 0], pos[k, 1], pos[k, 2]
-        below = below or z < floor_z
-        if below or not (x * x + y * y + z * z <= r2_max) or not (z >= min_height):
-            continue
-        lead = lead0
-        if palm_speed > 0.0:
-            dx, dy, dz = x - p_arm[0], y - p_arm[1], z - p_arm[2]
-            lead = lead0 + math.sqrt(dx * dx + dy * dy + dz * dz) / palm_speed
-        if times[k] - t >= lead:
-            idx[n_timely] = k
-            n_timely += 1
-    if n_timely > 0 or has_target:
-        return n_timely
+def near_slices(pos, floor_z, r2_max, min_height, idx):
+    """The slices of a flight at ``pos (T, 3)`` that come before its first slice below ``floor_z`` (where it
+    ends), lie within ``sqrt(r2_max)`` of the base and not below ``min_height`` (-inf: no cut), written to
+    ``idx (T,)``; returns their count."""
     n = 0
-    below = False
-    for k in range(T):
+    for k in range(pos.shape[0]):
         x, y, z = pos[k, 0], pos[k, 1], pos[k, 2]
-        below = below or z < floor_z
-        if not below and x * x + y * y + z * z <= r2_max and z >= min_height:
+        if z < floor_z:
+            break
+        if x * x + y * y + z * z <= r2_max and z >= min_height:
             idx[n] = k
             n += 1
     return n
+
+
+@_jit
+def plan_slices(times, pos, t, p_arm, floor_z, r2_max, min_height, lead0, palm_speed, has_target, idx):
+    """The slices a measurement at ``t`` plans on, written to ``idx (T,)``; returns their count.
+
+    Of the :func:`near_slices`, the *timely* ones: ``times[k] - t >= lead0 + |pos[k] - p_arm| / palm_speed``
+    (``palm_speed`` <= 0: ``lead0`` alone). They are returned if there are any or the loop ``has_target``,
+    else all the near ones.
+    """
+    n = near_slices(pos, floor_z, r2_max, min_height, idx)
+    timely = np.empty(n, dtype=np.bool_)
+    n_timely = 0
+    for j in range(n):
+        k = idx[j]
+        lead = lead0
+        if palm_speed > 0.0:
+            dx, dy, dz = pos[k, 0] - p_arm[0], pos[k, 1] - p_arm[1], pos[k, 2] - p_arm[2]
+            lead = lead0 + math.sqrt(dx * dx + dy * dy + dz * dz) / palm_speed
+        timely[j] = times[k] - t >= lead
+        n_timely += timely[j]
+    if n_timely == 0 and not has_target:
+        return n
+    m = 0
+    for j in range(n):  # in place: m <= j
+        if timely[j]:
+            idx[m] = idx[j]
+            m += 1
+    return m
 
 
 @_jit

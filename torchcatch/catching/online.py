@@ -408,13 +408,15 @@ def plannable_slices(pos: torch.Tensor, cfg: CatcherConfig) -> torch.Tensor:
 
 
 def _plannable(pos: np.ndarray, cfg: CatcherConfig) -> np.ndarray:
-    """:func:`plannable_slices` on a NumPy ``(T, 3)`` array (the online loop's path: no torch calls)."""
-    below = np.flatnonzero(pos[:, 2] < cfg.floor_z)
-    ok = np.einsum("ij,ij->i", pos, pos) <= cfg.max_slice_distance**2
-    if cfg.min_catch_height is not None:
-        ok &= pos[:, 2] >= cfg.min_catch_height
-    if below.size:
-        ok[below[0] :] = False
+    """:func:`plannable_slices` on a NumPy ``(T, 3)`` array (:func:`~torchcatch.catching._slices_numba.near_slices`,
+    the kernel the online loop's own slice choice starts from)."""
+    idx = np.empty(len(pos), dtype=np.int64)
+    n = _slices.near_slices(
+        np.asarray(pos, dtype=np.float64), cfg.floor_z, cfg.max_slice_distance**2,
+        -np.inf if cfg.min_catch_height is None else cfg.min_catch_height, idx,
+    )  # fmt: skip
+    ok = np.zeros(len(pos), dtype=bool)
+    ok[idx[:n]] = True
     return ok
 
 
