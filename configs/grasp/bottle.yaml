@@ -2,20 +2,20 @@
 # Graspable space of the bottle for the torchcatch hand: simulated grasp demonstrations -> 9-D GMM.
 object: bottle
 name: null               # run name; null: the object
-sampling:                # candidate palm poses around the graspable part (torchcatch/sim/objects.py);
-                         # each range below is [low, high] of the truncated normal draw
-  along: [0.8, 0.96]     # upper neck (lower, or with the hand turned more, the 9 cm wide palm plate
-                         # starts inside the shoulder or the cap)
-  around_deg: [-45.0, 45.0]  # palm direction about the neck axis, from the bottle's x axis
+sampling:                # candidate palm poses around the graspable part (torchcatch/sim/objects.py: the body,
+                         # not the neck); each range below is [low, high] of the truncated normal draw
+  along: [0.2, 0.8]      # the body between base and shoulder (the 9 cm wide palm plate lies along the axis)
+  around_deg: [-180.0, 180.0]  # palm direction about the axis, from the bottle's x axis: the bottle is round,
+                         # so a palm facing the flight meets it whatever its turn about its axis (with the
+                         # neck's [-45, 45], 13 of 50 bottles and 23 of 50 water bottles of seed 1000 had no
+                         # feasible catch)
   roll_deg: [-8.0, 8.0]  # hand turned about its palm normal
   tilt_deg: [-3.0, 3.0]  # hand turned about the finger direction
-  gap: [0.004, 0.0075]   # m from the palm surface to the neck: the hand wrapped close around it (below
-                         # ~2.5 mm the turned palm starts in the 1.5 mm wider cap; from ~8 mm on, the
-                         # water bottle pivots out of the hand in one trial in six). The mixture accepts
+  gap: [0.004, 0.0075]   # m from the palm surface to the body: the hand close around it. The mixture accepts
                          # poses up to ~2 half-widths from the centre of a range: keep that clear too
-  palm_offset: [0.016, 0.032]  # m of the neck axis along the fingers from the palm centre (nearer the
-                         # palm centre than 2 cm, the water bottle pivots out in one trial in ten)
-  flip_probability: 0.5  # thumb towards the cap or towards the shoulder
+  palm_offset: [0.02, 0.04]  # m of the body's axis along the fingers from the palm centre (its 4 cm radius
+                         # reaches the finger bases at 5 cm)
+  flip_probability: 0.5  # thumb towards the base or towards the shoulder
   distribution: normal   # centred in each range, its ends at +-2 sd (truncated): a person varying a
                          # comfortable grasp; uniform draws leave held-out grasps in the corners
 trial:                   # a candidate is a demonstration when this hold trial keeps the object

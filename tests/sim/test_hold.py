@@ -13,7 +13,7 @@ from torchcatch.sim.hold import (
     nominal_grasp_pose,
     power_grasp_pose,
 )
-from torchcatch.sim.objects import get_object, object_names
+from torchcatch.sim.objects import GraspablePart, get_object, object_names
 
 # 3 cm diameter, 10 cm long, 150 g: a handle.
 CYLINDER = """<body name="cyl"><freejoint name="cyl_free"/>
@@ -93,7 +93,8 @@ def test_nominal_grasps_start_clear_of_the_hand(name):
 
 def test_low_bottle_neck_grasp_starts_inside_the_shoulder_and_is_not_simulated():
     rig = HoldRig.for_object("bottle")
-    T = power_grasp_pose(get_object("bottle").graspable_part, along=0.3)
+    neck = GraspablePart(("neck",), "cylinder", (0.0, 0.0, 0.23), (0.0, 0.0, 0.28), 0.0135, "the neck")
+    T = power_grasp_pose(neck, along=0.3)
     assert rig.place(T) > 0.01  # the 9 cm palm plate overlaps the 8 cm shoulder by centimetres
     result = rig.trial(T, seed=0, duration=0.1, max_start_penetration=1e-3)
     assert not result.held and not result.simulated and result.slip == float("inf")

@@ -305,8 +305,8 @@ class CatcherConfig:
             checks. ``"object"``: the object frame's linear velocity (the paper). ``"grasp_point"``: the
             velocity ``v + omega x R r_g`` of the object's point at the graspable space's mean palm
             position ``r_g`` (:attr:`~torchcatch.catching.CatchPlanner.grasp_point`), where the palm meets
-            it: a spinning bottle grasped at the neck, 0.27 m from its frame, sweeps that point sideways
-            at up to 3 m/s, and a palm turned against ``v`` alone meets the neck edge-on.
+            it: a handle held 0.1-0.3 m from the frame of a spinning object sweeps sideways at up to
+            3 m/s, and a palm turned against ``v`` alone meets it edge-on.
         motion: DS, IK and filter options.
         control_dt: control period, s (500 Hz).
         limits: joint position and velocity limits of the IK, the filter and the clipping.

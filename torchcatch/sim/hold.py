@@ -50,14 +50,13 @@ __all__ = [
 _MARGIN = math.radians(5.0)
 
 # The grasp each object is held with in ``hold_success`` (keyword arguments of power_grasp_pose).
-# Bottles: the upper neck, 2 mm off it, so that the 9 cm wide palm plate clears the shoulder (at
-# along = 0.3 it starts 2 cm inside it) and the cap (1.5 mm wider than the neck). Box: palm 1.5 cm off
+# Bottles: the middle of the body, 2 mm off it. Box: palm 1.5 cm off
 # the end face, fingers over one large face, thumb on the other, the mid-plane 5 mm towards the fingers.
 NOMINAL_GRASPS: dict[str, dict[str, float]] = {
     "hammer": {"along": 0.5},
     "racket": {"along": 0.5},
-    "bottle": {"along": 0.8, "gap": 0.002},
-    "water_bottle": {"along": 0.8, "gap": 0.002},
+    "bottle": {"along": 0.5, "gap": 0.002},
+    "water_bottle": {"along": 0.5, "gap": 0.002},
     "box": {"along": 0.5, "gap": 0.015, "palm_offset": 0.005},
 }
 

@@ -202,13 +202,16 @@ class ObjectSpec:
         return torch.as_tensor(self._rest["inertia"], dtype=torch.float64).clone()
 
 
-_BOTTLE_NECK = GraspablePart(
-    geoms=("neck",),
+# Both bottles are caught by the body, around the water, not by the neck: a palm that meets the neck
+# takes the impact 0.15-0.2 m from the centre of mass, and the bottle pivots about it and swings past
+# the hand (with neck grasps, seed 1000: 1 of 27 water bottles caught, 21 of 37 empty ones).
+_BOTTLE_BODY = GraspablePart(
+    geoms=("wall",),
     kind="cylinder",
-    start=(0.0, 0.0, 0.23),
-    end=(0.0, 0.0, 0.28),
-    radius=0.0135,
-    description="the bottle neck, 27 mm across, between the shoulder and the cap",
+    start=(0.0, 0.0, 0.03),
+    end=(0.0, 0.0, 0.17),
+    radius=0.04,
+    description="the body, 80 mm across, between the base and the shoulder",
 )
 
 OBJECTS: dict[str, ObjectSpec] = {
@@ -247,14 +250,14 @@ OBJECTS: dict[str, ObjectSpec] = {
             xml_file="bottle.xml",
             description="empty 1 L PET bottle, 33 g (paper, section III-B)",
             nominal_mass=0.033,
-            graspable_part=_BOTTLE_NECK,
+            graspable_part=_BOTTLE_BODY,
         ),
         ObjectSpec(
             name="water_bottle",
             xml_file="water_bottle.xml",
             description="the 33 g bottle with 100 g of water that moves inside (paper, section III-B)",
             nominal_mass=0.133,
-            graspable_part=_BOTTLE_NECK,
+            graspable_part=_BOTTLE_BODY,
             internal_joints=("water_x", "water_y", "water_z"),
         ),
         ObjectSpec(
