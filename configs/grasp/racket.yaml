@@ -5,7 +5,8 @@ name: null               # run name; null: the object
 sampling:                # candidate palm poses around the graspable part (torchcatch/sim/objects.py);
                          # each range below is [low, high] of the truncated normal draw
   along: [0.0, 1.0]      # fraction along the handle segment, 0 = start, 1 = end
-  around_deg: [-45.0, 45.0]  # palm direction about the handle axis, from the object's x axis
+  around_deg: [-180.0, 180.0]  # palm direction about the handle axis, from the object's x axis: from any side
+                         # (with [-45, 45] seed 1000 caught 8 of 30 hammers and 17 of 27 rackets)
   roll_deg: [-20.0, 20.0]  # hand turned about its palm normal (handle no longer square across the palm)
   tilt_deg: [-5.0, 5.0]  # hand turned about the finger direction (one handle end nearer the palm)
   gap: [0.005, 0.02]     # m from the palm surface to the handle surface
