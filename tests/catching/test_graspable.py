@@ -54,11 +54,24 @@ def test_candidates_are_valid_poses_around_the_part(name):
     start, end = (torch.tensor(v, dtype=torch.float64) for v in (part.start, part.end))
     axis = (end - start) / (end - start).norm()
     # The grasp centre, at palm coordinates (surface + gap, 0, palm_offset), lies on the part's segment
-    # inside the sampled stretch ...
+    # inside the sampled stretch (for an object with symmetries, on one of the part's copies: mapped back
+    # by the inverse of the copy it is nearest to, each copy drawn about equally often) ...
     params = sample_grasp_parameters(500, SAMPLING, torch.Generator().manual_seed(0))
     local = torch.stack(
         [_surface(part) + params["gap"], torch.zeros(500, dtype=torch.float64), params["palm_offset"]], -1
     )
+    T = torch.as_tensor(get_object(name).symmetry_transforms())
+    back = [(T[k, :3, :3].T @ (p - T[k, :3, 3]).unsqueeze(-1)).squeeze(-1) for k in range(len(T))]
+    dist = torch.stack(
+        [(q + (T[k, :3, :3].T @ R @ local.unsqueeze(-1)).squeeze(-1) - (start + end) / 2).norm(dim=-1)
+         for k, q in enumerate(back)]
+    )  # fmt: skip
+    copy = dist.argmin(0)
+    counts = torch.bincount(copy, minlength=len(T))
+    assert (counts >= 500 / len(T) - 60).all(), counts
+    Rk = T[copy, :3, :3]
+    p = (Rk.mT @ (p - T[copy, :3, 3]).unsqueeze(-1)).squeeze(-1)
+    R = Rk.mT @ R
     centre = p + (R @ local.unsqueeze(-1)).squeeze(-1)
     rel = centre - start
     along = rel @ axis / (end - start).norm()
@@ -248,6 +261,22 @@ def test_grasp_point_is_the_grasp_centre_on_the_part(name):
     np.testing.assert_allclose(grasp_point(part, beyond), end, atol=1e-12)
     with pytest.raises(DataError, match="NaN or infinite"):
         grasp_point(part, np.full(9, np.nan))
+
+
+def test_grasp_point_with_symmetries_is_on_the_copy_the_hand_holds():
+    spec = get_object("box")
+    part, T = spec.graspable_part, spec.symmetry_transforms()
+    assert len(T) == 2
+    params = sample_grasp_parameters(50, SAMPLING, torch.Generator().manual_seed(2))
+    eta = grasp_poses(part, params)
+    # The same grasps moved to the other end by the half turn: their points move with them.
+    R, t = torch.as_tensor(T[1, :3, :3]), torch.as_tensor(T[1, :3, 3])
+    moved = torch.cat([eta[:, :3] @ R.T + t, eta[:, 3:6] @ R.T, eta[:, 6:9] @ R.T], dim=1)
+    here = grasp_point(part, eta, T)
+    np.testing.assert_allclose(here, grasp_point(part, eta), atol=1e-12)
+    np.testing.assert_allclose(grasp_point(part, moved, T), here @ T[1, :3, :3].T + T[1, :3, 3], atol=1e-12)
+    # Without the symmetries the point stays on the part itself, at the far end (0.2 m away).
+    assert np.linalg.norm(grasp_point(part, moved) - grasp_point(part, moved, T), axis=1).min() > 0.15
 
 
 @pytest.mark.slow

@@ -212,3 +212,19 @@ def test_robosuite_object_is_the_same_model(name: str) -> None:
     rs_geoms = {rs.geom(i).name for i in range(rs.ngeom)}
     assert raw_geoms <= rs_geoms
     assert rs.site(f"{name}_measurement").bodyid[0] == rs_main
+
+
+@pytest.mark.parametrize("name", object_names())
+def test_grasp_symmetries_map_the_object_onto_itself(name: str) -> None:
+    # A grasp copied by a symmetry must hold the same body: the same centre of mass and inertia.
+    spec = get_object(name)
+    T = spec.symmetry_transforms()
+    np.testing.assert_array_equal(T[0], np.eye(4))
+    com, inertia = spec.com_in_measurement.numpy(), spec.inertia.numpy()
+    for Tk in T[1:]:
+        R, t = Tk[:3, :3], Tk[:3, 3]
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+        assert np.linalg.det(R) == pytest.approx(1.0)
+        np.testing.assert_allclose(R @ com + t, com, atol=1e-6)
+        np.testing.assert_allclose(R @ inertia @ R.T, inertia, atol=1e-9)
+    assert (len(T) > 1) == (name == "box")

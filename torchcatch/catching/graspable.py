@@ -8,6 +8,8 @@ and closes it; here the demonstrations are made in MuJoCo the same way:
    random direction around the part (``around``), the hand turned about its normal (``roll``) and about
    the finger direction (``tilt``), a random standoff (``gap``) and position of the part along the fingers
    (``palm_offset``), and fingers on either side (``flip``). See :func:`grasp_poses` for the geometry.
+   An object that maps onto itself (``ObjectSpec.grasp_symmetries``: the box's other end) has each
+   candidate moved to one of the part's copies, drawn uniformly.
    Each parameter is drawn from a normal distribution truncated to its range (``GraspSampling``), as a
    person varies a comfortable grasp; measured on the hammer, a GMM fitted to 240 such grasps accepts
    98% of held-out ones at the 99% threshold, against 95-96% for grasps drawn uniformly over the ranges.
@@ -202,7 +204,9 @@ def grasp_poses(part: GraspablePart, params: Mapping[str, Tensor]) -> Tensor:
     return pose9_from_pR(p, R)
 
 
-def grasp_point(part: GraspablePart, eta: Tensor | np.ndarray) -> np.ndarray:
+def grasp_point(
+    part: GraspablePart, eta: Tensor | np.ndarray, symmetries: np.ndarray | None = None
+) -> np.ndarray:
     """The point of a graspable part's segment nearest to the palm centre, in the object frame.
 
     For a power grasp this is (within millimetres) the grasp centre of :func:`grasp_poses`: the point of
@@ -211,14 +215,24 @@ def grasp_point(part: GraspablePart, eta: Tensor | np.ndarray) -> np.ndarray:
     Args:
         part: the object's graspable part.
         eta: ``(9,)`` or ``(N, 9)`` palm poses in the object frame.
+        symmetries: ``(S, 4, 4)`` the object's symmetries (:meth:`ObjectSpec.symmetry_transforms`): the
+            nearest point over the part's copies under them. None: the part alone.
 
     Returns:
         ``(3,)`` or ``(N, 3)``, float64.
     """
     x = _as_etas(np.atleast_2d(eta.detach().cpu().numpy() if isinstance(eta, Tensor) else eta))
     start, seg, _, _ = _part_frame(part)
-    t = np.clip((x[:, :3] - start) @ seg / float(seg @ seg), 0.0, 1.0)
-    points = start + t[:, None] * seg
+    T = np.eye(4)[None] if symmetries is None else np.asarray(symmetries, dtype=np.float64)
+    best = np.full(x.shape[0], np.inf)
+    points = np.zeros((x.shape[0], 3))
+    for Tk in T:
+        s0, sk = Tk[:3, :3] @ start + Tk[:3, 3], Tk[:3, :3] @ seg
+        t = np.clip((x[:, :3] - s0) @ sk / float(sk @ sk), 0.0, 1.0)
+        pk = s0 + t[:, None] * sk
+        d = np.linalg.norm(x[:, :3] - pk, axis=1)
+        nearer = d < best
+        best[nearer], points[nearer] = d[nearer], pk[nearer]
     return points[0] if np.ndim(eta) == 1 else points
 
 
@@ -292,7 +306,16 @@ def sample_grasp_candidates(
         ConfigError: ``n < 1`` or bad ranges.
     """
     spec = _spec(obj)
-    return grasp_poses(spec.graspable_part, sample_grasp_parameters(n, sampling, generator, dtype))
+    eta = grasp_poses(spec.graspable_part, sample_grasp_parameters(n, sampling, generator, dtype))
+    if not spec.grasp_symmetries:
+        return eta
+    # Each candidate on one of the part's copies, drawn uniformly (the identity included).
+    T = torch.as_tensor(spec.symmetry_transforms(), dtype=eta.dtype)
+    k = torch.randint(len(T), (n,), generator=generator)
+    R, t = T[k, :3, :3], T[k, :3, 3]
+    p = (R @ eta[:, :3, None]).squeeze(-1) + t
+    cols = [(R @ eta[:, i : i + 3, None]).squeeze(-1) for i in (3, 6)]
+    return torch.cat([p, *cols], dim=1)
 
 
 # ---------------------------------------------------------------------- hold trials
@@ -401,7 +424,8 @@ def _one_trial(
     kw = dict(trial)
     slip_at, max_rotation_deg = kw.pop("slip_at"), kw.pop("max_rotation_deg")
     if slip_at == "grasp_point":
-        kw["slip_point"] = grasp_point(get_object(object_name).graspable_part, eta)
+        spec = get_object(object_name)
+        kw["slip_point"] = grasp_point(spec.graspable_part, eta, spec.symmetry_transforms())
     if max_rotation_deg is not None:
         kw["max_rotation"] = math.radians(max_rotation_deg)
     r = _rig(object_name).trial(eta, int(seed), **kw)
@@ -549,7 +573,7 @@ class GraspDemonstrations:
 def _settings(
     object_name: str, seed: int, sampling: GraspSampling, trial: TrialConfig, batch_size: int
 ) -> dict:
-    return {
+    out = {
         "version": CACHE_VERSION,
         "object": object_name,
         "seed": int(seed),
@@ -557,6 +581,10 @@ def _settings(
         "sampling": sampling.to_dict(),
         "trial": dataclasses.asdict(trial),
     }
+    spec = get_object(object_name)
+    if spec.grasp_symmetries:  # the candidates depend on them (an object without any keeps its old caches)
+        out["symmetries"] = [[list(map(list, R)), list(t)] for R, t in spec.grasp_symmetries]
+    return out
 
 
 def _cache_paths(cache_dir: Path, object_name: str) -> tuple[Path, Path]:

@@ -89,6 +89,9 @@ class ObjectSpec:
             the MJCF against it.
         graspable_part: where the hand closes, in the measurement frame.
         internal_joints: joints inside the object (the water of ``water_bottle``), without prefix.
+        grasp_symmetries: rigid motions ``(R (3x3 rows), t)`` that map the object onto itself, shape and
+            mass; the graspable part's copies under them are graspable too (:meth:`symmetry_transforms`).
+            The identity is implied.
     """
 
     name: str
@@ -97,6 +100,16 @@ class ObjectSpec:
     nominal_mass: float
     graspable_part: GraspablePart
     internal_joints: tuple[str, ...] = ()
+    grasp_symmetries: tuple[tuple[tuple[tuple[float, float, float], ...], tuple[float, float, float]], ...] = ()
+
+    def symmetry_transforms(self) -> np.ndarray:
+        """``(S, 4, 4)`` homogeneous transforms, the identity first, then :attr:`grasp_symmetries`."""
+        out = [np.eye(4)]
+        for R, t in self.grasp_symmetries:
+            T = np.eye(4)
+            T[:3, :3], T[:3, 3] = np.asarray(R, dtype=np.float64), np.asarray(t, dtype=np.float64)
+            out.append(T)
+        return np.stack(out)
 
     @property
     def xml_path(self) -> Path:
@@ -275,6 +288,9 @@ OBJECTS: dict[str, ObjectSpec] = {
                 "0.20 x 0.15 m face, thumb on the other",
                 normals=((1.0, 0.0, 0.0), (0.0, 0.0, 1.0)),
             ),
+            # The other 0.15 m end: a half turn about the vertical axis through the centre. (The half
+            # turn about the long axis is the fingers-over-the-other-face grasp, already sampled.)
+            grasp_symmetries=((((-1.0, 0.0, 0.0), (0.0, -1.0, 0.0), (0.0, 0.0, 1.0)), (0.2, 0.15, 0.0)),),
         ),
     )
 }
