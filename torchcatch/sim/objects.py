@@ -77,6 +77,10 @@ class GraspablePart:
         return float(np.linalg.norm(np.subtract(self.end, self.start)))
 
 
+# A rigid motion of an object onto itself: (R as three rows, t), x -> R x + t in the measurement frame.
+_Symmetry = tuple[tuple[tuple[float, float, float], ...], tuple[float, float, float]]
+
+
 @dataclasses.dataclass(frozen=True)
 class ObjectSpec:
     """A thrown object: its MJCF file, its graspable part, and its physical properties read from the MJCF.
@@ -100,7 +104,7 @@ class ObjectSpec:
     nominal_mass: float
     graspable_part: GraspablePart
     internal_joints: tuple[str, ...] = ()
-    grasp_symmetries: tuple[tuple[tuple[tuple[float, float, float], ...], tuple[float, float, float]], ...] = ()
+    grasp_symmetries: tuple[_Symmetry, ...] = ()
 
     def symmetry_transforms(self) -> np.ndarray:
         """``(S, 4, 4)`` homogeneous transforms, the identity first, then :attr:`grasp_symmetries`."""
