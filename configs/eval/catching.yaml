@@ -168,6 +168,10 @@ stand_ins:
   closing_distance: 0.1
   seds_max_outer: 15
   seds_max_inner: 40
+close_lead: {hammer: 0.045} # s, per object over catcher.motion.close_lead: the hammer's fingers from t* - 0.045. Chosen
+                             # on seed 1000 (hammers 19 against 16 of 43; 0.045 for every object: 105 against 120 of
+                             # 212, boxes 22 against 34, fingers in the way; 0.02 for all 110), checked on seeds
+                             # 2000 (17 against 14 of 31) and 3000 (19 against 15 of 32): 11 gained, 1 lost
 # The ready posture the arm waits in (python -m eval.ready_posture): of 2M random configurations with the palm near
 # the planned catches of 60 training-seed throws, the one from which the IK gets to them fastest at the LWR 4+
 # limits (mean slowest-joint time 0.50 s, all reached; from IIWA_HOME 0.72 s, 93% reached). IIWA_HOME holds
