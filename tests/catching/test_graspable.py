@@ -191,6 +191,28 @@ def test_model_file_round_trip_and_wrong_object(tmp_path):
         grasp_metrics("hammer", space, np.zeros((3, 7)), n_false_accept=0)
 
 
+def test_model_file_made_on_another_graspable_part_is_refused(tmp_path, monkeypatch):
+    import dataclasses
+
+    from torchcatch.sim import objects
+
+    space, _ = _space()
+    path = space.save(tmp_path / "hammer.safetensors", config={"object": "hammer"})
+    spec = objects.OBJECTS["hammer"]
+    assert GraspableSpace.load(path, "hammer").object_name == "hammer"
+    moved = dataclasses.replace(spec.graspable_part, start=(0.0, 0.0, 0.1))
+    monkeypatch.setitem(objects.OBJECTS, "hammer", dataclasses.replace(spec, graspable_part=moved))
+    with pytest.raises(
+        ModelFileError, match=r"grasps taken on .*0\.02.*the hammer's graspable part is now .*retrain"
+    ):
+        GraspableSpace.load(path, "hammer")
+    sym = ((((-1.0, 0.0, 0.0), (0.0, -1.0, 0.0), (0.0, 0.0, 1.0)), (0.0, 0.0, 0.0)),)
+    monkeypatch.setitem(objects.OBJECTS, "hammer", dataclasses.replace(spec, grasp_symmetries=sym))
+    with pytest.raises(ModelFileError, match="graspable part is now"):
+        GraspableSpace.load(path, "hammer")
+    assert GraspableSpace.load(path).object_name == "hammer"  # no object asked for: no check
+
+
 def test_space_needs_a_9d_fitted_mixture():
     from torchcatch.exceptions import NotFittedError
 

@@ -34,6 +34,7 @@ later, and 300 accepted grasps per object then take minutes rather than a quarte
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import multiprocessing as mp
 from collections.abc import Iterator, Mapping, Sequence
@@ -49,7 +50,7 @@ from torchcatch.exceptions import ConfigError, DataError, ModelFileError, NotFit
 from torchcatch.geometry import pose9_from_pR
 from torchcatch.io import atomic_path, load_model, read_json, save_model, write_json
 from torchcatch.mixtures import GaussianMixture
-from torchcatch.sim.objects import GraspablePart, ObjectSpec, get_object
+from torchcatch.sim.objects import OBJECTS, GraspablePart, ObjectSpec, get_object
 
 __all__ = [
     "MODEL_KIND",
@@ -857,6 +858,8 @@ class GraspableSpace(nn.Module):
             "log_threshold": float(self.log_threshold),
             "threshold_quantile": self.threshold_quantile,
         }
+        if self.object_name in OBJECTS:  # where on the object the grasps were taken
+            header_meta["graspable"] = _graspable_record(OBJECTS[self.object_name])
         return save_model(path, self.gmm.state_dict(), kind=MODEL_KIND, config=config, meta=header_meta)
 
     @classmethod
@@ -870,12 +873,20 @@ class GraspableSpace(nn.Module):
             object_name: when given, the file must have been made for this object.
 
         Raises:
-            ModelFileError: missing file, another kind or format version, or another object.
+            ModelFileError: missing file, another kind or format version, or another object, or grasps
+                taken on another graspable part (or symmetries) than the object's now.
         """
         tensors, header = load_model(
             path, kind=MODEL_KIND, expect=None if object_name is None else {"object": object_name}
         )
         meta = header["meta"]
+        if object_name in OBJECTS and "graspable" in meta:
+            now = _graspable_record(OBJECTS[object_name])
+            if meta["graspable"] != now:
+                raise ModelFileError(
+                    f"{path}: grasps taken on {meta['graspable']}, but the {object_name}'s graspable part is "
+                    f"now {now}: retrain it (python -m train.graspable --config configs/grasp/{object_name}.yaml)"
+                )
         try:
             gmm_cfg = dict(meta["gmm"])
             dtype_name = gmm_cfg.pop("dtype", "float64")
@@ -889,6 +900,13 @@ class GraspableSpace(nn.Module):
 
     def extra_repr(self) -> str:
         return f"object={self.object_name!r}, n_components={self.n_components}, threshold_quantile={self.threshold_quantile:g}"
+
+
+def _graspable_record(spec: ObjectSpec) -> dict[str, Any]:
+    """The graspable part and symmetries of an object as the JSON a model header stores (lists, not tuples)."""
+    return json.loads(
+        json.dumps({"part": dataclasses.asdict(spec.graspable_part), "symmetries": spec.grasp_symmetries})
+    )
 
 
 # ---------------------------------------------------------------------- evaluation
