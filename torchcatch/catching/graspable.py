@@ -313,10 +313,9 @@ def sample_grasp_candidates(
     # Each candidate on one of the part's copies, drawn uniformly (the identity included).
     T = torch.as_tensor(spec.symmetry_transforms(), dtype=eta.dtype)
     k = torch.randint(len(T), (n,), generator=generator)
-    R, t = T[k, :3, :3], T[k, :3, 3]
-    p = (R @ eta[:, :3, None]).squeeze(-1) + t
-    cols = [(R @ eta[:, i : i + 3, None]).squeeze(-1) for i in (3, 6)]
-    return torch.cat([p, *cols], dim=1)
+    rows = eta.unflatten(-1, (3, 3)) @ T[k, :3, :3].mT  # rows p, e1, e2 turned (eq. 5's move)
+    rows[:, 0] += T[k, :3, 3]
+    return rows.flatten(-2)
 
 
 # ---------------------------------------------------------------------- hold trials
@@ -584,7 +583,7 @@ def _settings(
     }
     spec = get_object(object_name)
     if spec.grasp_symmetries:  # the candidates depend on them (an object without any keeps its old caches)
-        out["symmetries"] = [[list(map(list, R)), list(t)] for R, t in spec.grasp_symmetries]
+        out["symmetries"] = _graspable_record(spec)["symmetries"]
     return out
 
 
