@@ -144,3 +144,29 @@ def test_bad_config() -> None:
         PreprocessConfig(min_samples=3)
     with pytest.raises(ConfigError, match="cutoff_hz must be positive"):
         PreprocessConfig(cutoff_hz=0.0)
+
+
+def test_trim_drops_the_ends_of_each_segment_and_keeps_the_rest_unchanged() -> None:
+    s = synthetic()
+    full = _one(preprocess(s["t"], s["pos"], s["quat"]))
+    cut = _one(preprocess(s["t"], s["pos"], s["quat"], PreprocessConfig(trim_s=7 / RATE)))
+    assert len(cut) == len(full) - 14
+    assert torch.equal(cut.t, full.t[7:-7])
+    for name in ("xi", "xi_dot", "xi_ddot"):
+        assert torch.equal(getattr(cut, name), getattr(full, name)[7:-7])
+    # what is dropped is where the end effects are: the acceleration error there exceeds the interior's
+    err = np.abs(full.acc.numpy() - s["acc"]).max(axis=1)
+    assert err[np.r_[0:7, -7:0]].max() > 3 * err[7:-7].max()
+    # each segment is trimmed: a 0.1 s dropout splits the throw in two
+    keep = (s["t"] < 0.3) | (s["t"] > 0.4)
+    parts = preprocess(s["t"][keep], s["pos"][keep], s["quat"][keep], PreprocessConfig(trim_s=7 / RATE))
+    whole = preprocess(s["t"][keep], s["pos"][keep], s["quat"][keep])
+    assert [len(p) for p in parts] == [len(p) - 14 for p in whole]
+
+
+def test_trim_that_leaves_too_little_is_named() -> None:
+    s = synthetic(duration=0.1)
+    with pytest.raises(DataError, match="after trimming 0.04 s at each end"):
+        preprocess(s["t"], s["pos"], s["quat"], PreprocessConfig(trim_s=0.04))
+    with pytest.raises(ConfigError, match=r"trim_s must be >= 0 \(seconds dropped at each end\), got -0.01"):
+        PreprocessConfig(trim_s=-0.01)
