@@ -15,9 +15,11 @@ model_dir: models/dynamics
 inputs: body             # SVRs of 9 body-frame features -> 6 body-frame accelerations (state: the paper's 14 -> 7)
 preprocess:
   cutoff_hz: 10.0        # Butterworth cutoff of the recordings: at 25 Hz the second derivatives were mostly noise
+  trim_s: 0.03           # s dropped at both ends of each throw, where the filter's end effects stay in the
+                         # second derivatives (bottle: SVR 0.23 -> 0.15 std off the true accelerations)
 grid:                    # standardized inputs and outputs; epsilon in output standard deviations
   C: [10.0, 30.0, 100.0, 300.0, 1000.0]  # C [3, 10, 30] x gamma [0.03, 0.1] chose C 30 (10), gamma 0.03: its edges;
-  gamma: [0.003, 0.01, 0.03]             # this grid chooses C 100-1000, gamma 0.01 (the water bottle 10, 0.03)
+  gamma: [0.003, 0.01, 0.03]             # this grid chooses C 300-1000, gamma 0.01 (the water bottle 30)
   epsilon: [0.1]
   folds: 3               # grouped by throw
   tol: 1.0e-3
