@@ -4,11 +4,11 @@ object: hammer
 seed: 0
 data_dir: data
 data_config: configs/data/{object}.yaml
-max_train_throws: 100    # the first 100 training throws (the dataset is extended to 100 if it has fewer; 0: all).
-                         # The paper threw each object 20 times; with 50 the 0.1-s forecast errors fell (racket
-                         # 1.8 -> 0.7 cm, 8.2 -> 2.5 deg) and the loop caught more (validation seed 2000, 40 per
-                         # object: 47 vs 31 of 101); 100 instead of 50 (trimmed ends): 141 vs 133 of 212 (seed
-                         # 1000), 114 vs 110 of 170 (seed 3000)
+max_train_throws: 50     # the first 50 training throws (the dataset is extended to 50 if it has fewer; 0: all).
+                         # The paper threw each object 20 times. 100, as for the other objects: the grid chooses
+                         # C 1000 instead of 300 and the forecasts 0.5 s ahead get worse (from the true state
+                         # 9.5 -> 11.3 cm, 12.7 -> 22.0 deg; eval.prediction 7.4 -> 14.7 cm), hammers caught 20 vs
+                         # 21 of 43 (seed 1000) and 16 vs 16 of 32 (seed 3000)
 max_samples: 900         # the stride is raised to ceil(n / 900): about this many samples, 848-919 (798-894
                          # support vectors; 1200: 933-1166, 44 of 101 and 55 of 148 in the loop, the same errors)
 stride: 1
