@@ -221,20 +221,22 @@ def _stand_in(cfg: CatchingEvalConfig, what: str, path: Path) -> None:
 
 
 def _grasp_stand_in(name: str, sc: StandInConfig, seed: int) -> Any:
-    """A graspable-space mixture fitted on nominal power grasps of the object's graspable part."""
+    """A graspable-space mixture fitted on nominal power grasps of the object's graspable part, spread over
+    its copies under the object's symmetries (:meth:`~torchcatch.sim.objects.ObjectSpec.symmetry_transforms`:
+    the box's other end) as the trained models are."""
     from torchcatch.geometry import pose9_from_pR
     from torchcatch.mixtures import GaussianMixture
     from torchcatch.sim.hold import power_grasp_pose
     from torchcatch.sim.objects import get_object
 
-    part = get_object(name).graspable_part
+    spec = get_object(name)
+    part, copies = spec.graspable_part, spec.symmetry_transforms()
     rng = np.random.default_rng(seed)
     poses = []
     for _ in range(sc.grasp_samples):
         around = rng.uniform(-math.pi, math.pi) if part.kind == "cylinder" else 0.0  # an edge: one quadrant
-        poses.append(
-            power_grasp_pose(part, along=rng.uniform(0.1, 0.9), around=around, flip=bool(rng.integers(2)))
-        )
+        pose = power_grasp_pose(part, along=rng.uniform(0.1, 0.9), around=around, flip=bool(rng.integers(2)))
+        poses.append(copies[rng.integers(len(copies))] @ pose)
     T = torch.as_tensor(np.stack(poses))
     eta = pose9_from_pR(T[:, :3, 3], T[:, :3, :3]) + 1e-3 * torch.randn(len(poses), 9, dtype=torch.float64)
     gmm = GaussianMixture(sc.grasp_components, dim=9, seed=seed, reg_covar=1e-5)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 import torch
 
@@ -154,3 +155,23 @@ def test_metrics_say_which_forecast_source_and_count_by_class(source):
     assert m["failures"] == {"unreachable": 1, "late": 0, "bounced": 1, "limits": 1, "other": 0}
     assert m["plan_ms_median"] == 1.0 and m["tick_ms_median"] == pytest.approx(0.3)
     assert m["plan_ms_median_counted"] == 2.0  # the excluded throw's cheap plans left out
+
+
+def test_grasp_stand_in_covers_every_copy_of_the_graspable_part() -> None:
+    """The box maps onto itself under a half turn: its stand-in accepts grasps at either end, as its model does."""
+    from eval.catching import StandInConfig, _grasp_stand_in
+    from torchcatch.geometry import pose9_from_pR
+    from torchcatch.sim.hold import power_grasp_pose
+    from torchcatch.sim.objects import get_object
+
+    spec = get_object("box")
+    gmm = _grasp_stand_in("box", StandInConfig(grasp_samples=400), seed=0)
+    nominal = power_grasp_pose(spec.graspable_part, along=0.5)
+    T = torch.as_tensor(np.stack([S @ nominal for S in spec.symmetry_transforms()]))
+    assert len(T) == 2
+    assert gmm.accepts(pose9_from_pR(T[:, :3, 3], T[:, :3, :3])).all()
+    # and a grasp away from both ends (the part moved to the box's middle) is not accepted
+    middle = nominal.copy()
+    middle[:3, 3] -= 0.5 * (T[1, :3, 3].numpy() + nominal[:3, 3])
+    far = torch.as_tensor(middle)[None]
+    assert not gmm.accepts(pose9_from_pR(far[:, :3, 3], far[:, :3, :3])).any()
