@@ -15,7 +15,10 @@ Three process models share the same EKF structure and noise settings:
   mass read from its MJCF), no drag.
 
 ``metrics.json`` holds, per object and model, ``pos_err_m`` and ``ori_err_deg`` (mean over test
-throws; ``*_median`` too) at each of ``horizons``, the number of throws each figure averages, and
+throws; ``*_median`` too) at each of ``horizons``, the number of throws each figure averages, under
+``from_true_state`` the same errors of forecasts started from the true state every
+``true_state_every_s`` along each test throw (the model alone, without the filter, on many more
+starts than one catch per throw: the steadier figure for comparing two models), and
 under ``scaling`` the SVR+EKF errors after training on 20, 50 and 100 throws (``train_throws``) at the
 shipped model's hyperparameters. Figures: ``fig12_prediction_error.png`` (error vs lead time) and
 ``fig13_<object>.png`` (one throw of ``plot_object`` with the predictions from ``fig13_lead_s`` before
@@ -77,6 +80,8 @@ class PredictionEvalConfig:
         scaling_data_dir: datasets with ``max(train_throws)`` training throws go here.
         plot_object: object drawn in the Fig. 13 figure ('' for none).
         fig13_lead_s: lead time of the predictions drawn in Fig. 13 (s).
+        true_state_every_s: spacing of the true states the ``from_true_state`` forecasts start from (s);
+            0 skips them.
         out_dir: where metrics.json and the figures go.
     """
 
@@ -99,6 +104,7 @@ class PredictionEvalConfig:
     scaling_data_dir: str = "data/scaling"
     plot_object: str = "water_bottle"
     fig13_lead_s: float = 0.5
+    true_state_every_s: float = 0.05
     out_dir: str = "runs/eval_prediction"
 
     def __post_init__(self) -> None:
@@ -124,6 +130,8 @@ class PredictionEvalConfig:
             raise ConfigError(f"init_measurements must be >= 1, got {self.init_measurements}")
         if not self.forecast_dt > 0:
             raise ConfigError(f"forecast_dt must be > 0, got {self.forecast_dt}")
+        if not self.true_state_every_s >= 0:
+            raise ConfigError(f"true_state_every_s must be >= 0 (0: none), got {self.true_state_every_s}")
         if any(n < 1 for n in self.train_throws):
             raise ConfigError(f"train_throws must be positive counts, got {self.train_throws}")
 
@@ -212,6 +220,43 @@ def forecast_errors(
     return out
 
 
+def true_state_errors(model: Any, recs: list[Recording], cfg: PredictionEvalConfig) -> dict[str, Any]:
+    """Errors of forecasts started from the true state every ``cfg.true_state_every_s`` of each throw.
+
+    For a horizon ``h`` every start with a true pose ``h`` later (the nearest grid frame) counts once.
+
+    Returns:
+        ``pos_err_m``, ``ori_err_deg`` (means), their ``*_median`` and ``n_starts``, each keyed by horizon.
+    """
+    errs: dict[float, list[tuple[float, float]]] = {h: [] for h in cfg.horizons}
+    for rec in recs:
+        step = max(1, round(cfg.true_state_every_s * rec.rate_hz))
+        starts = np.arange(0, len(rec.true_t), step)
+        zeta0 = torch.as_tensor(np.concatenate([rec.true_xi, rec.true_xi_dot], axis=1)[starts])
+        fc = forecast(model, zeta0, max(cfg.horizons), dt=cfg.forecast_dt)
+        for h in cfg.horizons:
+            j = int(torch.argmin((fc.t - fc.t[0] - h).abs()))
+            k = starts + round(h * rec.rate_hz)
+            ok = k < len(rec.true_t)
+            if not ok.any():
+                continue
+            pred = fc.zeta[torch.as_tensor(ok), j]
+            true = torch.as_tensor(rec.true_xi[k[ok]])
+            pos = (pred[:, :3] - true[:, :3]).norm(dim=1)
+            ori = torch.rad2deg(quat_angle_between(pred[:, 3:7], true[:, 3:7]))
+            errs[h].extend(zip(pos.tolist(), ori.tolist(), strict=True))
+    out: dict[str, Any] = {"pos_err_m": {}, "ori_err_deg": {}, "pos_err_m_median": {}, "ori_err_deg_median": {},
+                           "n_starts": {}}  # fmt: skip
+    for h, e in errs.items():
+        a = np.asarray(e, dtype=np.float64).reshape(-1, 2)
+        key = f"{h:g}"
+        out["n_starts"][key] = len(a)
+        for col, name in ((0, "pos_err_m"), (1, "ori_err_deg")):
+            out[name][key] = float(a[:, col].mean()) if len(a) else float("nan")
+            out[f"{name}_median"][key] = float(np.median(a[:, col])) if len(a) else float("nan")
+    return out
+
+
 def _leads(rate_hz: float, cfg: PredictionEvalConfig) -> tuple[dict[float, int], list[int]]:
     horizons = {h: round(h * rate_hz) for h in cfg.horizons}
     n_curve = round(cfg.curve_lead_s * rate_hz)
@@ -245,6 +290,8 @@ def evaluate_object(
             entry["ori_err_deg"][key] = float(e[:, 1].mean()) if len(e) else float("nan")
             entry["pos_err_m_median"][key] = float(np.median(e[:, 0])) if len(e) else float("nan")
             entry["ori_err_deg_median"][key] = float(np.median(e[:, 1])) if len(e) else float("nan")
+        if cfg.true_state_every_s > 0:
+            entry["from_true_state"] = true_state_errors(models[m], recs, cfg)
         metrics[m] = entry
         curves[m] = {
             "pos_err_m": [

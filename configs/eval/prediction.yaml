@@ -24,4 +24,5 @@ train_throws: [20, 50, 100]        # scaling study at the shipped hyperparameter
 scaling_data_dir: data/scaling
 plot_object: water_bottle
 fig13_lead_s: 0.5
+true_state_every_s: 0.05           # from_true_state: forecasts from the true state every 50 ms of each test throw
 out_dir: runs/eval_prediction

@@ -11,7 +11,7 @@ from safetensors.torch import load_file, save_file
 
 from eval.prediction import MODELS, PredictionEvalConfig, run
 from torchcatch.config import from_dict
-from torchcatch.exceptions import ModelFileError
+from torchcatch.exceptions import ConfigError, ModelFileError
 from torchcatch.flight import ObjectDynamics
 from train.dynamics import DynamicsConfig, load_samples
 
@@ -62,6 +62,8 @@ def test_metrics_have_documented_keys(setup):
             values = list(metrics["bottle"][m][key].values())
             assert all(0 <= v <= bound for v in values)
         assert on_disk["bottle"][m]["n_throws"]["0.1"] == 1
+        from_true = on_disk["bottle"][m]["from_true_state"]
+        assert set(from_true["pos_err_m"]) == {"0.1", "0.2"} and from_true["n_starts"]["0.1"] > 1
     assert (root / "out" / "fig12_prediction_error.png").stat().st_size > 0
     assert (root / "out" / "fig13_bottle.png").stat().st_size > 0
     assert "svr_beats_baselines_every_horizon" in on_disk["targets"]
@@ -108,3 +110,36 @@ def test_model_of_another_format_version_is_rejected_before_writing(tmp_path):
 def test_bad_config_names_the_problem():
     with pytest.raises(Exception, match="plot_object 'box' is not one of the evaluated objects"):
         PredictionEvalConfig(objects=["bottle"], plot_object="box")
+
+
+def test_true_state_errors_measure_the_model_alone_at_each_horizon() -> None:
+    """A parabola with 1 m/s^2 more than gravity along x: the ballistic forecast from its true state is
+    off by exactly a t^2 / 2 at horizon t, whatever the start, and the orientation (no spin) not at all."""
+    import numpy as np
+
+    from eval.prediction import true_state_errors
+    from torchcatch.data.recording import Recording
+    from torchcatch.flight import BallisticModel
+
+    rate, extra = 100.0, 1.0
+    t = np.arange(80) / rate
+    a = np.array([extra, 0.0, -9.81])
+    p0, v0 = np.array([-2.5, 0.1, 0.8]), np.array([5.0, 0.2, 3.0])
+    pos = p0 + np.outer(t, v0) + 0.5 * np.outer(t**2, a)
+    quat = np.tile([1.0, 0.0, 0.0, 0.0], (len(t), 1))
+    xi = np.concatenate([pos, quat], axis=1)
+    xi_dot = np.concatenate([v0 + np.outer(t, a), np.zeros((len(t), 4))], axis=1)
+    rec = Recording("bottle", rate, t, pos, quat, np.ones(len(t), bool), t, xi, xi_dot, np.zeros_like(xi),
+                    np.zeros((len(t), 3)), pos, None)  # fmt: skip
+    cfg = PredictionEvalConfig(
+        objects=["bottle"], plot_object="", horizons=[0.1, 0.3], true_state_every_s=0.05
+    )
+    out = true_state_errors(BallisticModel(), [rec], cfg)
+    for h in (0.1, 0.3):
+        assert out["pos_err_m"][f"{h:g}"] == pytest.approx(0.5 * extra * h**2, rel=1e-6)
+        assert out["pos_err_m_median"][f"{h:g}"] == pytest.approx(0.5 * extra * h**2, rel=1e-6)
+        assert out["ori_err_deg"][f"{h:g}"] < 1e-6
+    # starts every 5 frames (0, 5, ..., 75) with a true pose h later: 70 / 5 = 14 of 16 at 0.1 s, 10 at 0.3 s
+    assert out["n_starts"] == {"0.1": 14, "0.3": 10}
+    with pytest.raises(ConfigError, match=r"true_state_every_s must be >= 0 \(0: none\), got -1"):
+        PredictionEvalConfig(true_state_every_s=-1.0)
