@@ -245,16 +245,27 @@ def true_state_errors(model: Any, recs: list[Recording], cfg: PredictionEvalConf
             pos = (pred[:, :3] - true[:, :3]).norm(dim=1)
             ori = torch.rad2deg(quat_angle_between(pred[:, 3:7], true[:, 3:7]))
             errs[h].extend(zip(pos.tolist(), ori.tolist(), strict=True))
-    out: dict[str, Any] = {"pos_err_m": {}, "ori_err_deg": {}, "pos_err_m_median": {}, "ori_err_deg_median": {},
-                           "n_starts": {}}  # fmt: skip
+    out: dict[str, Any] = {name: {} for name in (*_STATS, "n_starts")}
     for h, e in errs.items():
-        a = np.asarray(e, dtype=np.float64).reshape(-1, 2)
         key = f"{h:g}"
-        out["n_starts"][key] = len(a)
-        for col, name in ((0, "pos_err_m"), (1, "ori_err_deg")):
-            out[name][key] = float(a[:, col].mean()) if len(a) else float("nan")
-            out[f"{name}_median"][key] = float(np.median(a[:, col])) if len(a) else float("nan")
+        out["n_starts"][key] = len(e)
+        for name, value in _error_stats(e).items():
+            out[name][key] = value
     return out
+
+
+_STATS = ("pos_err_m", "ori_err_deg", "pos_err_m_median", "ori_err_deg_median")
+
+
+def _error_stats(errs: Sequence[tuple[float, float]]) -> dict[str, float]:
+    """Means and medians of (position, orientation) errors, keyed as in metrics.json; NaN when empty."""
+    e = np.asarray(errs, dtype=np.float64).reshape(-1, 2)
+    if not len(e):
+        return dict.fromkeys(_STATS, float("nan"))
+    pos, ori = e[:, 0], e[:, 1]
+    return dict(
+        zip(_STATS, map(float, (pos.mean(), ori.mean(), np.median(pos), np.median(ori))), strict=True)
+    )
 
 
 def _leads(rate_hz: float, cfg: PredictionEvalConfig) -> tuple[dict[float, int], list[int]]:
@@ -280,16 +291,12 @@ def evaluate_object(
     metrics: dict[str, Any] = {}
     curves: dict[str, Any] = {"lead_s": [lead / rate for lead in curve]}
     for m, errs in per_model.items():
-        entry: dict[str, Any] = {"pos_err_m": {}, "ori_err_deg": {}, "pos_err_m_median": {},
-                                 "ori_err_deg_median": {}, "n_throws": {}}  # fmt: skip
+        entry: dict[str, Any] = {name: {} for name in (*_STATS, "n_throws")}
         for h, lead in horizons.items():
-            e = np.asarray(errs.get(lead, []), dtype=np.float64).reshape(-1, 2)
             key = f"{h:g}"
-            entry["n_throws"][key] = len(e)
-            entry["pos_err_m"][key] = float(e[:, 0].mean()) if len(e) else float("nan")
-            entry["ori_err_deg"][key] = float(e[:, 1].mean()) if len(e) else float("nan")
-            entry["pos_err_m_median"][key] = float(np.median(e[:, 0])) if len(e) else float("nan")
-            entry["ori_err_deg_median"][key] = float(np.median(e[:, 1])) if len(e) else float("nan")
+            entry["n_throws"][key] = len(errs.get(lead, []))
+            for name, value in _error_stats(errs.get(lead, [])).items():
+                entry[name][key] = value
         if cfg.true_state_every_s > 0:
             entry["from_true_state"] = true_state_errors(models[m], recs, cfg)
         metrics[m] = entry
