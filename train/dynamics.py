@@ -40,8 +40,8 @@ from torchcatch.config import load, parse_cli, to_dict
 from torchcatch.data.dataset import MANIFEST, ThrowSamples, load_trajectories, read_manifest
 from torchcatch.data.preprocess import PreprocessConfig
 from torchcatch.exceptions import ConfigError, ConvergenceError, DataError
-from torchcatch.flight import ObjectDynamics
-from torchcatch.flight.dynamics import INPUTS, regression_data, scaling
+from torchcatch.flight import ObjectDynamics, RigidBodyModel
+from torchcatch.flight.dynamics import INPUTS, quadratic_prior, regression_data, scaling
 from torchcatch.kernels import KernelSVR
 from torchcatch.kernels.grid import GridSearch
 from torchcatch.sim.objects import get_object
@@ -61,6 +61,7 @@ __all__ = [
 ]
 
 STAGE = "dynamics"
+PRIORS = ("none", "rigid_body")  # DynamicsConfig.prior
 
 
 @dataclasses.dataclass
@@ -158,6 +159,11 @@ class DynamicsConfig:
         inputs: what the SVRs see (:class:`torchcatch.flight.ObjectDynamics`): ``"body"`` (default),
             9 body-frame features -> 6 body-frame accelerations; ``"state"``, the paper's literal
             14-D state -> 7-D xi_ddot.
+        prior: ``"none"`` (default, the paper: the SVRs are the whole model) or ``"rigid_body"``: the
+            torque-free rigid body of the object's MJCF mass distribution
+            (:meth:`torchcatch.flight.RigidBodyModel.body_prior`, gravity, Euler's equations, the tracked
+            frame's offset from the COM) is part of the model and the SVRs fit what it leaves out (air
+            drag and lift, a liquid's motion); body inputs only.
         preprocess: filter and spline options.
         grid: hyperparameter grid and folds.
         trainer: the Lightning loop of the final fit.
@@ -172,6 +178,7 @@ class DynamicsConfig:
     stride: int = 1
     model_dir: str = "models/dynamics"
     inputs: str = "body"
+    prior: str = "none"
     preprocess: PreprocessConfig = dataclasses.field(default_factory=PreprocessConfig)
     grid: GridConfig = dataclasses.field(default_factory=GridConfig)
     trainer: TrainLoopConfig = dataclasses.field(default_factory=TrainLoopConfig)
@@ -186,6 +193,12 @@ class DynamicsConfig:
             raise ConfigError(f"stride must be >= 1, got {self.stride}")
         if self.inputs not in INPUTS:
             raise ConfigError(f"inputs must be one of {', '.join(INPUTS)}, got {self.inputs!r}")
+        if self.prior not in PRIORS:
+            raise ConfigError(f"prior must be one of {', '.join(PRIORS)}, got {self.prior!r}")
+        if self.prior != "none" and self.inputs != "body":
+            raise ConfigError(
+                f"prior {self.prior!r} needs inputs 'body' (it is a form in omega_b), got {self.inputs!r}"
+            )
 
     @property
     def dataset_path(self) -> Path:
@@ -418,6 +431,14 @@ def fit_final(
     return svr, module
 
 
+def physics_prior(cfg: DynamicsConfig) -> Tensor | None:
+    """The ``(6, 9)`` body prior ``cfg.prior`` names for ``cfg.object``, or None for ``"none"``."""
+    if cfg.prior == "none":
+        return None
+    spec = get_object(cfg.object)
+    return RigidBodyModel(spec.inertia, spec.com_in_measurement).body_prior()
+
+
 def run(cfg: DynamicsConfig) -> dict[str, Any]:
     """Grid search, final fit and model file; returns a summary (paths, choice, timings, sizes)."""
     from train.base import make_logger
@@ -425,6 +446,9 @@ def run(cfg: DynamicsConfig) -> dict[str, Any]:
     torch.manual_seed(cfg.seed)
     samples = load_samples(cfg)
     X, Y = regression_data(samples.zeta, samples.target, cfg.inputs)
+    prior = physics_prior(cfg)
+    if prior is not None:  # the SVRs fit the residual
+        Y = Y - quadratic_prior(prior, X[:, :3])
     z_mean, z_std = scaling(X)
     a_mean, a_std = scaling(Y)
     X, Y = (X - z_mean) / z_std, (Y - a_mean) / a_std
@@ -451,8 +475,9 @@ def run(cfg: DynamicsConfig) -> dict[str, Any]:
     fit_s = time.perf_counter() - t0
     info = svr.fit_info
     model = ObjectDynamics(
-        svr, z_mean, z_std, a_mean, a_std, hparams=grid.best, object_name=cfg.object, inputs=cfg.inputs
-    )
+        svr, z_mean, z_std, a_mean, a_std, hparams=grid.best, object_name=cfg.object, inputs=cfg.inputs,
+        prior=prior,
+    )  # fmt: skip
     train_pred = svr.predict(X)
     train_rmse = float(((train_pred - Y) ** 2).mean().sqrt())
     logger.log_metrics({"final/train_rmse": train_rmse, "final/fit_seconds": fit_s})

@@ -134,3 +134,21 @@ def test_internal_quaternion_product_matches_geometry(random_states):
     a, b = z[:, 3:7], z[:, 10:14]
     torch.testing.assert_close(_qmul(a, b), quat_mul(a, b), rtol=0, atol=1e-15)
     torch.testing.assert_close(_conj(a), quat_conj(a), rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("name", ["bottle", "box", "hammer", "racket", "water_bottle"])
+def test_body_prior_is_the_rigid_body_model_exactly(name, random_states):
+    # The objects' MJCF mass distributions: full inertia tensors, the tracked frame off the COM.
+    from torchcatch.flight.dynamics import body_acceleration, body_features, quadratic_prior
+    from torchcatch.sim.objects import get_object
+
+    spec = get_object(name)
+    model = RigidBodyModel(spec.inertia, spec.com_in_measurement)
+    prior = model.body_prior()
+    assert prior.shape == (6, 9) and prior.dtype == torch.float64
+    torch.testing.assert_close(prior.view(6, 3, 3), prior.view(6, 3, 3).transpose(1, 2), rtol=0, atol=0)
+    zeta = random_states(20, 4)
+    zeta[:, 10:14] *= 8.0  # spins of tens of rad/s: the quadratic terms dominate
+    body = body_acceleration(zeta, quadratic_prior(prior, body_features(zeta)[:, :3]))
+    expected = model(zeta)
+    torch.testing.assert_close(body, expected, rtol=0, atol=1e-11 * float(expected.abs().max()))

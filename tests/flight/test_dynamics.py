@@ -193,3 +193,59 @@ def test_state_dict_round_trip_refreshes_scaling(random_states):
     b.load_state_dict(a.state_dict())
     x = random_states(3, 11)
     torch.testing.assert_close(b(x), a(x), rtol=1e-12, atol=1e-12)
+
+
+def _spinning_hammer(random_states, n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """States spinning at up to ~20 rad/s, the hammer's torque-free rigid body plus quadratic air drag, and its
+    body prior."""
+    from torchcatch.flight import RigidBodyModel
+    from torchcatch.sim.objects import get_object
+
+    spec = get_object("hammer")
+    rigid = RigidBodyModel(spec.inertia, spec.com_in_measurement)
+    zeta = random_states(n, seed)
+    zeta[:, 10:14] *= 3.0
+    acc = rigid(zeta)
+    acc[:, :3] -= 0.05 * zeta[:, 7:10].norm(dim=1, keepdim=True) * zeta[:, 7:10]
+    return zeta, acc, rigid.body_prior()
+
+
+def test_fit_with_a_prior_learns_only_the_residual(random_states):
+    # Euler's equations are quadratic in omega: an RBF machine on 200 samples approximates them, the prior
+    # has them exactly, and the SVRs are left with the drag.
+    zeta, acc, prior = _spinning_hammer(random_states, 200, 30)
+    test, truth, _ = _spinning_hammer(random_states, 100, 31)
+    kw = {"C": 100.0, "gamma": 0.1, "epsilon": 0.01, "inputs": "body"}
+    with_prior = ObjectDynamics.fit(zeta, acc, prior=prior, **kw)
+    without = ObjectDynamics.fit(zeta, acc, **kw)
+    torch.testing.assert_close(with_prior.prior, prior, rtol=0, atol=0)
+    assert without.prior is None
+
+    def err(model):
+        return (model(test) - truth).norm(dim=1).mean() / truth.std(0).norm()
+
+    e_with, e_without = float(err(with_prior)), float(err(without))
+    assert e_with < 0.2 * e_without, (e_with, e_without)
+
+
+def test_prior_round_trips_through_a_model_file(tmp_path, random_states):
+    zeta, acc, prior = _spinning_hammer(random_states, 60, 32)
+    model = ObjectDynamics.fit(zeta, acc, C=10.0, gamma=0.1, epsilon=0.05, inputs="body", prior=prior)
+    loaded = ObjectDynamics.load(model.save(tmp_path / "hammer.safetensors", "hammer"), object_name="hammer")
+    assert torch.equal(loaded.prior, prior)
+    x = random_states(5, 33)
+    torch.testing.assert_close(loaded(x), model(x), rtol=1e-13, atol=1e-13)
+    plain = ObjectDynamics.fit(zeta, acc, C=10.0, gamma=0.1, epsilon=0.05, inputs="body")
+    assert ObjectDynamics.load(plain.save(tmp_path / "plain.safetensors", "hammer")).prior is None
+
+
+def test_bad_priors_are_named(random_states):
+    zeta, acc, prior = _spinning_hammer(random_states, 20, 34)
+    with pytest.raises(ConfigError, match="a prior needs inputs='body'"):
+        ObjectDynamics.fit(zeta, acc, 1.0, 0.1, 0.1, inputs="state", prior=prior)
+    with pytest.raises(ShapeError, match=r"prior must have shape \(6, 9\), got \(6, 3\)"):
+        ObjectDynamics.fit(zeta, acc, 1.0, 0.1, 0.1, inputs="body", prior=prior[:, :3])
+    bad = prior.clone()
+    bad[0, 0] = float("nan")
+    with pytest.raises(DataError, match="prior contains NaN"):
+        ObjectDynamics(FunctionModel(lambda u: u[:, :6]), inputs="body", prior=bad)

@@ -456,3 +456,56 @@ def test_interpolation_kernel_equals_the_torch_path(shipped, compiled, monkeypat
 def test_interpolated_forecast_needs_a_whole_multiple_of_dt(step, shipped):
     with pytest.raises(ConfigError, match="step"):
         forecast(shipped["bottle"], _flight_states(1, 0), 0.3, dt=0.01, step=step)
+
+
+@pytest.fixture(scope="module")
+def prior_model(shipped) -> ObjectDynamics:
+    """The shipped hammer's SVRs on top of the hammer's rigid-body prior (as ``train.dynamics --prior rigid_body``
+    builds it): the prior changes the forecast by metres, so every path must add it."""
+    from torchcatch.flight import RigidBodyModel
+    from torchcatch.sim.objects import get_object
+
+    m, spec = shipped["hammer"], get_object("hammer")
+    prior = RigidBodyModel(spec.inertia, spec.com_in_measurement).body_prior()
+    return ObjectDynamics(
+        m.regressor,
+        m.zeta_mean,
+        m.zeta_std,
+        m.acc_mean,
+        m.acc_std,
+        hparams=m.hparams,
+        inputs="body",
+        prior=prior,
+    )
+
+
+def test_prior_model_numba_equals_torchscript_and_generic(prior_model, shipped, compiled):
+    z0 = _flight_states(4, 40)
+    fast = forecast(prior_model, z0, 0.5, backend="numba")
+    tol = ATOL * _rounding(prior_model)
+    _assert_same(fast, forecast(prior_model, z0, 0.5, backend="torch"), tol)
+    _assert_same(fast, forecast(prior_model, z0, 0.5, fused=False), tol)
+    assert float((fast.zeta - forecast(shipped["hammer"], z0, 0.5).zeta).abs().max()) > 0.1
+
+
+def test_fast_jacobian_of_a_prior_model_equals_autograd(prior_model, compiled):
+    z = _flight_states(3, 41)
+    z[1, 3:7] *= 1.3
+    J = fast_jacobian(prior_model, z)
+    torch.testing.assert_close(
+        J, autograd_jacobian(prior_model, z), rtol=0, atol=1e-10 * _rounding(prior_model)
+    )
+
+
+def test_pose_ekf_predict_kernel_of_a_prior_model_equals_the_torch_loop(prior_model, compiled, monkeypatch):
+    start = _flight_states(1, 42)[0]
+    calls = _count_calls(monkeypatch, "ekf_predict")
+    x_fast, P_fast = _ekf_run(prior_model, start)
+    assert len(calls) == 21  # the compiled prediction ran
+    with monkeypatch.context() as m:
+        m.setattr(ekf_module, "_predict_kernel", lambda *a: None)
+        m.setattr(prior_model, "jacobian", lambda z: autograd_jacobian(prior_model, z))
+        x_exact, P_exact = _ekf_run(prior_model, start)
+    scale = P_exact.abs().amax((1, 2), keepdim=True)
+    torch.testing.assert_close(x_fast, x_exact, rtol=0, atol=1e-12 * _rounding(prior_model))
+    torch.testing.assert_close(P_fast / scale, P_exact / scale, rtol=0, atol=1e-12 * _rounding(prior_model))

@@ -58,6 +58,24 @@ def test_unknown_object_is_a_config_error():
         DynamicsConfig(object="botle")
 
 
+def test_bad_prior_is_a_config_error():
+    with pytest.raises(ConfigError, match="prior must be one of none, rigid_body, got 'rigid'"):
+        DynamicsConfig(prior="rigid")
+    with pytest.raises(ConfigError, match="prior 'rigid_body' needs inputs 'body'"):
+        DynamicsConfig(prior="rigid_body", inputs="state")
+
+
+def test_rigid_body_prior_is_the_objects_mjcf_rigid_body():
+    from torchcatch.flight import RigidBodyModel
+    from torchcatch.sim.objects import get_object
+    from train.dynamics import physics_prior
+
+    assert physics_prior(DynamicsConfig(object="racket")) is None
+    spec = get_object("racket")
+    expected = RigidBodyModel(spec.inertia, spec.com_in_measurement).body_prior()
+    assert torch.equal(physics_prior(DynamicsConfig(object="racket", prior="rigid_body")), expected)
+
+
 @pytest.fixture(scope="module")
 def stage(tmp_path_factory):
     root = tmp_path_factory.mktemp("stage")

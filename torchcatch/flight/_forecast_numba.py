@@ -195,8 +195,10 @@ def _state_accel(z, S_t, s_term, A_t, b, scale, shift, gamma, u, arg, scratch, y
 
 
 @_jit
-def _body_accel(z, S_t, s_term, A_t, b, scale, shift, gamma, feat, u, arg, scratch, y, out):
-    """``inputs="body"``: ``out (7,) = body_acceleration(z, rbf(body_features(z)))`` for ``z (14,)``.
+def _body_accel(z, S_t, s_term, A_t, b, scale, shift, gamma, prior, feat, u, arg, scratch, y, out):
+    """``inputs="body"``: ``out (7,) = body_acceleration(z, rbf(f) + prior(omega_b))``, ``f = body_features(z)``.
+
+    ``prior (6, 9)`` (or ``(0, 9)``: none) is the quadratic form of :func:`rbf_rk4`'s ``prior``.
 
     Homogeneous in ``q`` (no square root): ``R = R(q / |q|)`` is ``|q|^2 R`` (quadratic in ``q``) over
     ``|q|^2``, and ``omega_b = 2 vec(conj(q) (x) q_dot) / |q|^2``.
@@ -229,6 +231,12 @@ def _body_accel(z, S_t, s_term, A_t, b, scale, shift, gamma, feat, u, arg, scrat
     feat[7] = r01 * vx + r11 * vy + r21 * vz
     feat[8] = r02 * vx + r12 * vy + r22 * vz
     _rbf(feat, S_t, s_term, A_t, b, scale, shift, gamma, u, arg, scratch, y)
+    for j in range(prior.shape[0]):  # the physics prior, quadratic in omega_b (none: 0 rows)
+        s = 0.0
+        for a in range(3):
+            for c_ in range(3):
+                s += prior[j, 3 * a + c_] * (feat[a] * feat[c_])
+        y[j] += s
     ax, ay, az, alx, aly, alz = y[0], y[1], y[2], y[3], y[4], y[5]
     out[0] = r00 * ax + r01 * ay + r02 * az  # p_ddot = g + R a_b
     out[1] = r10 * ax + r11 * ay + r12 * az
@@ -241,9 +249,9 @@ def _body_accel(z, S_t, s_term, A_t, b, scale, shift, gamma, feat, u, arg, scrat
 
 
 @_jit
-def _accel(z, S_t, s_term, A_t, b, scale, shift, gamma, body, feat, u, arg, scratch, y, out):
+def _accel(z, S_t, s_term, A_t, b, scale, shift, gamma, body, prior, feat, u, arg, scratch, y, out):
     if body:
-        _body_accel(z, S_t, s_term, A_t, b, scale, shift, gamma, feat, u, arg, scratch, y, out)
+        _body_accel(z, S_t, s_term, A_t, b, scale, shift, gamma, prior, feat, u, arg, scratch, y, out)
     else:
         _state_accel(z, S_t, s_term, A_t, b, scale, shift, gamma, u, arg, scratch, y, out)
 
@@ -401,16 +409,23 @@ def _body_jacobian(z, G, scale, y, R, dR, Jf, Gz, J):
 
 @_jit
 def _accel_jacobian(
-    z, S_t, s_term, A_t, b, scale, shift, gamma, body, feat, u, arg, scratch, y, G, R, dR, Jf, Gz, a, J
+    z, S_t, s_term, A_t, b, scale, shift, gamma, body, prior, feat, u, arg, scratch, y, G, R, dR, Jf, Gz, a, J
 ):
     """``a (7,) = f(z)`` (as :func:`_accel`, the same numbers) and ``J (7, 14) = df / dz`` at ``z (14,)``.
 
     ``G (n_out, n_in)``, ``R (3, 3)``, ``dR (4, 3, 3)``, ``Jf (9, 14)``, ``Gz (6, 14)`` are work space
     (the last four for ``body`` only), besides the RBF's buffers; ``scratch`` doubles as the gradient's.
     """
-    _accel(z, S_t, s_term, A_t, b, scale, shift, gamma, body, feat, u, arg, scratch, y, a)
+    _accel(z, S_t, s_term, A_t, b, scale, shift, gamma, body, prior, feat, u, arg, scratch, y, a)
     _rbf_grad(u, arg, S_t, A_t, gamma, scratch, G)  # arg holds exp(arg) now, u the scaled features
     if body:
+        # the prior's d y_j / d omega_a = sum_c (P[j, 3a + c] + P[j, 3c + a]) omega_c, in G's units (d / du)
+        for j in range(prior.shape[0]):
+            for a in range(3):
+                s = 0.0
+                for c_ in range(3):
+                    s += (prior[j, 3 * a + c_] + prior[j, 3 * c_ + a]) * feat[c_]
+                G[j, a] += s / scale[a]
         _body_jacobian(z, G, scale, y, R, dR, Jf, Gz, J)
     else:
         for j in range(7):
@@ -419,7 +434,7 @@ def _accel_jacobian(
 
 
 @_jit
-def rbf_jacobian(zeta, out, S_t, s_term, A_t, b, scale, shift, gamma, body):
+def rbf_jacobian(zeta, out, S_t, s_term, A_t, b, scale, shift, gamma, body, prior):
     """In place: ``out (B, 7, 14) = d xi_ddot / d zeta`` at ``zeta (B, 14)``, analytic.
 
     The arguments after ``out`` are :func:`rbf_rk4`'s. One RBF evaluation and its gradient per row
@@ -449,6 +464,7 @@ def rbf_jacobian(zeta, out, S_t, s_term, A_t, b, scale, shift, gamma, body):
             shift,
             gamma,
             body,
+            prior,
             feat,
             u,
             arg,
@@ -486,7 +502,28 @@ def _project_quaternion(z):
 
 @_jit
 def _rk4_step(
-    z, h, a1, S_t, s_term, A_t, b, scale, shift, gamma, body, feat, u, arg, scratch, y, stage, a2, a3, a4, out
+    z,
+    h,
+    a1,
+    S_t,
+    s_term,
+    A_t,
+    b,
+    scale,
+    shift,
+    gamma,
+    body,
+    prior,
+    feat,
+    u,
+    arg,
+    scratch,
+    y,
+    stage,
+    a2,
+    a3,
+    a4,
+    out,
 ):
     """``out (14,)``: one RK4 step (RKN form) of ``z (14,)`` over ``h`` (s) given ``a1 = f(z) (7,)``, projected.
 
@@ -496,15 +533,15 @@ def _rk4_step(
     for i in range(7):
         stage[i] = z[i] + (0.5 * h) * z[7 + i]
         stage[7 + i] = z[7 + i] + (0.5 * h) * a1[i]
-    _accel(stage, S_t, s_term, A_t, b, scale, shift, gamma, body, feat, u, arg, scratch, y, a2)
+    _accel(stage, S_t, s_term, A_t, b, scale, shift, gamma, body, prior, feat, u, arg, scratch, y, a2)
     for i in range(7):
         stage[i] = z[i] + (0.5 * h) * z[7 + i] + (0.25 * h * h) * a1[i]
         stage[7 + i] = z[7 + i] + (0.5 * h) * a2[i]
-    _accel(stage, S_t, s_term, A_t, b, scale, shift, gamma, body, feat, u, arg, scratch, y, a3)
+    _accel(stage, S_t, s_term, A_t, b, scale, shift, gamma, body, prior, feat, u, arg, scratch, y, a3)
     for i in range(7):
         stage[i] = z[i] + h * z[7 + i] + (0.5 * h * h) * a2[i]
         stage[7 + i] = z[7 + i] + h * a3[i]
-    _accel(stage, S_t, s_term, A_t, b, scale, shift, gamma, body, feat, u, arg, scratch, y, a4)
+    _accel(stage, S_t, s_term, A_t, b, scale, shift, gamma, body, prior, feat, u, arg, scratch, y, a4)
     for i in range(7):
         a23 = a2[i] + a3[i]
         out[i] = z[i] + h * z[7 + i] + (h * h / 6.0) * (a1[i] + a23)
@@ -513,7 +550,7 @@ def _rk4_step(
 
 
 @_jit
-def rbf_rk4(traj, hs, S_t, s_term, A_t, b, scale, shift, gamma, body):
+def rbf_rk4(traj, hs, S_t, s_term, A_t, b, scale, shift, gamma, body, prior):
     """In place: integrate ``traj[0]`` over the steps ``hs`` with RK4 (RKN form), filling ``traj[1:]``.
 
     Args:
@@ -525,6 +562,9 @@ def rbf_rk4(traj, hs, S_t, s_term, A_t, b, scale, shift, gamma, body):
             loops in float32, everything else float64).
         body: the expansion's inputs are the 9 body features and outputs the 6 body accelerations
             (``n_in, n_out = 9, 6``); else the 14-D state and the 7-D ``xi_ddot``.
+        prior: ``(6, 9)`` float64, a body model's physics prior added to the expansion's outputs,
+            ``y_j += sum_ab prior[j, 3a + b] omega_a omega_b`` with ``omega = omega_b`` (the first three
+            features; :attr:`~torchcatch.flight.ObjectDynamics.prior`); ``(0, 9)``: none.
 
     Each row is integrated on its own (rows are independent), step by step exactly as ``_rbf_rk4``
     (:func:`_rk4_step`).
@@ -543,7 +583,7 @@ def rbf_rk4(traj, hs, S_t, s_term, A_t, b, scale, shift, gamma, body):
     for r in range(traj.shape[1]):
         for k in range(hs.shape[0]):
             z = traj[k, r]
-            _accel(z, S_t, s_term, A_t, b, scale, shift, gamma, body, feat, u, arg, scratch, y, a1)
+            _accel(z, S_t, s_term, A_t, b, scale, shift, gamma, body, prior, feat, u, arg, scratch, y, a1)
             _rk4_step(
                 z,
                 hs[k],
@@ -556,6 +596,7 @@ def rbf_rk4(traj, hs, S_t, s_term, A_t, b, scale, shift, gamma, body):
                 shift,
                 gamma,
                 body,
+                prior,
                 feat,
                 u,
                 arg,
@@ -583,7 +624,7 @@ def _matmul(X, Y, out, transpose_y):
 
 
 @_jit
-def ekf_predict(x, P, h, n, Q, S_t, s_term, A_t, b, scale, shift, gamma, body):
+def ekf_predict(x, P, h, n, Q, S_t, s_term, A_t, b, scale, shift, gamma, body, prior):
     """In place: ``n`` EKF prediction sub-steps of ``h`` (s) of the state ``x (14,)`` and covariance ``P (14, 14)``.
 
     Per sub-step, as the torch path of :meth:`~torchcatch.flight.PoseEKF.predict`: ``J = df / dx (7, 14)``
@@ -632,6 +673,7 @@ def ekf_predict(x, P, h, n, Q, S_t, s_term, A_t, b, scale, shift, gamma, body):
             shift,
             gamma,
             body,
+            prior,
             feat,
             u,
             arg,
@@ -664,6 +706,7 @@ def ekf_predict(x, P, h, n, Q, S_t, s_term, A_t, b, scale, shift, gamma, body):
             shift,
             gamma,
             body,
+            prior,
             feat,
             u,
             arg,

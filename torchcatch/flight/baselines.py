@@ -247,6 +247,38 @@ class RigidBodyModel(nn.Module):
         p_ddot[:, 2] -= self.gravity
         return torch.cat([p_ddot, quat_accel(zeta[:, 3:7], zeta[:, 10:14], alpha)], dim=1)
 
+    def body_prior(self) -> Tensor:
+        r"""This model as the quadratic form of a body-input model's prior (``ObjectDynamics(prior=...)``).
+
+        In the tracked frame's axes everything here is a quadratic form in the body angular velocity
+        ``omega_b`` alone: ``alpha_b = -I^{-1} (omega_b x I omega_b)`` (Euler), and the tracked point's
+        specific force ``a_b = R^T (p_ddot - g) = -alpha_b x c - omega_b x (omega_b x c)`` (``c`` the COM
+        offset). So ``body_acceleration(zeta, quadratic_prior(P, omega_b)) == self(zeta)``, exactly (a test
+        checks it), with ``P = body_prior()``; a learned model on top of it fits only what it leaves out
+        (air drag, lift, a liquid's motion).
+
+        Returns:
+            ``(6, 9)`` float64 ``P`` with ``y_j = sum_ab P[j, 3a + b] omega_a omega_b``, symmetric in ``(a, b)``,
+            for ``y = [a_b, alpha_b]``.
+        """
+        inertia = self.inertia.to(torch.float64)
+        inertia_inv = self.inertia_inv.to(torch.float64)
+        c = self.com_offset.to(torch.float64)
+
+        def outputs(w: Tensor) -> Tensor:
+            alpha = -(inertia_inv @ torch.linalg.cross(w, inertia @ w))
+            a = -torch.linalg.cross(alpha, c) - torch.linalg.cross(w, torch.linalg.cross(w, c))
+            return torch.cat([a, alpha])
+
+        eye = torch.eye(3, dtype=torch.float64)
+        diag = [outputs(eye[a]) for a in range(3)]
+        form = torch.empty(6, 3, 3, dtype=torch.float64)
+        for a in range(3):  # polarization: exact for a quadratic map
+            form[:, a, a] = diag[a]
+            for b in range(a + 1, 3):
+                form[:, a, b] = form[:, b, a] = 0.5 * (outputs(eye[a] + eye[b]) - diag[a] - diag[b])
+        return form.reshape(6, 9)
+
     def jacobian(self, zeta: Tensor) -> Tensor:
         """``(B, 7, 14)`` by autograd through :meth:`forward` (one backward pass per output)."""
         _check(zeta, "RigidBodyModel")

@@ -43,6 +43,7 @@ __all__ = [
     "body_targets",
     "body_acceleration",
     "regression_data",
+    "quadratic_prior",
     "scaling",
     "AccelerationModel",
     "Regressor",
@@ -124,6 +125,30 @@ def body_targets(zeta: Tensor, xi_ddot: Tensor) -> Tensor:
     r = (xi_ddot[:, 3:7] - 0.5 * _qmul_pure(qd[:, :1], qd[:, 1:], omega)) / n
     alpha = 2.0 * (w * r[:, 1:] - r[:, :1] * u - torch.linalg.cross(u, r[:, 1:]))
     return torch.cat([_rotate(w, -u, specific), alpha], 1)
+
+
+def _check_prior(prior: Any, inputs: str, where: str) -> Tensor | None:
+    """``prior`` as a float64 ``(6, 9)`` tensor (or None), else an error naming what is wrong."""
+    if prior is None:
+        return None
+    if inputs != "body":
+        raise ConfigError(f"{where}: a prior needs inputs='body' (it is a form in omega_b), got {inputs!r}")
+    prior = torch.as_tensor(prior, dtype=torch.float64)
+    if prior.shape != (6, 9):
+        raise ShapeError(f"{where}: prior must have shape (6, 9), got {tuple(prior.shape)}")
+    if not bool(torch.isfinite(prior).all()):
+        raise DataError(f"{where}: prior contains NaN or infinite values")
+    return prior
+
+
+def quadratic_prior(prior: Tensor, omega: Tensor) -> Tensor:
+    """``(B, 6)`` body outputs of a quadratic prior: ``y_j = sum_ab prior[j, 3a + b] omega_a omega_b``.
+
+    Args:
+        prior: ``(6, 9)`` quadratic form (e.g. :meth:`~torchcatch.flight.RigidBodyModel.body_prior`).
+        omega: ``(B, 3)`` body angular velocities (the first three :func:`body_features`).
+    """
+    return (omega[:, :, None] * omega[:, None, :]).flatten(1) @ prior.to(omega.dtype).T
 
 
 @runtime_checkable
@@ -338,6 +363,10 @@ class ObjectDynamics(nn.Module):
         dtype: dtype of the scaling buffers; inputs are cast to it and outputs cast back.
         object_name: the object the model is for (set by :meth:`load`).
         inputs: ``"state"`` (the paper's 14-D state) or ``"body"`` (body-frame features).
+        prior: ``(6, 9)`` quadratic form of a physics prior in the body angular velocity, added to the
+            body outputs (:func:`quadratic_prior`; :meth:`~torchcatch.flight.RigidBodyModel.body_prior`
+            gives the torque-free rigid body's), so that the regressors model only the residual; body
+            inputs only. None (default): the regressors are the whole model, as in the paper.
     """
 
     def __init__(
@@ -351,10 +380,12 @@ class ObjectDynamics(nn.Module):
         dtype: torch.dtype = torch.float64,
         object_name: str | None = None,
         inputs: str = "state",
+        prior: Tensor | None = None,
     ):
         super().__init__()
         if inputs not in INPUTS:
             raise ConfigError(f"ObjectDynamics: inputs must be one of {INPUTS}, got {inputs!r}")
+        prior = _check_prior(prior, inputs, "ObjectDynamics")
         self.inputs = inputs
         n_in, n_out = _DIMS[inputs]
         if not callable(getattr(regressor, "predict", None)):
@@ -382,6 +413,7 @@ class ObjectDynamics(nn.Module):
         self.register_buffer("acc_mean", vec(acc_mean, n_out, 0.0, "acc_mean"))
         self.register_buffer("acc_std", vec(acc_std, n_out, 1.0, "acc_std"))
         # Derived once so that the hot path (4 calls per RK4 step) is two fused multiply-adds.
+        self.register_buffer("prior", None if prior is None else prior.to(dtype).clone())
         self.register_buffer("_in_scale", 1.0 / self.zeta_std, persistent=False)
         self.register_buffer("_in_shift", -self.zeta_mean / self.zeta_std, persistent=False)
         self.register_load_state_dict_post_hook(lambda module, keys: module._refresh())
@@ -402,7 +434,11 @@ class ObjectDynamics(nn.Module):
         """Acceleration ``xi_ddot: (B, 7)`` at states ``zeta: (B, 14)``."""
         if zeta.ndim != 2 or zeta.shape[-1] != STATE_DIM:
             raise ShapeError(f"ObjectDynamics: zeta must have shape (B, 14), got {tuple(zeta.shape)}")
-        y = torch.addcmul(self.acc_mean, self.regressor.predict(self.standardize(zeta)), self.acc_std)
+        feat = self.features(zeta.to(self._in_scale.dtype))
+        u = torch.addcmul(self._in_shift, feat, self._in_scale)
+        y = torch.addcmul(self.acc_mean, self.regressor.predict(u), self.acc_std)
+        if self.prior is not None:
+            y = y + quadratic_prior(self.prior, feat[:, :3])
         if self.inputs == "body":
             y = body_acceleration(zeta.to(y.dtype), y)
         return y.to(zeta.dtype)
@@ -440,6 +476,7 @@ class ObjectDynamics(nn.Module):
         epsilon: float,
         regressor_factory: Callable[..., Any] | None = None,
         inputs: str = "state",
+        prior: Tensor | None = None,
     ) -> ObjectDynamics:
         """Standardize the data, then fit one regressor per output (``KernelSVR`` by default).
 
@@ -452,6 +489,8 @@ class ObjectDynamics(nn.Module):
             regressor_factory: ``factory(C=, gamma=, epsilon=)`` returning an unfitted regressor with
                 ``fit(X, Y)``; default ``torchcatch.kernels.KernelSVR``.
             inputs: ``"state"`` or ``"body"`` (see the class).
+            prior: ``(6, 9)`` physics prior (see the class): the regressors are fitted to the targets
+                minus the prior.
 
         Returns:
             A fitted model (float64 scaling).
@@ -484,7 +523,10 @@ class ObjectDynamics(nn.Module):
 
         if inputs not in INPUTS:
             raise ConfigError(f"ObjectDynamics.fit: inputs must be one of {INPUTS}, got {inputs!r}")
+        prior = _check_prior(prior, inputs, "ObjectDynamics.fit")
         X, Y = regression_data(zeta, xi_ddot, inputs)
+        if prior is not None:
+            Y = Y - quadratic_prior(prior, X[:, :3])
         z_mean, z_std = scaling(X)
         a_mean, a_std = scaling(Y)
         if regressor_factory is None:
@@ -494,7 +536,7 @@ class ObjectDynamics(nn.Module):
         hparams = {"C": float(C), "gamma": float(gamma), "epsilon": float(epsilon)}
         regressor = regressor_factory(**hparams)
         regressor.fit((X - z_mean) / z_std, (Y - a_mean) / a_std)
-        return cls(regressor, z_mean, z_std, a_mean, a_std, hparams=hparams, inputs=inputs)
+        return cls(regressor, z_mean, z_std, a_mean, a_std, hparams=hparams, inputs=inputs, prior=prior)
 
     def save(self, path: str | Path, object_name: str, config: Mapping[str, Any] | None = None) -> Path:
         """Write the model (scaling and regressor state) as a safetensors model file.
@@ -518,6 +560,8 @@ class ObjectDynamics(nn.Module):
                 "built from hyperparameters (e.g. KernelSVR) can be written to a file"
             )
         tensors = {name: getattr(self, name) for name in ("zeta_mean", "zeta_std", "acc_mean", "acc_std")}
+        if self.prior is not None:
+            tensors["prior"] = self.prior
         tensors.update({f"regressor.{k}": v for k, v in reg.state_dict().items()})
         meta = {"object": object_name, "regressor": type(reg).__name__, "hparams": self.hparams,
                 "inputs": self.inputs}  # fmt: skip
@@ -554,6 +598,7 @@ class ObjectDynamics(nn.Module):
                 dtype=tensors["zeta_mean"].dtype,
                 object_name=meta["object"],
                 inputs=meta.get("inputs", "state"),  # files written before body features were state models
+                prior=tensors.get("prior"),  # files without one have none
             )
         except (KeyError, RuntimeError, TypeError, TorchcatchError) as err:
             raise ModelFileError(

@@ -273,14 +273,19 @@ def _body_rbf_accel(
     c_feat: Tensor,
     c_pos: Tensor,
     c_quat: Tensor,
+    prior: list[Tensor],
 ) -> Tensor:
-    # body_acceleration(z, rbf(body_features(z))) in ~25 ops instead of ~80 (see body_maps).
+    # body_acceleration(z, rbf(body_features(z))) in ~25 ops instead of ~80 (see body_maps); prior: [] or
+    # [P^T (9, 6)], the model's quadratic prior in omega_b added to the outputs.
     q = z[:, 3:7]
     qd = z[:, 10:14]
     inv_n2 = 1.0 / (q * q).sum(1, keepdim=True)
     qq = _outer(q, q)
     feat = torch.cat([_outer(q, qd), qq, _outer(qq, z[:, 7:10])], 1).mm(c_feat).mul_(inv_n2)
     y = _rbf_accel(feat, S_t, s_term, A, b, scale, shift, gamma)
+    if len(prior) > 0:
+        omega = feat[:, :3]
+        y = y + _outer(omega, omega).mm(prior[0])
     p_ddot = _outer(qq, y[:, :3]).mm(c_pos).mul_(inv_n2)
     p_ddot[:, 2] += -9.81  # GRAVITY
     q_ddot = (_outer(qd, feat[:, :3]) + _outer(q, y[:, 3:6])).mm(c_quat)
@@ -299,8 +304,8 @@ def _accel(
     gamma: float,
     maps: list[Tensor],
 ) -> Tensor:
-    if len(maps) == 3:  # ObjectDynamics(inputs="body"): features in, body accelerations out
-        return _body_rbf_accel(z, S_t, s_term, A, b, scale, shift, gamma, maps[0], maps[1], maps[2])
+    if len(maps) >= 3:  # ObjectDynamics(inputs="body"): features in, body accelerations out (maps[3]: prior)
+        return _body_rbf_accel(z, S_t, s_term, A, b, scale, shift, gamma, maps[0], maps[1], maps[2], maps[3:])
     return _rbf_accel(z, S_t, s_term, A, b, scale, shift, gamma)
 
 
@@ -494,8 +499,9 @@ def _numba_args(
         return f"float64 CPU states, got {zeta0.dtype} on {zeta0.device}"
     if _numba_kernels() is None:  # imported only when it can be used
         return "the numba package (pip install numba)"
+    prior = getattr(model, "prior", None)
     cache = getattr(model, "_rbf_numba_cache", None)
-    if cache is not None and cache[0] is expansion:
+    if cache is not None and cache[0] is expansion and cache[2] is prior:
         return cache[1]
     S_t, s_term, A, b, scale, shift, gamma = expansion
     body = getattr(model, "inputs", "state") == "body"
@@ -505,8 +511,12 @@ def _numba_args(
     if shapes != [(n_in, M), (M,), (M, n_out), (n_out,), (n_in,), (n_in,)]:
         return f"an expansion with {n_in} inputs and {n_out} outputs, got shapes {shapes}"
     arrays = [np.ascontiguousarray(t.numpy()) for t in (S_t, s_term, A.T, b, scale, shift)]
-    args = (*arrays, float(gamma), body)
-    object.__setattr__(model, "_rbf_numba_cache", (expansion, args))
+    if body and prior is not None:  # the quadratic prior in omega_b (ObjectDynamics.prior); (0, 9): none
+        prior_array = np.ascontiguousarray(prior.detach().to(torch.float64).numpy())
+    else:
+        prior_array = np.zeros((0, 9))
+    args = (*arrays, float(gamma), body, prior_array)
+    object.__setattr__(model, "_rbf_numba_cache", (expansion, args, prior))
     return args
 
 
@@ -699,6 +709,9 @@ def forecast(
     elif expansion is not None and steps:
         *tensors, gamma = expansion
         maps = list(body_maps(zeta0.dtype)) if getattr(model, "inputs", "state") == "body" else []
+        prior = getattr(model, "prior", None)
+        if maps and prior is not None:
+            maps.append(prior.to(zeta0.dtype).T.contiguous())
         _rbf_rk4(traj, steps, *tensors, float(gamma), maps)
     else:
         for k, h in enumerate(steps):
