@@ -14,13 +14,17 @@ max_samples: 900         # the stride is raised to ceil(n / 900): about this man
 stride: 1
 model_dir: models/dynamics
 inputs: body             # SVRs of 9 body-frame features -> 6 body-frame accelerations (state: the paper's 14 -> 7)
+prior: rigid_body        # the torque-free rigid body of the MJCF (Euler, COM offset) is part of the model, the SVRs
+                         # fit what it leaves out (drag, lift, water); none: the SVRs alone, as the paper. Seed 1000
+                         # 153 vs 142 of 212 (McNemar p 0.04), seed 3000 120 vs 114 of 170 (p 0.24)
 preprocess:
   cutoff_hz: 10.0        # Butterworth cutoff of the recordings: at 25 Hz the second derivatives were mostly noise
   trim_s: 0.03           # s dropped at both ends of each throw, where the filter's end effects stay in the
                          # second derivatives (bottle: SVR 0.23 -> 0.15 std off the true accelerations)
 grid:                    # standardized inputs and outputs; epsilon in output standard deviations
   C: [10.0, 30.0, 100.0, 300.0, 1000.0]  # C [3, 10, 30] x gamma [0.03, 0.1] chose C 30 (10), gamma 0.03: its edges;
-  gamma: [0.003, 0.01, 0.03]             # this grid chooses C 300-1000, gamma 0.01 (the water bottle 30)
+  gamma: [0.003, 0.01, 0.03]             # with the prior this grid chooses C / gamma bottle 100 / 0.03, box 300 /
+                                         # 0.01, hammer 10 / 0.003, racket 1000 / 0.01, water bottle 10 / 0.03
   epsilon: [0.1]
   folds: 3               # grouped by throw
   tol: 1.0e-3

@@ -458,15 +458,8 @@ def test_interpolated_forecast_needs_a_whole_multiple_of_dt(step, shipped):
         forecast(shipped["bottle"], _flight_states(1, 0), 0.3, dt=0.01, step=step)
 
 
-@pytest.fixture(scope="module")
-def prior_model(shipped) -> ObjectDynamics:
-    """The shipped hammer's SVRs on top of the hammer's rigid-body prior (as ``train.dynamics --prior rigid_body``
-    builds it): the prior changes the forecast by metres, so every path must add it."""
-    from torchcatch.flight import RigidBodyModel
-    from torchcatch.sim.objects import get_object
-
-    m, spec = shipped["hammer"], get_object("hammer")
-    prior = RigidBodyModel(spec.inertia, spec.com_in_measurement).body_prior()
+def _hammer_svrs(shipped, prior) -> ObjectDynamics:
+    m = shipped["hammer"]
     return ObjectDynamics(
         m.regressor,
         m.zeta_mean,
@@ -479,13 +472,24 @@ def prior_model(shipped) -> ObjectDynamics:
     )
 
 
+@pytest.fixture(scope="module")
+def prior_model(shipped) -> ObjectDynamics:
+    """The shipped hammer's SVRs on top of the hammer's rigid-body prior (as ``train.dynamics --prior rigid_body``
+    builds it): the prior changes the forecast by metres, so every path must add it."""
+    from torchcatch.flight import RigidBodyModel
+    from torchcatch.sim.objects import get_object
+
+    spec = get_object("hammer")
+    return _hammer_svrs(shipped, RigidBodyModel(spec.inertia, spec.com_in_measurement).body_prior())
+
+
 def test_prior_model_numba_equals_torchscript_and_generic(prior_model, shipped, compiled):
     z0 = _flight_states(4, 40)
     fast = forecast(prior_model, z0, 0.5, backend="numba")
     tol = ATOL * _rounding(prior_model)
     _assert_same(fast, forecast(prior_model, z0, 0.5, backend="torch"), tol)
     _assert_same(fast, forecast(prior_model, z0, 0.5, fused=False), tol)
-    assert float((fast.zeta - forecast(shipped["hammer"], z0, 0.5).zeta).abs().max()) > 0.1
+    assert float((fast.zeta - forecast(_hammer_svrs(shipped, None), z0, 0.5).zeta).abs().max()) > 0.1
 
 
 def test_fast_jacobian_of_a_prior_model_equals_autograd(prior_model, compiled):

@@ -155,7 +155,7 @@ def test_shipped_model_was_trained_with_the_shipped_config(name):
         header = json.loads(f.metadata()["torchcatch"])
     shipped, trained = config.to_dict(cfg), header["config"]
     # Everything that decides the data, the samples and the fit (not logging or progress bars).
-    for key in ("object", "seed", "data_config", "max_train_throws", "max_samples", "stride", "inputs",
+    for key in ("object", "seed", "data_config", "max_train_throws", "max_samples", "stride", "inputs", "prior",
                 "preprocess", "grid"):  # fmt: skip
         assert trained[key] == shipped[key], f"{name}: models/dynamics was trained with another {key!r}"
     assert header["meta"]["object"] == name
