@@ -502,29 +502,9 @@ def _project_quaternion(z):
 
 @_jit
 def _rk4_step(
-    z,
-    h,
-    a1,
-    S_t,
-    s_term,
-    A_t,
-    b,
-    scale,
-    shift,
-    gamma,
-    body,
-    prior,
-    feat,
-    u,
-    arg,
-    scratch,
-    y,
-    stage,
-    a2,
-    a3,
-    a4,
+    z, h, a1, S_t, s_term, A_t, b, scale, shift, gamma, body, prior, feat, u, arg, scratch, y, stage, a2, a3, a4,
     out,
-):
+):  # fmt: skip
     """``out (14,)``: one RK4 step (RKN form) of ``z (14,)`` over ``h`` (s) given ``a1 = f(z) (7,)``, projected.
 
     ``stage (14,)``, ``a2, a3, a4 (7,)`` and the RBF's buffers are work space. The four stage accelerations,
