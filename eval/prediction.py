@@ -411,7 +411,7 @@ def scaling_study(
     cfg: PredictionEvalConfig, name: str, shipped: ObjectDynamics, recs: list[Recording]
 ) -> dict[str, Any]:
     """SVR+EKF errors after training on each of ``cfg.train_throws`` throws, with the shipped model's
-    hyperparameters, inputs and preprocessing.
+    hyperparameters, inputs, physics prior and preprocessing.
 
     The training set is subsampled to the shipped model's ``max_samples``, so that more throws cover
     more of the state space at the same SVR problem size.
@@ -436,7 +436,9 @@ def scaling_study(
     for n in cfg.train_throws:
         samples = load_samples(dataclasses.replace(base, max_train_throws=n))
         t0 = time.perf_counter()
-        model = ObjectDynamics.fit(samples.zeta, samples.target, **hp, inputs=base.inputs)
+        model = ObjectDynamics.fit(
+            samples.zeta, samples.target, **hp, inputs=base.inputs, prior=shipped.prior
+        )
         fit_s = time.perf_counter() - t0
         metrics, _ = evaluate_object(name, {"svr": model}, recs, cfg)
         out[str(n)] = {**metrics["svr"], "n_samples": len(samples.zeta), "stride": samples.stride,

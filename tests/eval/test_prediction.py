@@ -143,3 +143,36 @@ def test_true_state_errors_measure_the_model_alone_at_each_horizon() -> None:
     assert out["n_starts"] == {"0.1": 14, "0.3": 10}
     with pytest.raises(ConfigError, match=r"true_state_every_s must be >= 0 \(0: none\), got -1"):
         PredictionEvalConfig(true_state_every_s=-1.0)
+
+
+def test_scaling_study_fits_with_the_shipped_models_prior(setup, monkeypatch):
+    import eval.prediction as prediction
+    from torchcatch.flight import RigidBodyModel
+    from torchcatch.sim.objects import get_object
+
+    root, cfg = setup
+    spec = get_object("bottle")
+    prior = RigidBodyModel(spec.inertia, spec.com_in_measurement).body_prior()
+    dcfg = DynamicsConfig(object="bottle", data_dir=str(root / "data"), data_config=str(root / "data.yaml"),
+                          max_samples=150)  # fmt: skip
+    s = load_samples(dcfg)
+    shipped = ObjectDynamics.fit(s.zeta, s.target, C=1.0, gamma=0.05, epsilon=0.1, inputs="body", prior=prior)
+    path = shipped.save(root / "prior_models" / "bottle.safetensors", "bottle", config={"max_samples": 150})
+    fitted = []  # the models the study evaluates (their errors are not what this test is about)
+    monkeypatch.setattr(
+        prediction, "evaluate_object", lambda n, m, r, c: (fitted.append(m["svr"]), ({"svr": {}}, {}))[1]
+    )
+    pcfg = from_dict(
+        PredictionEvalConfig,
+        {
+            **cfg,
+            "model_dir": str(path.parent),
+            "train_throws": [2, 3],
+            "scaling_data_dir": str(root / "data"),
+        },
+    )
+    out = prediction.scaling_study(pcfg, "bottle", shipped, [])
+    assert list(out) == ["2", "3"] and len(fitted) == 2
+    for model in fitted:  # the shipped model's inputs, hyperparameters and prior, on fewer throws
+        assert model.inputs == "body" and model.hparams == shipped.hparams
+        assert torch.equal(model.prior, prior)
