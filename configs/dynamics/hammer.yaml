@@ -16,7 +16,8 @@ model_dir: models/dynamics
 inputs: body             # SVRs of 9 body-frame features -> 6 body-frame accelerations (state: the paper's 14 -> 7)
 prior: rigid_body        # the torque-free rigid body of the MJCF (Euler, COM offset) is part of the model, the SVRs
                          # fit what it leaves out (drag, lift, water); none: the SVRs alone, as the paper. Seed 1000
-                         # 153 vs 142 of 212 (McNemar p 0.04), seed 3000 120 vs 114 of 170 (p 0.24)
+                         # 153 vs 142 of 212 (McNemar p 0.04), seed 3000 120 vs 114 of 170, seed 2000 109 vs 109 of
+                         # 162: 40 throws gained, 23 lost over the three (p 0.04)
 preprocess:
   cutoff_hz: 10.0        # Butterworth cutoff of the recordings: at 25 Hz the second derivatives were mostly noise
   trim_s: 0.03           # s dropped at both ends of each throw, where the filter's end effects stay in the
