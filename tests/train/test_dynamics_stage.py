@@ -8,7 +8,7 @@ import yaml
 from torchcatch.config import from_dict
 from torchcatch.exceptions import ConfigError
 from torchcatch.flight import BallisticModel, ObjectDynamics, forecast
-from train.dynamics import DynamicsConfig, GridConfig, grid_search, run
+from train.dynamics import DynamicsConfig, GridConfig, grid_search, physics_prior, run
 
 TINY_DATA = {
     "object": "bottle",
@@ -68,7 +68,6 @@ def test_bad_prior_is_a_config_error():
 def test_rigid_body_prior_is_the_objects_mjcf_rigid_body():
     from torchcatch.flight import RigidBodyModel
     from torchcatch.sim.objects import get_object
-    from train.dynamics import physics_prior
 
     assert physics_prior(DynamicsConfig(object="racket")) is None
     spec = get_object("racket")
@@ -88,6 +87,7 @@ def stage(tmp_path_factory):
             "data_dir": str(root / "data"),
             "data_config": str(data_cfg),
             "max_samples": 240,
+            "prior": "rigid_body",  # as the shipped configs
             "model_dir": str(root / "models"),
             "grid": {"C": [1.0, 4.0], "gamma": [0.03, 0.1], "epsilon": [0.1], "folds": 2},
             "trainer": {"iters_per_step": 50, "log_dir": str(root / "runs"), "progress_bar": False},
@@ -104,6 +104,7 @@ def test_stage_writes_model_and_logs(stage):
     assert (cfg.dataset_path / "manifest.json").is_file()  # generated because it was missing
     model = ObjectDynamics.load(summary["model_path"], object_name="bottle")
     assert model.hparams == summary["best"]
+    assert torch.equal(model.prior, physics_prior(cfg))  # the SVRs were fitted to the residual of this prior
     assert summary["best"] in [{k: c[k] for k in ("C", "gamma", "epsilon")} for c in summary["candidates"]]
     assert len(summary["candidates"]) == 4 and summary["grid_converged"]
     folds, throws = torch.tensor(summary["folds"]), torch.tensor(summary["throw_id"])
