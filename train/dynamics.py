@@ -41,7 +41,7 @@ from torchcatch.data.dataset import MANIFEST, ThrowSamples, load_trajectories, r
 from torchcatch.data.preprocess import PreprocessConfig
 from torchcatch.exceptions import ConfigError, ConvergenceError, DataError
 from torchcatch.flight import ObjectDynamics, RigidBodyModel
-from torchcatch.flight.dynamics import INPUTS, quadratic_prior, regression_data, scaling
+from torchcatch.flight.dynamics import INPUTS, regression_data, scaling
 from torchcatch.kernels import KernelSVR
 from torchcatch.kernels.grid import GridSearch
 from torchcatch.sim.objects import get_object
@@ -445,10 +445,8 @@ def run(cfg: DynamicsConfig) -> dict[str, Any]:
 
     torch.manual_seed(cfg.seed)
     samples = load_samples(cfg)
-    X, Y = regression_data(samples.zeta, samples.target, cfg.inputs)
     prior = physics_prior(cfg)
-    if prior is not None:  # the SVRs fit the residual
-        Y = Y - quadratic_prior(prior, X[:, :3])
+    X, Y = regression_data(samples.zeta, samples.target, cfg.inputs, prior)  # with a prior: its residual
     z_mean, z_std = scaling(X)
     a_mean, a_std = scaling(Y)
     X, Y = (X - z_mean) / z_std, (Y - a_mean) / a_std

@@ -187,16 +187,23 @@ def scaling(x: Tensor) -> tuple[Tensor, Tensor]:
     return mean, torch.where(std > 1e-9 * (1.0 + mean.abs()), std, torch.ones_like(std))
 
 
-def regression_data(zeta: Tensor, xi_ddot: Tensor, inputs: str = "state") -> tuple[Tensor, Tensor]:
+def regression_data(
+    zeta: Tensor, xi_ddot: Tensor, inputs: str = "state", prior: Tensor | None = None
+) -> tuple[Tensor, Tensor]:
     """The regressors' inputs and targets for states ``(N, 14)`` and accelerations ``(N, 7)``.
 
-    ``"state"``: ``(zeta, xi_ddot)`` unchanged; ``"body"``: ``(body_features(zeta), body_targets(zeta, xi_ddot))``.
+    ``"state"``: ``(zeta, xi_ddot)`` unchanged; ``"body"``: ``(body_features(zeta), body_targets(zeta, xi_ddot))``,
+    minus the ``(6, 9)`` ``prior``'s outputs (:func:`quadratic_prior`) if one is given: the residual the
+    regressors of a model with that prior fit.
     """
+    if inputs not in INPUTS:
+        raise ConfigError(f"inputs must be one of {INPUTS}, got {inputs!r}")
     if inputs == "state":
+        if prior is not None:
+            raise ConfigError(f"a prior needs inputs='body' (it is a form in omega_b), got {inputs!r}")
         return zeta, xi_ddot
-    if inputs == "body":
-        return body_features(zeta), body_targets(zeta, xi_ddot)
-    raise ConfigError(f"inputs must be one of {INPUTS}, got {inputs!r}")
+    X, Y = body_features(zeta), body_targets(zeta, xi_ddot)
+    return X, Y if prior is None else Y - quadratic_prior(prior, X[:, :3])
 
 
 def check_state(zeta: Any, name: str = "zeta", allow_single: bool = True) -> Tensor:
@@ -412,8 +419,8 @@ class ObjectDynamics(nn.Module):
         self.register_buffer("zeta_std", vec(zeta_std, n_in, 1.0, "zeta_std"))
         self.register_buffer("acc_mean", vec(acc_mean, n_out, 0.0, "acc_mean"))
         self.register_buffer("acc_std", vec(acc_std, n_out, 1.0, "acc_std"))
-        # Derived once so that the hot path (4 calls per RK4 step) is two fused multiply-adds.
         self.register_buffer("prior", None if prior is None else prior.to(dtype).clone())
+        # Derived once so that the hot path (4 calls per RK4 step) is two fused multiply-adds.
         self.register_buffer("_in_scale", 1.0 / self.zeta_std, persistent=False)
         self.register_buffer("_in_shift", -self.zeta_mean / self.zeta_std, persistent=False)
         self.register_load_state_dict_post_hook(lambda module, keys: module._refresh())
@@ -428,15 +435,18 @@ class ObjectDynamics(nn.Module):
 
     def standardize(self, zeta: Tensor) -> Tensor:
         """``zeta: (B, 14)`` -> the regressor's input ``(B, n_in)`` (features, standardized)."""
-        return torch.addcmul(self._in_shift, self.features(zeta.to(self._in_scale.dtype)), self._in_scale)
+        return self._scale(self.features(zeta.to(self._in_scale.dtype)))
+
+    def _scale(self, feat: Tensor) -> Tensor:
+        """Features ``(B, n_in)`` -> the regressor's (standardized) input."""
+        return torch.addcmul(self._in_shift, feat, self._in_scale)
 
     def forward(self, zeta: Tensor) -> Tensor:
         """Acceleration ``xi_ddot: (B, 7)`` at states ``zeta: (B, 14)``."""
         if zeta.ndim != 2 or zeta.shape[-1] != STATE_DIM:
             raise ShapeError(f"ObjectDynamics: zeta must have shape (B, 14), got {tuple(zeta.shape)}")
-        feat = self.features(zeta.to(self._in_scale.dtype))
-        u = torch.addcmul(self._in_shift, feat, self._in_scale)
-        y = torch.addcmul(self.acc_mean, self.regressor.predict(u), self.acc_std)
+        feat = self.features(zeta.to(self._in_scale.dtype))  # the prior reads omega_b from them too
+        y = torch.addcmul(self.acc_mean, self.regressor.predict(self._scale(feat)), self.acc_std)
         if self.prior is not None:
             y = y + quadratic_prior(self.prior, feat[:, :3])
         if self.inputs == "body":
@@ -524,9 +534,7 @@ class ObjectDynamics(nn.Module):
         if inputs not in INPUTS:
             raise ConfigError(f"ObjectDynamics.fit: inputs must be one of {INPUTS}, got {inputs!r}")
         prior = _check_prior(prior, inputs, "ObjectDynamics.fit")
-        X, Y = regression_data(zeta, xi_ddot, inputs)
-        if prior is not None:
-            Y = Y - quadratic_prior(prior, X[:, :3])
+        X, Y = regression_data(zeta, xi_ddot, inputs, prior)
         z_mean, z_std = scaling(X)
         a_mean, a_std = scaling(Y)
         if regressor_factory is None:
