@@ -1,4 +1,5 @@
-"""Object flight: learned dynamics (paper eq. 1-3), RK4 forecasting, EKF tracking, physics baselines."""
+"""Object flight: learned dynamics (paper eq. 1-3), RK4 forecasting, EKF tracking, physics baselines;
+a shell with a sliding mass (the water bottle) with the mass as a hidden state."""
 
 from torchcatch.flight.baselines import BallisticModel, RigidBodyModel, quat_accel
 from torchcatch.flight.dynamics import (
@@ -12,6 +13,7 @@ from torchcatch.flight.dynamics import (
 )
 from torchcatch.flight.ekf import EKFConfig, PoseEKF, init_from_measurements
 from torchcatch.flight.forecast import Forecast, forecast, rk4_step
+from torchcatch.flight.sliding_mass import SlidingMassEKF, SlidingMassModel, SlidingMassNoise
 
 __all__ = [
     "STATE_DIM",
@@ -30,4 +32,7 @@ __all__ = [
     "EKFConfig",
     "PoseEKF",
     "init_from_measurements",
+    "SlidingMassModel",
+    "SlidingMassEKF",
+    "SlidingMassNoise",
 ]

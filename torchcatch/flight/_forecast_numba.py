@@ -195,35 +195,40 @@ def _state_accel(z, S_t, s_term, A_t, b, scale, shift, gamma, u, arg, scratch, y
 
 
 @_jit
-def _body_accel(z, S_t, s_term, A_t, b, scale, shift, gamma, prior, feat, u, arg, scratch, y, out):
-    """``inputs="body"``: ``out (7,) = body_acceleration(z, rbf(f) + prior(omega_b))``, ``f = body_features(z)``.
-
-    ``prior (6, 9)`` (or ``(0, 9)``: none) is the quadratic form of :func:`rbf_rk4`'s ``prior``.
+def omega_and_rotation(q0, q1, q2, q3, d0, d1, d2, d3):
+    """``(wx, wy, wz, R)``: the body angular velocity of ``q, q_dot`` and ``R(q / |q|)`` as a row-major 9-tuple.
 
     Homogeneous in ``q`` (no square root): ``R = R(q / |q|)`` is ``|q|^2 R`` (quadratic in ``q``) over
     ``|q|^2``, and ``omega_b = 2 vec(conj(q) (x) q_dot) / |q|^2``.
     """
-    q0, q1, q2, q3 = z[3], z[4], z[5], z[6]
-    d0, d1, d2, d3 = z[10], z[11], z[12], z[13]
     inv_n2 = 1.0 / (q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
     # omega_b: vec(conj(q) (x) q_dot) = q0 d_vec - d0 q_vec - q_vec x d_vec
     c = 2.0 * inv_n2
     wx = c * (q0 * d1 - d0 * q1 - (q2 * d3 - q3 * d2))
     wy = c * (q0 * d2 - d0 * q2 - (q3 * d1 - q1 * d3))
     wz = c * (q0 * d3 - d0 * q3 - (q1 * d2 - q2 * d1))
-    # R(q / |q|), row-major
     ww, xx, yy, zz = q0 * q0, q1 * q1, q2 * q2, q3 * q3
     xy, xz, yz = q1 * q2, q1 * q3, q2 * q3
     wx_, wy_, wz_ = q0 * q1, q0 * q2, q0 * q3
-    r00 = (ww + xx - yy - zz) * inv_n2
-    r01 = 2.0 * (xy - wz_) * inv_n2
-    r02 = 2.0 * (xz + wy_) * inv_n2
-    r10 = 2.0 * (xy + wz_) * inv_n2
-    r11 = (ww - xx + yy - zz) * inv_n2
-    r12 = 2.0 * (yz - wx_) * inv_n2
-    r20 = 2.0 * (xz - wy_) * inv_n2
-    r21 = 2.0 * (yz + wx_) * inv_n2
-    r22 = (ww - xx - yy + zz) * inv_n2
+    R = (
+        (ww + xx - yy - zz) * inv_n2, 2.0 * (xy - wz_) * inv_n2, 2.0 * (xz + wy_) * inv_n2,
+        2.0 * (xy + wz_) * inv_n2, (ww - xx + yy - zz) * inv_n2, 2.0 * (yz - wx_) * inv_n2,
+        2.0 * (xz - wy_) * inv_n2, 2.0 * (yz + wx_) * inv_n2, (ww - xx - yy + zz) * inv_n2,
+    )  # fmt: skip
+    return wx, wy, wz, R
+
+
+@_jit
+def _body_accel(z, S_t, s_term, A_t, b, scale, shift, gamma, prior, feat, u, arg, scratch, y, out):
+    """``inputs="body"``: ``out (7,) = body_acceleration(z, rbf(f) + prior(omega_b))``, ``f = body_features(z)``.
+
+    ``prior (6, 9)`` (or ``(0, 9)``: none) is the quadratic form of :func:`rbf_rk4`'s ``prior``. ``omega_b``
+    and ``R`` from :func:`omega_and_rotation`.
+    """
+    q0, q1, q2, q3 = z[3], z[4], z[5], z[6]
+    d0, d1, d2, d3 = z[10], z[11], z[12], z[13]
+    wx, wy, wz, R = omega_and_rotation(q0, q1, q2, q3, d0, d1, d2, d3)
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
     vx, vy, vz = z[7], z[8], z[9]
     feat[0], feat[1], feat[2] = wx, wy, wz
     feat[3], feat[4], feat[5] = r20, r21, r22  # up_b = R^T e_z

@@ -320,6 +320,11 @@ class PoseEKF:
         return torch.from_numpy(self._xn.copy())
 
     @property
+    def zeta(self) -> Tensor:
+        """:attr:`state`: the ``[p, q, p_dot, q_dot]`` estimate, as a sliding-mass filter's ``zeta`` (a copy)."""
+        return self.state
+
+    @property
     def covariance(self) -> Tensor:
         """``(14, 14)`` current state covariance (a copy)."""
         self._need()
