@@ -12,7 +12,10 @@ Three process models share the same EKF structure and noise settings:
 * ``svr``: the learned :class:`~torchcatch.flight.ObjectDynamics` (``<model_dir>/<object>.safetensors``);
 * ``ballistic``: gravity only, constant angular velocity;
 * ``rigid_body``: torque-free rigid body with the object's mass distribution (inertia and centre of
-  mass read from its MJCF), no drag.
+  mass read from its MJCF), no drag;
+* ``svr_sliding_mass`` (the objects of ``sliding_mass``, the water bottle): the water as a hidden state
+  (:class:`~torchcatch.flight.SlidingMassModel`: the MJCF's shell and sliding mass, the air from the
+  learned model of the object with the same shell) with its 20-D :class:`~torchcatch.flight.SlidingMassEKF`.
 
 ``metrics.json`` holds, per object and model, ``pos_err_m`` and ``ori_err_deg`` (mean over test
 throws; ``*_median`` too) at each of ``horizons``, the number of throws each figure averages, under
@@ -45,12 +48,24 @@ from torchcatch.config import parse_cli, to_dict
 from torchcatch.data.dataset import load_recordings
 from torchcatch.data.recording import Recording
 from torchcatch.exceptions import ConfigError, DataError
-from torchcatch.flight import BallisticModel, EKFConfig, ObjectDynamics, PoseEKF, RigidBodyModel, forecast
+from torchcatch.flight import (
+    BallisticModel,
+    EKFConfig,
+    ObjectDynamics,
+    PoseEKF,
+    RigidBodyModel,
+    SlidingMassEKF,
+    SlidingMassModel,
+    SlidingMassNoise,
+    forecast,
+)
+from torchcatch.flight.sliding_mass import shell_geoms
 from torchcatch.geometry import quat_angle_between
 from torchcatch.io import write_json
 from torchcatch.sim.objects import get_object
 
-MODELS = ("svr", "ballistic", "rigid_body")
+MODELS = ("svr", "ballistic", "rigid_body", "svr_sliding_mass")
+SLIDING = "svr_sliding_mass"
 # Targets of issue 5 (0.1 s decides a catch: replanning stops 0.09 s before contact).
 TARGET_HORIZON = 0.1
 MAX_POS_ERR_M = 0.015
@@ -76,6 +91,9 @@ class PredictionEvalConfig:
         init_measurements: measurements that initialize the EKF (finite differences).
         forecast_dt: RK4 step of the forecasts (s).
         ekf: EKF noise settings (the same for every process model).
+        sliding_mass: objects evaluated also with ``svr_sliding_mass``, each mapped to the object whose
+            learned dynamics give the air on the same shell (``{water_bottle: bottle}``; {} for none).
+        sliding_mass_noise: that filter's noise and prior for the sliding mass.
         train_throws: training-set sizes of the scaling study; empty skips it.
         scaling_data_dir: datasets with ``max(train_throws)`` training throws go here.
         plot_object: object drawn in the Fig. 13 figure ('' for none).
@@ -100,6 +118,8 @@ class PredictionEvalConfig:
     init_measurements: int = 3
     forecast_dt: float = 0.01
     ekf: EKFConfig = dataclasses.field(default_factory=EKFConfig)
+    sliding_mass: dict[str, str] = dataclasses.field(default_factory=dict)
+    sliding_mass_noise: SlidingMassNoise = dataclasses.field(default_factory=SlidingMassNoise)
     train_throws: list[int] = dataclasses.field(default_factory=lambda: [20, 50, 100])
     scaling_data_dir: str = "data/scaling"
     plot_object: str = "water_bottle"
@@ -132,6 +152,17 @@ class PredictionEvalConfig:
             raise ConfigError(f"forecast_dt must be > 0, got {self.forecast_dt}")
         if not self.true_state_every_s >= 0:
             raise ConfigError(f"true_state_every_s must be >= 0 (0: none), got {self.true_state_every_s}")
+        for name, air in self.sliding_mass.items():
+            if name not in self.objects:
+                raise ConfigError(
+                    f"sliding_mass: {name!r} is not one of the evaluated objects {self.objects}"
+                )
+            if not get_object(name).internal_joints:
+                raise ConfigError(f"sliding_mass: {name!r} has no internal joints (nothing slides in it)")
+            if get_object(air).internal_joints:
+                raise ConfigError(
+                    f"sliding_mass: the air model of {name!r} must be a rigid object, got {air!r}"
+                )
         if any(n < 1 for n in self.train_throws):
             raise ConfigError(f"train_throws must be positive counts, got {self.train_throws}")
 
@@ -143,6 +174,47 @@ def load_models(cfg: PredictionEvalConfig) -> dict[str, ObjectDynamics]:
         name: ObjectDynamics.load(Path(cfg.model_dir) / f"{name}.safetensors", object_name=name)
         for name in cfg.objects
     }
+
+
+def sliding_models(cfg: PredictionEvalConfig) -> dict[str, SlidingMassModel]:
+    """The ``svr_sliding_mass`` model of each object of ``cfg.sliding_mass`` (its air model file checked first).
+
+    Raises:
+        ConfigError: the air model's object has another shell.  ModelFileError: as :func:`load_models`.
+    """
+    out = {}
+    for name, air_name in cfg.sliding_mass.items():
+        spec, air_spec = get_object(name), get_object(air_name)
+        if shell_geoms(spec) != shell_geoms(air_spec):
+            raise ConfigError(
+                f"sliding_mass: {air_name!r} has another shell than {name!r}; its air model does not apply"
+            )
+        air = ObjectDynamics.load(Path(cfg.model_dir) / f"{air_name}.safetensors", object_name=air_name)
+        out[name] = SlidingMassModel(spec, air, air_spec)
+    return out
+
+
+def make_filter(model: Any, cfg: PredictionEvalConfig) -> PoseEKF | SlidingMassEKF:
+    """The EKF of a process model: the 20-D one for a sliding-mass model, else :class:`PoseEKF`."""
+    if isinstance(model, SlidingMassModel):
+        return SlidingMassEKF(model, cfg.ekf, cfg.sliding_mass_noise)
+    return PoseEKF(model, cfg.ekf)
+
+
+def forecast_poses(model: Any, x0: Tensor, horizon: float, dt: float) -> tuple[Tensor, Tensor]:
+    """Forecast ``x0 (B, n)`` (14- or 20-D states) ``horizon`` ahead: ``(t (T,) from 0, poses (B, T, 7))``."""
+    if isinstance(model, SlidingMassModel):
+        t, X = model.forecast(x0, horizon, dt)
+        return t, X[..., :7]
+    fc = forecast(model, x0, horizon, dt=dt)
+    return fc.t - fc.t[0], fc.zeta[..., :7]
+
+
+def true_states(model: Any, rec: Recording) -> Tensor:
+    """A recording's true states in ``model``'s layout: ``(M, 14)``, or ``(M, 20)`` with the sliding mass."""
+    if isinstance(model, SlidingMassModel):
+        return model.true_state(rec.true_xi, rec.true_xi_dot, rec.true_com, rec.true_t)
+    return torch.as_tensor(np.concatenate([rec.true_xi, rec.true_xi_dot], axis=1))
 
 
 def baselines(name: str) -> dict[str, Any]:
@@ -175,7 +247,7 @@ def filter_states(
         cfg: EKF settings.
 
     Returns:
-        grid index -> state ``(14,)`` at ``rec.true_t[index]``.
+        grid index -> state (``(14,)``, ``(20,)`` for a sliding-mass model) at ``rec.true_t[index]``.
     """
     obs = np.nonzero(rec.observed)[0]
     if len(obs) < cfg.init_measurements:
@@ -185,7 +257,7 @@ def filter_states(
     wanted = sorted(k for k in set(cut_indices) if k >= k0)
     if not wanted:
         return {}
-    ekf = PoseEKF(model, cfg.ekf)
+    ekf = make_filter(model, cfg)
     ekf.reset(rec.t[: cfg.init_measurements], meas[: cfg.init_measurements])
     row_of = {int(k): i for i, k in enumerate(obs)}
     out: dict[int, Tensor] = {}
@@ -213,7 +285,7 @@ def forecast_errors(
     out = {}
     for k, state in states.items():
         horizon = float(rec.true_t[k_catch] - rec.true_t[k])
-        end = forecast(model, state[None], horizon, dt=cfg.forecast_dt).zeta[0, -1]
+        end = forecast_poses(model, state[None], horizon, cfg.forecast_dt)[1][0, -1]
         pos = float((end[:3] - true[:3]).norm())
         ori = math.degrees(float(quat_angle_between(end[3:7], true[3:7])))
         out[cuts[k]] = (pos, ori)
@@ -232,15 +304,16 @@ def true_state_errors(model: Any, recs: list[Recording], cfg: PredictionEvalConf
     for rec in recs:
         step = max(1, round(cfg.true_state_every_s * rec.rate_hz))
         starts = np.arange(0, len(rec.true_t), step)
-        zeta0 = torch.as_tensor(np.concatenate([rec.true_xi, rec.true_xi_dot], axis=1)[starts])
-        fc = forecast(model, zeta0, max(cfg.horizons), dt=cfg.forecast_dt)
+        t_fc, poses = forecast_poses(
+            model, true_states(model, rec)[starts], max(cfg.horizons), cfg.forecast_dt
+        )
         for h in cfg.horizons:
-            j = int(torch.argmin((fc.t - fc.t[0] - h).abs()))
+            j = int(torch.argmin((t_fc - h).abs()))
             k = starts + round(h * rec.rate_hz)
             ok = k < len(rec.true_t)
             if not ok.any():
                 continue
-            pred = fc.zeta[torch.as_tensor(ok), j]
+            pred = poses[torch.as_tensor(ok), j]
             true = torch.as_tensor(rec.true_xi[k[ok]])
             pos = (pred[:, :3] - true[:, :3]).norm(dim=1)
             ori = torch.rad2deg(quat_angle_between(pred[:, 3:7], true[:, 3:7]))
@@ -324,6 +397,7 @@ def _plot_fig12(path: Path, curves: dict[str, Any]) -> None:
         "svr": ("C0", "SVR-RBF + EKF"),
         "ballistic": ("C1", "ballistic"),
         "rigid_body": ("C2", "rigid body"),
+        SLIDING: ("C3", "sliding mass (water) + SVR air + EKF"),
     }
     for j, name in enumerate(names):
         lead = np.asarray(curves[name]["lead_s"])
@@ -366,19 +440,22 @@ def _plot_fig13(
         )
     for d, ls in zip(range(4), ("-", "--", ":", "-."), strict=True):
         axes[1].plot(rec.true_t, rec.true_xi[:, 3 + d], color="k", ls=ls, lw=1.5)
-    for m, color in (("svr", "C0"), ("rigid_body", "C2"), ("ballistic", "C1")):
+    for m, color in (("svr", "C0"), ("rigid_body", "C2"), ("ballistic", "C1"), (SLIDING, "C3")):
+        if m not in models:
+            continue
         state = filter_states(models[m], rec, [k_cut], cfg).get(k_cut)
         if state is None:
             continue
-        fc = forecast(models[m], state[None], horizon, dt=cfg.forecast_dt, t0=float(rec.true_t[k_cut]))
-        z = fc.zeta[0].numpy()
+        t_fc, poses = forecast_poses(models[m], state[None], horizon, cfg.forecast_dt)
+        t_fc = t_fc.numpy() + float(rec.true_t[k_cut])
+        z = poses[0].numpy().copy()
         # the forecast may come back with the opposite quaternion sign: draw it in the truth's hemisphere
-        true_q = rec.true_xi[np.clip(np.searchsorted(rec.true_t, fc.t.numpy()), 0, len(rec.true_t) - 1), 3:]
+        true_q = rec.true_xi[np.clip(np.searchsorted(rec.true_t, t_fc), 0, len(rec.true_t) - 1), 3:]
         z[:, 3:7] *= np.sign((z[:, 3:7] * true_q).sum(1, keepdims=True) + 1e-12)
         for d, ls in zip(range(3), ("-", "--", ":"), strict=True):
-            axes[0].plot(fc.t, z[:, d], color=color, ls=ls, lw=1.2, label=m if d == 0 else None)
+            axes[0].plot(t_fc, z[:, d], color=color, ls=ls, lw=1.2, label=m if d == 0 else None)
         for d, ls in zip(range(4), ("-", "--", ":", "-."), strict=True):
-            axes[1].plot(fc.t, z[:, 3 + d], color=color, ls=ls, lw=1.2)
+            axes[1].plot(t_fc, z[:, 3 + d], color=color, ls=ls, lw=1.2)
     for ax in axes:
         ax.axvline(rec.true_t[k_cut], color="grey", lw=0.8)
         ax.axvline(rec.true_t[k_catch], color="grey", lw=0.8, ls="--")
@@ -457,6 +534,7 @@ def run(cfg: PredictionEvalConfig) -> dict[str, Any]:
     """Evaluate every object; writes metrics.json, curves.json and the figures, returns the metrics."""
     torch.set_num_threads(1)
     learned = load_models(cfg)  # bad model files fail here, before anything is written
+    sliding = sliding_models(cfg)
     t0 = time.perf_counter()
     results: dict[str, Any] = {}
     curves: dict[str, Any] = {}
@@ -465,6 +543,8 @@ def run(cfg: PredictionEvalConfig) -> dict[str, Any]:
     for name in cfg.objects:
         recs = _test_recordings(cfg, name)
         models = {"svr": learned[name], **baselines(name)}
+        if name in sliding:
+            models[SLIDING] = sliding[name]
         results[name], curves[name] = evaluate_object(name, models, recs, cfg)
         results[name]["n_test"] = len(recs)
         if name == cfg.plot_object:
@@ -478,6 +558,20 @@ def run(cfg: PredictionEvalConfig) -> dict[str, Any]:
             n: results[n]["svr"]["pos_err_m"][h] <= MAX_POS_ERR_M
             and results[n]["svr"]["ori_err_deg"][h] <= MAX_ORI_ERR_DEG
             for n in cfg.objects
+        }
+    if sliding and h in results[next(iter(sliding))][SLIDING]["pos_err_m"]:
+        targets[f"{SLIDING}_at_0.1s_within_1.5cm_6deg"] = {
+            n: results[n][SLIDING]["pos_err_m"][h] <= MAX_POS_ERR_M
+            and results[n][SLIDING]["ori_err_deg"][h] <= MAX_ORI_ERR_DEG
+            for n in sliding
+        }
+        targets[f"{SLIDING}_beats_baselines_every_horizon"] = {
+            n: all(
+                results[n][SLIDING][k][hk] < min(results[n][b][k][hk] for b in ("ballistic", "rigid_body"))
+                for k in ("pos_err_m", "ori_err_deg")
+                for hk in results[n][SLIDING][k]
+            )
+            for n in sliding
         }
     targets["svr_beats_baselines_every_horizon"] = {
         n: all(

@@ -20,6 +20,14 @@ ekf:                               # same filter for every process model
   init_vel_std: 3.0
   init_quat_rate_std: 5.0
   max_step: 0.01
+# The water as a hidden state (torchcatch.flight.SlidingMassModel, 20-D SlidingMassEKF): the MJCF's shell and
+# sliding mass, the air from the learned model of the object with the same shell. Reported as svr_sliding_mass.
+sliding_mass: {water_bottle: bottle}
+sliding_mass_noise:
+  mass_accel_noise_std: 0.5        # m/s^2 per sqrt(Hz) on the water's acceleration. Chosen on 20 training throws
+                                   # (0.1 s: 0.25 / 0.5 / 1 / 2 gave 0.99 / 0.97 / 0.94 / 1.20 cm, 5.6 / 5.5 / 6.3 / 6.4 deg)
+  init_offset_std: 0.05            # m, the water's offset from its rest when the filter starts
+  init_offset_rate_std: 0.3        # m/s
 train_throws: [20, 50, 100]        # scaling study at the shipped hyperparameters
 scaling_data_dir: data/scaling
 plot_object: water_bottle

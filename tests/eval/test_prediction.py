@@ -1,15 +1,17 @@
 """eval.prediction on a tiny dataset: documented metric keys, figures, and bad model files."""
 
+import dataclasses
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 import yaml
 from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 
-from eval.prediction import MODELS, PredictionEvalConfig, run
+from eval.prediction import MODELS, SLIDING, PredictionEvalConfig, run
 from torchcatch.config import from_dict
 from torchcatch.exceptions import ConfigError, ModelFileError
 from torchcatch.flight import ObjectDynamics
@@ -56,7 +58,7 @@ def test_metrics_have_documented_keys(setup):
     root, raw = setup
     metrics = run(from_dict(PredictionEvalConfig, raw))
     on_disk = json.loads((root / "out" / "metrics.json").read_text())
-    for m in MODELS:
+    for m in (m for m in MODELS if m != SLIDING):  # the bottle has no sliding mass
         for key, bound in (("pos_err_m", 5.0), ("ori_err_deg", 180.0)):  # metres and degrees
             assert set(on_disk["bottle"][m][key]) == {"0.1", "0.2"}
             values = list(metrics["bottle"][m][key].values())
@@ -110,6 +112,39 @@ def test_model_of_another_format_version_is_rejected_before_writing(tmp_path):
 def test_bad_config_names_the_problem():
     with pytest.raises(Exception, match="plot_object 'box' is not one of the evaluated objects"):
         PredictionEvalConfig(objects=["bottle"], plot_object="box")
+    with pytest.raises(ConfigError, match="sliding_mass: 'bottle' has no internal joints"):
+        PredictionEvalConfig(objects=["bottle"], plot_object="", sliding_mass={"bottle": "box"})
+    with pytest.raises(ConfigError, match="the air model of 'water_bottle' must be a rigid object"):
+        PredictionEvalConfig(
+            objects=["water_bottle"], plot_object="", sliding_mass={"water_bottle": "water_bottle"}
+        )
+    with pytest.raises(ConfigError, match="'hammer' is not one of the evaluated objects"):
+        PredictionEvalConfig(objects=["water_bottle"], plot_object="", sliding_mass={"hammer": "bottle"})
+
+
+def test_sliding_mass_model_is_filtered_and_forecast_in_its_own_state(tmp_path):
+    """The water bottle's svr_sliding_mass: its 20-D filter and forecasts through the same error functions."""
+    from eval.prediction import forecast_errors, make_filter, sliding_models, true_state_errors
+    from torchcatch.data.recording import RecordingConfig, simulate_recording
+    from torchcatch.flight import SlidingMassEKF
+    from torchcatch.sim.throws import ThrowConfig
+
+    cfg = PredictionEvalConfig(
+        objects=["water_bottle"], plot_object="", sliding_mass={"water_bottle": "bottle"}, horizons=[0.1],
+        catch_center=(-0.55, 0.0, 0.79), true_state_every_s=0.1,
+    )  # fmt: skip
+    with pytest.raises(ConfigError, match="'box' has another shell"):
+        sliding_models(dataclasses.replace(cfg, sliding_mass={"water_bottle": "box"}))
+    model = sliding_models(cfg)["water_bottle"]
+    assert isinstance(make_filter(model, cfg), SlidingMassEKF)
+    rec, _ = simulate_recording(
+        "water_bottle", ThrowConfig(preset="table1"), RecordingConfig(), np.random.default_rng(5)
+    )
+    errs = forecast_errors(model, rec, len(rec.true_t) // 2, [24], cfg)
+    pos, ori = errs[24]
+    assert 0.0 < pos < 0.05 and 0.0 < ori < 30.0
+    out = true_state_errors(model, [rec], cfg)
+    assert out["n_starts"]["0.1"] > 3 and out["pos_err_m"]["0.1"] < 0.03
 
 
 def test_true_state_errors_measure_the_model_alone_at_each_horizon() -> None:
