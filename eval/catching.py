@@ -133,6 +133,9 @@ class CatchingEvalConfig:
             closed), for the objects named; the others keep ``catcher``'s. How early a hand must start
             closing depends on what it closes on (the paper's finger coupling is learned per object from
             human catches): a thin neck needs the fingers further closed when it arrives than a wide box.
+        sliding_mass: objects whose dynamics are a :class:`~torchcatch.flight.SlidingMassModel` (the water as
+            a hidden state), each mapped to the object whose learned model gives the air on the same shell
+            (``{water_bottle: bottle}``); the others use ``<dynamics_dir>/<object>.safetensors``.
         planner: the catch planner.
         classify: success rule and failure thresholds.
         models: model files.
@@ -163,6 +166,7 @@ class CatchingEvalConfig:
     aim: ThrowAim | None = dataclasses.field(default_factory=ThrowAim)
     catcher: CatcherConfig = dataclasses.field(default_factory=CatcherConfig)
     close_lead: dict[str, float] = dataclasses.field(default_factory=dict)
+    sliding_mass: dict[str, str] = dataclasses.field(default_factory=dict)
     planner: PlannerConfig = dataclasses.field(default_factory=lambda: PlannerConfig(palm_axis="+x"))
     classify: ClassifyConfig = dataclasses.field(default_factory=ClassifyConfig)
     models: ModelPaths = dataclasses.field(default_factory=ModelPaths)
@@ -192,6 +196,15 @@ class CatchingEvalConfig:
                 raise ConfigError(f"key 'close_lead': {unknown('object', name, _ALL_OBJECTS)}")
             if not (math.isfinite(lead) and lead >= 0):
                 raise ConfigError(f"key 'close_lead.{name}': expected a time >= 0 (s), got {lead!r}")
+        for name, air in self.sliding_mass.items():
+            for key, value in ((name, name), (f"{name}: {air}", air)):
+                if value not in _ALL_OBJECTS:
+                    raise ConfigError(f"key 'sliding_mass.{key}': {unknown('object', value, _ALL_OBJECTS)}")
+        if self.sliding_mass and self.catcher.forecast_source == "true_state":
+            raise ConfigError(
+                "catcher.forecast_source 'true_state' forecasts 14-D dynamics from the true flight, which has no "
+                "state for a sliding mass: add --sliding_mass '{}' (every object its own learned model)"
+            )
 
     def catcher_for(self, name: str) -> CatcherConfig:
         """The online loop's config for object ``name``: ``catcher`` with its ``close_lead`` if one is set."""
@@ -265,8 +278,20 @@ def _load_grasp(cfg: CatchingEvalConfig, name: str, used: dict[str, str]) -> Any
 
 
 def _load_dynamics(cfg: CatchingEvalConfig, name: str, used: dict[str, str]) -> Any:
-    from torchcatch.flight import BallisticModel, ObjectDynamics
+    from torchcatch.flight import BallisticModel, ObjectDynamics, SlidingMassModel
+    from torchcatch.flight.sliding_mass import shell_geoms
+    from torchcatch.sim.objects import get_object
 
+    air = cfg.sliding_mass.get(name)
+    if air is not None:  # the water as a hidden state; the air from the learned model of the same shell
+        spec, air_spec = get_object(name), get_object(air)
+        if shell_geoms(spec) != shell_geoms(air_spec):
+            raise ConfigError(
+                f"key 'sliding_mass.{name}': {air!r} has another shell; its air model does not apply"
+            )
+        path = _resolve(cfg.models.dynamics_dir) / f"{air}.safetensors"
+        used[f"dynamics/{name}"] = f"SlidingMassModel: the MJCF's sliding mass, the air of {path}"
+        return SlidingMassModel(spec, ObjectDynamics.load(path, object_name=air), air_spec)
     path = _resolve(cfg.models.dynamics_dir) / f"{name}.safetensors"
     if path.is_file():
         used[f"dynamics/{name}"] = str(path)

@@ -50,6 +50,12 @@ catcher:
                              # 2.6 mm, quaternion 4e-3), far below the forecast's own error (20 ms: 0.01-0.5 mm)
   forecast_kernel_dtype: float32  # the RBF loops over the support vectors in float32: ~0.7 of the cost; 0.6 s ahead
                              # 0.03-1.5 mm off with the shipped models (C up to 1000); float64: 64 vs 65 of 148 caught
+  sliding_mass_step: 0.01    # s; RK4 step of the water bottle's SlidingMassModel (its soft limits are stiff: at 0.02-0.03
+                             # s the forecasts diverge past them)
+  sliding_mass_noise:        # its EKF's sliding mass (the water); as in configs/eval/prediction.yaml
+    mass_accel_noise_std: 0.5
+    init_offset_std: 0.05
+    init_offset_rate_std: 0.3
   forecast_horizon: 1.0      # s past the measurement, cut where the object reaches floor_z
   floor_z: 0.05
   max_slice_distance: 1.5    # m from the base; farther slices cannot be reached
@@ -172,6 +178,10 @@ close_lead: {hammer: 0.045} # s, per object over catcher.motion.close_lead: the 
                              # on seed 1000 (hammers 19 against 16 of 43; 0.045 for every object: 105 against 120 of
                              # 212, boxes 22 against 34, fingers in the way; 0.02 for all 110), checked on seeds
                              # 2000 (17 against 14 of 31) and 3000 (19 against 15 of 32): 11 gained, 1 lost
+# The water bottle's dynamics: the water as a hidden state (torchcatch.flight.SlidingMassModel, 20-D EKF), the air
+# from the empty bottle's learned model (the same shell). Seed 1000: 32 against 20 of 39 water bottles caught with
+# its own 14-D SVRs (the true flight: 34); {}: every object its own <dynamics_dir>/<object>.safetensors.
+sliding_mass: {water_bottle: bottle}
 # The ready posture the arm waits in (python -m eval.ready_posture): of 2M random configurations with the palm near
 # the planned catches of 60 training-seed throws, the one from which the IK gets to them fastest at the LWR 4+
 # limits (mean slowest-joint time 0.50 s, all reached; from IIWA_HOME 0.72 s, 93% reached). IIWA_HOME holds

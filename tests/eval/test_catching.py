@@ -57,12 +57,37 @@ def test_close_lead_per_object_overrides_the_motion_config_of_that_object_only()
         config.from_dict(CatchingEvalConfig, {"close_lead": {"box": "soon"}})
 
 
+def test_sliding_mass_config_names_bad_objects_and_loads_the_water_as_a_state():
+    from eval.catching import CatchingEvalConfig, _load_dynamics
+    from torchcatch.flight import ObjectDynamics, SlidingMassModel
+
+    with pytest.raises(ConfigError, match="key 'sliding_mass.botle': unknown object 'botle'"):
+        config.from_dict(CatchingEvalConfig, {"sliding_mass": {"botle": "bottle"}})
+    with pytest.raises(ConfigError, match="key 'sliding_mass.water_bottle: botle': unknown object 'botle'"):
+        config.from_dict(CatchingEvalConfig, {"sliding_mass": {"water_bottle": "botle"}})
+    with pytest.raises(ConfigError, match="add --sliding_mass '{}'"):
+        config.from_dict(
+            CatchingEvalConfig,
+            {"sliding_mass": {"water_bottle": "bottle"}, "catcher": {"forecast_source": "true_state"}},
+        )
+    cfg = config.from_dict(CatchingEvalConfig, {"sliding_mass": {"water_bottle": "box"}})
+    with pytest.raises(ConfigError, match="'box' has another shell"):
+        _load_dynamics(cfg, "water_bottle", {})
+    used: dict[str, str] = {}
+    cfg = config.from_dict(CatchingEvalConfig, {"sliding_mass": {"water_bottle": "bottle"}})
+    model = _load_dynamics(cfg, "water_bottle", used)
+    assert isinstance(model, SlidingMassModel) and model.air is not None
+    assert "bottle.safetensors" in used["dynamics/water_bottle"]
+    assert isinstance(_load_dynamics(cfg, "box", used), ObjectDynamics)  # the others keep their own
+
+
 def test_shipped_config_loads():
     from eval.catching import _REPO, CatchingEvalConfig
 
     cfg = config.load(CatchingEvalConfig, _REPO / "configs/eval/catching.yaml")
     assert cfg.planner.palm_axis == "+x" and cfg.catcher.limits.velocity_preset == "lwr4"
     assert cfg.catcher.measurement.rate_hz == 240.0 and cfg.catcher.replan.stop_before_contact == 0.09
+    assert cfg.sliding_mass == {"water_bottle": "bottle"} and cfg.catcher.sliding_mass_step == 0.01
 
 
 @pytest.mark.slow
@@ -104,6 +129,21 @@ def test_one_throw_of_one_object(tmp_path):
     assert saved["tick_ms_median"] > 0
     assert "stand-in" in saved["models"]["dynamics/hammer"]
     assert any((tmp_path / "out" / "tb").iterdir())
+
+
+@pytest.mark.slow
+def test_water_bottle_is_tracked_with_its_water_by_the_shipped_config(tmp_path):
+    """Two throws of the water bottle with the shipped models: its dynamics are the sliding-mass model in the loop."""
+    from eval.catching import _REPO, CatchingEvalConfig, run
+
+    overrides = {"object": "water_bottle", "throws": 2, "workers": 1, "video_throws": 0, "progress_bar": False,
+                 "out_dir": str(tmp_path / "out")}  # fmt: skip
+    cfg = config.load(CatchingEvalConfig, _REPO / "configs/eval/catching.yaml", overrides)
+    run(cfg)
+    saved = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert saved["models"]["dynamics/water_bottle"].startswith("SlidingMassModel")
+    records = [json.loads(line) for line in (tmp_path / "out" / "throws.jsonl").read_text().splitlines()]
+    assert len(records) == 2 and saved["plan_ms_median"] > 0
 
 
 def test_missing_model_file_is_an_error_without_stand_ins(tmp_path):

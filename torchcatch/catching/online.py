@@ -6,7 +6,9 @@ One :class:`Catcher` composes the real stages of DESIGN.md's data flow (paper Fi
    noise, dropout and visibility model of :class:`torchcatch.data.recording.RecordingConfig` (the same
    figures as the recorded training throws), seen only within 3.5 m of the robot base;
 2. every measurement updates a :class:`~torchcatch.flight.PoseEKF` whose process model is the learned
-   object dynamics (SVR, eq. 1-3), then the flight is forecast by integration to its end
+   object dynamics (SVR, eq. 1-3), or a :class:`~torchcatch.flight.SlidingMassEKF` when they are a
+   :class:`~torchcatch.flight.SlidingMassModel` (the water bottle: the water a state of the filter, the air
+   from the learned model of the same shell), then the flight is forecast by integration to its end
    (:func:`~torchcatch.flight.forecast`, cut where it reaches the floor), and the
    :class:`~torchcatch.catching.CatchPlanner` picks the best catching pose eta* and time t* (eq. 5-12),
    until the predicted time to contact falls below 0.09 s (:func:`~torchcatch.catching.should_replan`);
@@ -58,7 +60,7 @@ from torchcatch.catching.replanning import ReplanConfig, should_replan
 from torchcatch.data.recording import RecordingConfig
 from torchcatch.ds import CDS, TimingController
 from torchcatch.exceptions import ConfigError, DataError, ShapeError
-from torchcatch.flight import EKFConfig, PoseEKF
+from torchcatch.flight import EKFConfig, PoseEKF, SlidingMassEKF, SlidingMassModel, SlidingMassNoise
 from torchcatch.flight.dynamics import GRAVITY
 from torchcatch.flight.forecast import Forecast, forecast_numpy, step_multiple
 from torchcatch.geometry import (
@@ -266,6 +268,10 @@ class CatcherConfig:
             default) costs ~0.6 of 10 ms steps and moves a 0.6-s forecast by < 0.1 mm.
         forecast_kernel_dtype: ``"float32"``: the forecast's RBF loops in float32 (~1.5x faster forecasts;
             :func:`~torchcatch.flight.forecast`'s ``kernel_dtype``), ``"float64"``: all float64.
+        sliding_mass_step: RK4 step of a :class:`~torchcatch.flight.SlidingMassModel`'s forecast (the water
+            bottle's, when the dynamics are one), s, a whole multiple of ``forecast_dt``: its soft joint limits
+            are stiff (RK4 at 30 ms diverges past them).
+        sliding_mass_noise: the sliding mass's noise and prior in its :class:`~torchcatch.flight.SlidingMassEKF`.
         forecast_horizon: the forecast runs at most this long past the measurement, s, then is cut where
             the object reaches ``floor_z`` (the end of the flight).
         horizon_margin: with a number (s), the forecast stops this long after the estimated state, flown
@@ -327,6 +333,8 @@ class CatcherConfig:
     forecast_dt: float = 0.01
     forecast_step: float | None = 0.02
     forecast_kernel_dtype: Literal["float64", "float32"] = "float32"
+    sliding_mass_step: float = 0.01
+    sliding_mass_noise: SlidingMassNoise = dataclasses.field(default_factory=SlidingMassNoise)
     forecast_horizon: float = 1.0
     horizon_margin: float | None = 0.1
     floor_z: float = 0.05
@@ -368,6 +376,11 @@ class CatcherConfig:
             raise ConfigError(
                 f"key 'forecast_kernel_dtype': unknown choice {self.forecast_kernel_dtype!r}; "
                 "valid choices: 'float64', 'float32'"
+            )
+        if step_multiple(self.sliding_mass_step, self.forecast_dt) == 0:
+            raise ConfigError(
+                f"key 'sliding_mass_step': expected a whole multiple of forecast_dt ({self.forecast_dt!r} s), "
+                f"got {self.sliding_mass_step!r}"
             )
         if self.forecast_step is not None and step_multiple(self.forecast_step, self.forecast_dt) == 0:
             raise ConfigError(
@@ -1134,7 +1147,11 @@ class Catcher:
         """
         q0 = _vector(q0, 7, "q0")
         self.mocap.reset(None if seed is None else np.random.default_rng(seed))
-        self.ekf = PoseEKF(self.dynamics, self.cfg.ekf)
+        self.ekf: PoseEKF | SlidingMassEKF = (
+            SlidingMassEKF(self.dynamics, self.cfg.ekf, self.cfg.sliding_mass_noise)
+            if isinstance(self.dynamics, SlidingMassModel)
+            else PoseEKF(self.dynamics, self.cfg.ekf)
+        )
         self._init_t: list[float] = []
         self._init_z: list[np.ndarray] = []
         self.target: Target | None = None
@@ -1231,8 +1248,10 @@ class Catcher:
         elif source == "true_state":
             times, zeta = self._forecast_from(self._true_state(float(t)), float(t))
         else:  # NumPy in and out: torch's checks and tensors were ~0.2 ms of a ~0.5 ms forecast
+            sliding = isinstance(self.ekf, SlidingMassEKF)
             times, zeta = self.ekf.forecast_numpy(
-                self._catch_window(), dt=self.cfg.forecast_dt, step=self.cfg.forecast_step,
+                self._catch_window(), dt=self.cfg.forecast_dt,
+                step=self.cfg.sliding_mass_step if sliding else self.cfg.forecast_step,
                 kernel_dtype=self.cfg.forecast_kernel_dtype,
             )  # fmt: skip
         # The slices planned on (those of :func:`_plannable`, compiled: in NumPy these steps took ~0.1 ms).
@@ -1481,7 +1500,7 @@ class Catcher:
         cfg = self.cfg
         if cfg.horizon_margin is None:
             return cfg.forecast_horizon
-        x = np.ascontiguousarray(self.ekf.state.numpy(), dtype=np.float64)
+        x = np.ascontiguousarray(self.ekf.zeta.numpy(), dtype=np.float64)
         t, fall = self._window_grid
         # compiled: the same grid in NumPy took ~50 us
         i = _slices.window_end(x, t, fall, cfg.max_slice_distance**2, cfg.floor_z)
@@ -1558,6 +1577,11 @@ class Catcher:
         """``(t (T,), zeta (T, 14))``: the learned dynamics forecast from the state ``x (14,)`` at ``t``, on the
         loop's slices and steps (``forecast_source: true_state``)."""
         cfg = self.cfg
+        if isinstance(self.dynamics, SlidingMassModel):
+            raise ConfigError(
+                "forecast_source 'true_state' needs 14-D dynamics: the true flight has no state for the sliding "
+                "mass of a SlidingMassModel"
+            )
         return forecast_numpy(
             self.dynamics,
             x,
