@@ -25,7 +25,7 @@ ekf:                               # same filter for every process model
 sliding_mass: {water_bottle: bottle}
 sliding_mass_noise:
   mass_accel_noise_std: 0.5        # m/s^2 per sqrt(Hz) on the water's acceleration. Chosen on 20 training throws
-                                   # (0.1 s: 0.25 / 0.5 / 1 / 2 gave 0.99 / 0.97 / 0.94 / 1.20 cm, 5.6 / 5.5 / 6.3 / 6.4 deg)
+                                   # (0.1 s: 0.25 / 0.5 / 1 gave 1.00 / 0.98 / 1.17 cm, 5.9 / 5.3 / 7.1 deg)
   init_offset_std: 0.05            # m, the water's offset from its rest when the filter starts
   init_offset_rate_std: 0.3        # m/s
 train_throws: [20, 50, 100]        # scaling study at the shipped hyperparameters
