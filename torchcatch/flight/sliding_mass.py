@@ -39,10 +39,12 @@ drag.
 :class:`SlidingMassEKF` estimates the 20-D state from the pose measurements alone. The water is seen
 through what it does to the bottle.
 
-Checked offline on the water bottle's 20 test throws, forecasting from the true state with the true
-water state. Without air in the simulator the model is 0.47 cm / 1.8 deg off at 0.1 s. With air, and the
-empty bottle's SVRs for it, it is 0.59 cm / 3.4 deg off at 0.1 s. The water bottle's own 14-D SVRs are
-1.96 cm / 7.2 deg off there.
+The air is evaluated once per RK4 step and held over its stages (:meth:`SlidingMassModel.step`), and the
+filter's Jacobian leaves the air's own derivatives out (:meth:`SlidingMassModel.jacobian`): the SVRs are the cost.
+
+Forecast from the true state (the water's from the true centre of mass), 0.1 s ahead: without air in the
+simulator 0.45 cm / 1.5 deg (``tests/flight/test_sliding_mass.py``); with air, on the water bottle's test throws
+(``eval.prediction``, ``svr_sliding_mass``), 0.61 cm / 3.4 deg, against 2.3 cm / 8.7 deg for its 14-D SVRs.
 """
 
 from __future__ import annotations
