@@ -279,19 +279,16 @@ def _load_grasp(cfg: CatchingEvalConfig, name: str, used: dict[str, str]) -> Any
 
 def _load_dynamics(cfg: CatchingEvalConfig, name: str, used: dict[str, str]) -> Any:
     from torchcatch.flight import BallisticModel, ObjectDynamics, SlidingMassModel
-    from torchcatch.flight.sliding_mass import shell_geoms
     from torchcatch.sim.objects import get_object
 
     air = cfg.sliding_mass.get(name)
     if air is not None:  # the water as a hidden state; the air from the learned model of the same shell
-        spec, air_spec = get_object(name), get_object(air)
-        if shell_geoms(spec) != shell_geoms(air_spec):
-            raise ConfigError(
-                f"key 'sliding_mass.{name}': {air!r} has another shell; its air model does not apply"
-            )
-        path = _resolve(cfg.models.dynamics_dir) / f"{air}.safetensors"
-        used[f"dynamics/{name}"] = f"SlidingMassModel: the MJCF's sliding mass, the air of {path}"
-        return SlidingMassModel(spec, ObjectDynamics.load(path, object_name=air), air_spec)
+        model_dir = _resolve(cfg.models.dynamics_dir)
+        model = SlidingMassModel.with_air_of(get_object(name), get_object(air), model_dir)
+        used[f"dynamics/{name}"] = (
+            f"SlidingMassModel: the MJCF's sliding mass, the air of {model_dir / air}.safetensors"
+        )
+        return model
     path = _resolve(cfg.models.dynamics_dir) / f"{name}.safetensors"
     if path.is_file():
         used[f"dynamics/{name}"] = str(path)

@@ -59,13 +59,12 @@ from torchcatch.flight import (
     SlidingMassNoise,
     forecast,
 )
-from torchcatch.flight.sliding_mass import shell_geoms
 from torchcatch.geometry import quat_angle_between
 from torchcatch.io import write_json
 from torchcatch.sim.objects import get_object
 
-MODELS = ("svr", "ballistic", "rigid_body", "svr_sliding_mass")
 SLIDING = "svr_sliding_mass"
+MODELS = ("svr", "ballistic", "rigid_body", SLIDING)
 # Targets of issue 5 (0.1 s decides a catch: replanning stops 0.09 s before contact).
 TARGET_HORIZON = 0.1
 MAX_POS_ERR_M = 0.015
@@ -182,16 +181,10 @@ def sliding_models(cfg: PredictionEvalConfig) -> dict[str, SlidingMassModel]:
     Raises:
         ConfigError: the air model's object has another shell.  ModelFileError: as :func:`load_models`.
     """
-    out = {}
-    for name, air_name in cfg.sliding_mass.items():
-        spec, air_spec = get_object(name), get_object(air_name)
-        if shell_geoms(spec) != shell_geoms(air_spec):
-            raise ConfigError(
-                f"sliding_mass: {air_name!r} has another shell than {name!r}; its air model does not apply"
-            )
-        air = ObjectDynamics.load(Path(cfg.model_dir) / f"{air_name}.safetensors", object_name=air_name)
-        out[name] = SlidingMassModel(spec, air, air_spec)
-    return out
+    return {
+        name: SlidingMassModel.with_air_of(get_object(name), get_object(air), cfg.model_dir)
+        for name, air in cfg.sliding_mass.items()
+    }
 
 
 def make_filter(model: Any, cfg: PredictionEvalConfig) -> PoseEKF | SlidingMassEKF:

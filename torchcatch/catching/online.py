@@ -1078,6 +1078,14 @@ class Catcher:
         self.planner = planner
         self._grasp_point = planner.grasp_point if cfg.palm_velocity == "grasp_point" else None
         self.dynamics = dynamics
+        if isinstance(dynamics, SlidingMassModel) and cfg.forecast_source == "true_state":
+            raise ConfigError(
+                "forecast_source 'true_state' needs 14-D dynamics: the true flight has no state for the sliding "
+                "mass of a SlidingMassModel"
+            )
+        # the forecasts' RK4 step: a sliding mass's stiff limits need their own
+        sliding = isinstance(dynamics, SlidingMassModel)
+        self._forecast_step = cfg.sliding_mass_step if sliding else cfg.forecast_step
         self.cds = cds
         # SEDS and the CDS coupling evaluated from frozen parameters (same values, ~25x faster).
         self.position_ds = _frozen(position_ds)
@@ -1248,10 +1256,8 @@ class Catcher:
         elif source == "true_state":
             times, zeta = self._forecast_from(self._true_state(float(t)), float(t))
         else:  # NumPy in and out: torch's checks and tensors were ~0.2 ms of a ~0.5 ms forecast
-            sliding = isinstance(self.ekf, SlidingMassEKF)
             times, zeta = self.ekf.forecast_numpy(
-                self._catch_window(), dt=self.cfg.forecast_dt,
-                step=self.cfg.sliding_mass_step if sliding else self.cfg.forecast_step,
+                self._catch_window(), dt=self.cfg.forecast_dt, step=self._forecast_step,
                 kernel_dtype=self.cfg.forecast_kernel_dtype,
             )  # fmt: skip
         # The slices planned on (those of :func:`_plannable`, compiled: in NumPy these steps took ~0.1 ms).
@@ -1577,11 +1583,6 @@ class Catcher:
         """``(t (T,), zeta (T, 14))``: the learned dynamics forecast from the state ``x (14,)`` at ``t``, on the
         loop's slices and steps (``forecast_source: true_state``)."""
         cfg = self.cfg
-        if isinstance(self.dynamics, SlidingMassModel):
-            raise ConfigError(
-                "forecast_source 'true_state' needs 14-D dynamics: the true flight has no state for the sliding "
-                "mass of a SlidingMassModel"
-            )
         return forecast_numpy(
             self.dynamics,
             x,

@@ -38,6 +38,20 @@ __all__ = ["EKFConfig", "PoseEKF", "init_from_measurements"]
 MEAS_DIM = 7
 
 
+def check_numbers(cfg: Any, names: tuple[str, ...], allow_zero: bool = False) -> None:
+    """A ConfigError naming the first of ``cfg``'s fields ``names`` that is not a finite number > 0 (>= 0)."""
+    for name in names:
+        value = getattr(cfg, name)
+        ok = (
+            isinstance(value, (int, float))
+            and math.isfinite(value)
+            and (value >= 0 if allow_zero else value > 0)
+        )
+        if not ok:
+            what = "a number >= 0" if allow_zero else "a positive number"
+            raise ConfigError(f"{type(cfg).__name__}: {name} must be {what}, got {value!r}")
+
+
 @dataclass
 class EKFConfig:
     """Noise levels and steps of :class:`PoseEKF`.
@@ -63,14 +77,10 @@ class EKFConfig:
     max_step: float = 0.01
 
     def __post_init__(self) -> None:
-        for name in ("meas_pos_std", "meas_quat_std", "init_vel_std", "init_quat_rate_std", "max_step"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ConfigError(f"EKFConfig: {name} must be a positive number, got {value!r}")
-        for name in ("accel_noise_std", "quat_accel_noise_std"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise ConfigError(f"EKFConfig: {name} must be a number >= 0, got {value!r}")
+        check_numbers(
+            self, ("meas_pos_std", "meas_quat_std", "init_vel_std", "init_quat_rate_std", "max_step")
+        )
+        check_numbers(self, ("accel_noise_std", "quat_accel_noise_std"), allow_zero=True)
 
     def meas_var(self) -> Tensor:
         """``(7,)`` measurement variances."""
@@ -111,6 +121,36 @@ def _pose_array(meas: Any, name: str) -> np.ndarray:
     elif z.shape != (MEAS_DIM,):
         _as_pose(meas, name)  # raises the ShapeError
     return z if z.flags.c_contiguous else np.ascontiguousarray(z)
+
+
+def pose_correction(x: Tensor, P: Tensor, z: Tensor, R: Tensor, t: float) -> tuple[Tensor, Tensor, float]:
+    """The EKF correction with the usable pose ``z (7,)`` of a state ``x (n,)`` whose first 7 are ``[p, q]``.
+
+    ``P (n, n)``, ``R (7, 7)`` the measurement covariance, ``t`` the filter's time (for the error). The quaternion's
+    sign is matched to the state's, the gain from the Cholesky factor of ``S = P[:7, :7] + R``, the covariance in
+    Joseph form, symmetrized. Returns the new ``(x, P, nis)``; ``x``'s quaternion is not yet projected.
+
+    Raises:
+        torch.linalg.LinAlgError: ``S`` is not positive definite.
+    """
+    z = z.clone()
+    z[3:7] /= z[3:7].norm()
+    if float(z[3:7] @ x[3:7]) < 0:  # q and -q are the same orientation: compare like with like
+        z[3:7] = -z[3:7]
+    innovation = z - x[:7]
+    S = P[:7, :7] + R
+    try:
+        L = torch.linalg.cholesky(0.5 * (S + S.T))
+    except torch.linalg.LinAlgError as err:
+        order = re.search(r"leading minor of order (\d+)", str(err))
+        detail = f"its leading minor of order {order[1]} is not positive definite" if order else str(err)
+        raise _not_positive_definite(t, detail) from err
+    K = torch.cholesky_solve(P[:7, :].contiguous(), L).T  # P H^T S^-1, (n, 7)
+    nis = float(innovation @ torch.cholesky_solve(innovation[:, None], L)[:, 0])
+    IKH = torch.eye(x.shape[0], dtype=x.dtype)
+    IKH[:, :7] -= K
+    P = IKH @ P @ IKH.T + K @ R @ K.T
+    return x + K @ innovation, 0.5 * (P + P.T), nis
 
 
 def _not_positive_definite(t: float, detail: str) -> torch.linalg.LinAlgError:
@@ -451,27 +491,9 @@ class PoseEKF:
         """
         if not _valid_pose(z):
             return None
-        z = z.clone()
-        x, P = self._x, self._P
-        z[3:7] /= z[3:7].norm()
-        if float(z[3:7] @ x[3:7]) < 0:  # q and -q are the same orientation: compare like with like
-            z[3:7] = -z[3:7]
-        innovation = z - x[:7]
-        S = P[:7, :7] + self._R
-        try:
-            L = torch.linalg.cholesky(0.5 * (S + S.T))
-        except torch.linalg.LinAlgError as err:
-            order = re.search(r"leading minor of order (\d+)", str(err))
-            detail = f"its leading minor of order {order[1]} is not positive definite" if order else str(err)
-            raise _not_positive_definite(self.t, detail) from err
-        K = torch.cholesky_solve(P[:7, :].contiguous(), L).T  # P H^T S^-1, (14, 7)
-        nis = float(innovation @ torch.cholesky_solve(innovation[:, None], L)[:, 0])
-        x = x + K @ innovation
-        IKH = self._eye.clone()
-        IKH[:, :7] -= K
-        P = IKH @ P @ IKH.T + K @ self._R @ K.T
+        x, P, nis = pose_correction(self._x, self._P, z, self._R, self.t)
         self._x.copy_(project_quaternion_(x[None])[0])
-        self._P.copy_(0.5 * (P + P.T))
+        self._P.copy_(P)
         return nis
 
     def forecast(

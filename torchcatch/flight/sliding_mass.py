@@ -51,7 +51,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import re
+from pathlib import Path
 from typing import Any
 
 import mujoco
@@ -74,8 +74,11 @@ from torchcatch.flight.ekf import (
     _not_positive_definite,
     _pose_array,
     _valid_pose,
+    check_numbers,
     init_from_measurements,
+    pose_correction,
 )
+from torchcatch.geometry import quat_to_matrix
 
 __all__ = ["SLIDING_STATE_DIM", "SlidingMassEKF", "SlidingMassModel", "SlidingMassNoise", "shell_geoms"]
 
@@ -221,6 +224,21 @@ class SlidingMassModel(nn.Module):
             self.air_mass = float(air_spec.mass)
             self.register_buffer("air_com", air_spec.com_in_measurement.to(torch.float64))
             self.register_buffer("air_inertia", air_spec.inertia.to(torch.float64))
+
+    @classmethod
+    def with_air_of(cls, spec: Any, air_spec: Any, model_dir: str | Path) -> SlidingMassModel:
+        """The model of ``spec`` with the air of ``<model_dir>/<air_spec.name>.safetensors``.
+
+        Raises:
+            ConfigError: the two objects' shells differ (that air does not apply).  ModelFileError: as
+                :meth:`ObjectDynamics.load`.
+        """
+        if shell_geoms(spec) != shell_geoms(air_spec):
+            raise ConfigError(
+                f"sliding_mass: {air_spec.name!r} has another shell than {spec.name!r}; its air model does not apply"
+            )
+        air = ObjectDynamics.load(Path(model_dir) / f"{air_spec.name}.safetensors", object_name=air_spec.name)
+        return cls(spec, air, air_spec)
 
     def air_wrench(self, zeta: Tensor) -> tuple[Tensor, Tensor]:
         """``(B, 3)`` force and ``(B, 3)`` torque of the air on the shell (object axes; torque about ``c_b``)."""
@@ -374,8 +392,6 @@ class SlidingMassModel(nn.Module):
         centre of mass puts it, its rate by finite differences."""
         xi, xi_dot, com = (torch.as_tensor(a, dtype=torch.float64) for a in (xi, xi_dot, com))
         t = np.asarray(t, dtype=np.float64)
-        from torchcatch.geometry import quat_to_matrix
-
         R = quat_to_matrix(xi[:, 3:7] / xi[:, 3:7].norm(dim=1, keepdim=True))
         c = torch.einsum("bji,bj->bi", R, com - xi[:, :3])  # the centre of mass in the object's axes
         total = self.m_b + self.m_w
@@ -428,11 +444,8 @@ class SlidingMassNoise:
     max_offset_rate: float = 2.0
 
     def __post_init__(self) -> None:
-        for name in ("mass_accel_noise_std", "init_offset_std", "init_offset_rate_std", "offset_margin",
-                     "max_offset_rate"):  # fmt: skip
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ConfigError(f"SlidingMassNoise: {name} must be a positive number, got {value!r}")
+        check_numbers(self, ("mass_accel_noise_std", "init_offset_std", "init_offset_rate_std", "offset_margin",
+                             "max_offset_rate"))  # fmt: skip
 
 
 class SlidingMassEKF:
@@ -494,7 +507,7 @@ class SlidingMassEKF:
             _as_pose(meas_t, "SlidingMassEKF.reset")
             meas_t, times = meas_t[None], times.reshape(1)
         t, x14, P14 = init_from_measurements(times, meas_t, self.cfg)
-        idx = torch.tensor([0, 1, 2, 3, 4, 5, 6, 10, 11, 12, 13, 14, 15, 16])
+        idx = torch.from_numpy(_ZETA)
         self._x.zero_()
         self._x[idx] = x14
         self._P.zero_()
@@ -538,26 +551,21 @@ class SlidingMassEKF:
             raise DataError(
                 f"SlidingMassEKF: time went backwards: filter at t={self.t}, measurement at t={t}"
             )
-        if dt > 0 and self.backend == "numba":
+        if dt == 0:
+            return self.state
+        n = max(1, math.ceil(dt / self.cfg.max_step - 1e-9))
+        h = dt / n
+        if self.backend == "numba":
             from torchcatch.flight._sliding_numba import sm_ekf_predict
 
-            n = max(1, math.ceil(dt / self.cfg.max_step - 1e-9))
-            h = dt / n
             if (
                 self._q_h != h
             ):  # rebuilt only when the step changes (rounding makes it differ at a fixed rate)
                 block = np.array([[h**3 / 3.0, h**2 / 2.0], [h**2 / 2.0, h]])
                 self._Qn, self._q_h = np.kron(block, np.diag(self._level.numpy())), h
-            Q = self._Qn
             args = self.model.kernel_args()
-            if not sm_ekf_predict(self._x.numpy(), self._P.numpy(), h, n, Q, *args, 1e-6):
-                raise DataError(
-                    f"SlidingMassEKF: the model gave NaN or infinite values predicting from t={self.t} to t={t}"
-                )
-            self.t = t
-        elif dt > 0:
-            n = max(1, math.ceil(dt / self.cfg.max_step - 1e-9))
-            h = dt / n
+            finite = sm_ekf_predict(self._x.numpy(), self._P.numpy(), h, n, self._Qn, *args, 1e-6)
+        else:
             block = torch.tensor([[h**3 / 3.0, h**2 / 2.0], [h**2 / 2.0, h]], dtype=torch.float64)
             Q = torch.kron(block, torch.diag(self._level))
             x, P = self._x.clone(), self._P.clone()
@@ -569,12 +577,14 @@ class SlidingMassEKF:
                     F = self._eye + h * A + (0.5 * h * h) * (A @ A)
                     x = self.model.step(x[None], h)[0]
                     P = F @ P @ F.T + Q
-            if not (bool(torch.isfinite(x).all()) and bool(torch.isfinite(P).all())):
-                raise DataError(
-                    f"SlidingMassEKF: the model gave NaN or infinite values predicting from t={self.t} to t={t}"
-                )
-            self._x, self._P = x, 0.5 * (P + P.T)
-            self.t = t
+            finite = bool(torch.isfinite(x).all()) and bool(torch.isfinite(P).all())
+            if finite:
+                self._x, self._P = x, 0.5 * (P + P.T)
+        if not finite:  # the filter is left as it was
+            raise DataError(
+                f"SlidingMassEKF: the model gave NaN or infinite values predicting from t={self.t} to t={t}"
+            )
+        self.t = t
         return self.state
 
     def update(self, t: float, meas: Any | None) -> Tensor:
@@ -604,29 +614,12 @@ class SlidingMassEKF:
             self.n_updates += 1
             self._clip()
             return self.state
-        z = _as_pose(meas, "SlidingMassEKF.update").detach().clone()
+        z = _as_pose(meas, "SlidingMassEKF.update").detach()
         if not _valid_pose(z):
             self.n_rejected += 1
             return self.state
-        x, P = self._x, self._P
-        z[3:7] /= z[3:7].norm()
-        if float(z[3:7] @ x[3:7]) < 0:  # q and -q are the same orientation
-            z[3:7] = -z[3:7]
-        innovation = z - x[:7]
-        S = P[:7, :7] + torch.diag(self._R)
-        try:
-            L = torch.linalg.cholesky(0.5 * (S + S.T))
-        except torch.linalg.LinAlgError as err:
-            order = re.search(r"leading minor of order (\d+)", str(err))
-            detail = f"its leading minor of order {order[1]} is not positive definite" if order else str(err)
-            raise _not_positive_definite(self.t, detail) from err
-        K = torch.cholesky_solve(P[:7, :].contiguous(), L).T  # (20, 7)
-        self.last_nis = float(innovation @ torch.cholesky_solve(innovation[:, None], L)[:, 0])
-        IKH = self._eye.clone()
-        IKH[:, :7] -= K
-        P = IKH @ P @ IKH.T + K @ torch.diag(self._R) @ K.T
-        self._x = project_quaternion((x + K @ innovation)[None])[0]
-        self._P = 0.5 * (P + P.T)
+        x, self._P, self.last_nis = pose_correction(self._x, self._P, z, torch.diag(self._R), self.t)
+        self._x = project_quaternion(x[None])[0]
         self.n_updates += 1
         self._clip()
         return self.state
