@@ -502,6 +502,48 @@ def test_compiled_first_in_time_is_the_numpy_check(chain_ik):
     assert -1 in picks and any(k > 0 for k in picks)  # both outcomes and a later candidate were exercised
 
 
+def test_joint_check_null_gain_reaches_the_converged_joints_sooner(chain_ik):
+    """``null_gain`` of the joint-reach check: the compiled check equals the NumPy one with it, and from
+    joints away from the rest posture 15 updates with a pull of 0.3 end near where 300 of the IK's 0.1 do
+    (the pull's fixed point), which 15 of 0.1 do not; the config refuses gains outside [0, 1]."""
+    from torchcatch.catching.online import ArmKinematics, JointReachConfig, _exp_rotation
+
+    kin = ArmKinematics(chain_ik[1])
+    vel = np.radians([112.5, 112.5, 112.5, 112.5, 180.0, 180.0, 180.0])
+    rng = np.random.default_rng(11)
+    fast, slow = [], []
+    for _ in range(10):
+        q = np.clip(
+            kin.rest + rng.normal(scale=0.8, size=7), kin.lower, kin.upper
+        )  # far from the rest posture
+        p, R, _ = kin.fk_jacobian(q)
+        eta = np.concatenate(
+            (
+                p + rng.normal(scale=0.15, size=3),
+                (_exp_rotation(rng.normal(scale=0.3, size=3)) @ R)[:, :2].T.ravel(),
+            )
+        )
+        never = np.full(1, -1.0)  # no budget: every pose's need is computed
+        need = {}
+        for iters, gain in ((300, 0.1), (15, 0.3), (15, 0.1)):
+            out = np.full(1, np.nan)
+            kin.first_in_time(q, eta[None], never, iters, vel, 0.01, 0.1, out, null_gain=gain)
+            need[iters, gain] = out[0]
+        ref = np.full(1, np.nan)
+        kin._first_in_time_numpy(q, eta[None], never, 15, vel, 0.01, 0.1, ref, null_gain=0.3)
+        np.testing.assert_allclose(need[15, 0.3], ref[0], atol=1e-9)
+        if not np.isfinite(need[300, 0.1]):  # a target out of reach: nothing to compare
+            continue
+        fast.append(abs(need[15, 0.3] - need[300, 0.1]))
+        slow.append(abs(need[15, 0.1] - need[300, 0.1]))
+    assert len(fast) >= 5
+    # s of joint time: 15 updates of 0.3 are never more than 15 ms off; of 0.1 some are 40 ms off
+    assert max(fast) < 0.015 < max(slow)
+    for bad in (-0.1, 1.5, True, "0.3"):
+        with pytest.raises(ConfigError, match="key 'null_gain': expected null or a number in"):
+            JointReachConfig(null_gain=bad)
+
+
 def test_numpy_gram_schmidt_is_the_geometry_modules():
     from torchcatch.catching.online import _gram_schmidt
     from torchcatch.geometry import gram_schmidt

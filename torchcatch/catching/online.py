@@ -55,7 +55,7 @@ import numpy as np
 import torch
 
 from torchcatch.catching import _slices_numba as _slices
-from torchcatch.catching.planner import CatchPlanner, PlanResult
+from torchcatch.catching.planner import CatchPlanner, PlanResult, as_float64
 from torchcatch.catching.replanning import ReplanConfig, should_replan
 from torchcatch.data.recording import RecordingConfig
 from torchcatch.ds import CDS, TimingController
@@ -229,6 +229,10 @@ class JointReachConfig:
             the arm may get in time to another grasp of the same object.
         sample_slices: the slices the samples are moved to, evenly spaced among those with time left.
         sample_checks: the samples checked (DLS) at most, nearest first by a linearized joint time.
+        null_gain: the null-space pull to the rest posture in these updates (None: the IK's,
+            ``motion.ik.null_gain``). The arm's own IK (one update a tick, hundreds before t*) ends where the
+            pull vanishes; a check of ``iters`` updates only gets there if the pull is strong enough: with
+            0.1 it takes ~40 (0.9^40 = 0.015 of the rest offset left), with 0.3 ~15 (0.005).
     """
 
     iters: int = 40
@@ -240,6 +244,7 @@ class JointReachConfig:
     samples: int = 0
     sample_slices: int = 8
     sample_checks: int = 8
+    null_gain: float | None = None
 
     def __post_init__(self) -> None:
         _check_keys(
@@ -252,6 +257,9 @@ class JointReachConfig:
         x = self.first_target_excess
         if x is not None and not (math.isfinite(x) and x >= 0):
             raise ConfigError(f"key 'first_target_excess': expected null or a time >= 0 (s), got {x!r}")
+        g = self.null_gain
+        if g is not None and (isinstance(g, bool) or not isinstance(g, (int, float)) or not 0 <= g <= 1):
+            raise ConfigError(f"key 'null_gain': expected null or a number in [0, 1], got {g!r}")
 
 
 @dataclasses.dataclass
@@ -928,22 +936,24 @@ class ArmKinematics:
 
     def first_in_time(
         self, q: np.ndarray, etas: np.ndarray, budgets: np.ndarray, iters: int, vel: np.ndarray,
-        pos_tol: float, rot_tol: float, needs: np.ndarray | None = None,
+        pos_tol: float, rot_tol: float, needs: np.ndarray | None = None, null_gain: float | None = None,
     ) -> int:  # fmt: skip
         """The first ``k`` whose palm pose ``etas[k] (9,)`` the arm gets to from ``q (7,)`` within
         ``budgets[k]`` seconds at the joint speeds ``vel (7,)``, or -1: ``iters`` :meth:`dls_step` updates from
         ``q`` must end within ``pos_tol`` (m) and ``rot_tol`` (rad) of the pose, and no joint may need more
         than the budget (the online loop's joint-reach check; compiled, all the candidates in one call).
-        ``needs (K,)``, if given, gets each tried pose's slowest-joint time (inf: not reached)."""
+        ``needs (K,)``, if given, gets each tried pose's slowest-joint time (inf: not reached). ``null_gain``:
+        the updates' null-space pull to the rest posture (None: the IK's)."""
         etas = np.ascontiguousarray(etas, dtype=np.float64).reshape(-1, 9)
         budgets = np.ascontiguousarray(budgets, dtype=np.float64).reshape(-1)
         if self._poe is None:
-            return self._first_in_time_numpy(q, etas, budgets, iters, vel, pos_tol, rot_tol, needs)
+            return self._first_in_time_numpy(q, etas, budgets, iters, vel, pos_tol, rot_tol, needs, null_gain)
         cfg = self.cfg
+        null_gain = cfg.null_gain if null_gain is None else null_gain
         return int(
             self._nb.first_in_time(
                 np.ascontiguousarray(q, dtype=np.float64), etas, budgets, int(iters), *self._poe, self.lower,
-                self.upper, self.rest, self.w, float(cfg.damping), float(cfg.null_gain), float(cfg.max_step),
+                self.upper, self.rest, self.w, float(cfg.damping), float(null_gain), float(cfg.max_step),
                 np.ascontiguousarray(vel, dtype=np.float64), float(pos_tol), float(rot_tol),
                 np.empty(len(etas)) if needs is None else needs,
             )
@@ -952,12 +962,12 @@ class ArmKinematics:
     # ------------------------------------------------------------------ MuJoCo + NumPy path (the reference)
     def _first_in_time_numpy(
         self, q: np.ndarray, etas: np.ndarray, budgets: np.ndarray, iters: int, vel: np.ndarray,
-        pos_tol: float, rot_tol: float, needs: np.ndarray | None = None,
+        pos_tol: float, rot_tol: float, needs: np.ndarray | None = None, null_gain: float | None = None,
     ) -> int:  # fmt: skip
         needs = np.empty(len(etas)) if needs is None else needs
         for k, eta in enumerate(etas):
             p, R = eta[:3], _gram_schmidt(eta[3:6], eta[6:9])
-            q_k = self._dls_step_numpy(q, p, R, iters)
+            q_k = self._dls_step_numpy(q, p, R, iters, null_gain)
             e_p, e_r = self._pose_errors(q_k, p, R)
             if e_p > pos_tol or e_r > rot_tol:
                 needs[k] = np.inf
@@ -987,9 +997,11 @@ class ArmKinematics:
         return p, R, J
 
     def _dls_step_numpy(
-        self, q: np.ndarray, target_p: np.ndarray, target_R: np.ndarray, iters: int = 1
-    ) -> np.ndarray:
+        self, q: np.ndarray, target_p: np.ndarray, target_R: np.ndarray, iters: int = 1,
+        null_gain: float | None = None,
+    ) -> np.ndarray:  # fmt: skip
         cfg = self.cfg
+        null_gain = cfg.null_gain if null_gain is None else null_gain
         lower, upper = self.lower, self.upper
         q = np.minimum(np.maximum(q, lower), upper)
         lam2 = cfg.damping**2
@@ -1003,9 +1015,9 @@ class ArmKinematics:
                 A = Jf @ Jf.T + lam2 * np.eye(6)
                 sol = _spd_solve(A, np.concatenate([e[:, None], Jf], axis=1))
                 dq = Jf.T @ sol[:, 0]
-                if cfg.null_gain > 0:
+                if null_gain > 0:
                     P = np.eye(7) - Jf.T @ sol[:, 1:]
-                    dq = dq + P @ (cfg.null_gain * (self.rest - q) * free)
+                    dq = dq + P @ (null_gain * (self.rest - q) * free)
                 blocked = ((q <= lower) & (dq < 0)) | ((q >= upper) & (dq > 0))
                 if not blocked.any():
                     break
@@ -1363,9 +1375,8 @@ class Catcher:
         t_star = float(times[k])
         ok = (
             self._within_reach(eta)
-            and self.planner.pose_feasible(  # a few microseconds: before the IK of the time check
-                torch.from_numpy(eta), torch.from_numpy(zeta[k, :3]), torch.from_numpy(R_obj),
-                torch.from_numpy(self._palm_velocity(zeta[k : k + 1], R_obj[None])[0]),
+            and self.planner.pose_feasible(  # a few microseconds (in arrays: ~40 in tensors), before the IK
+                eta, zeta[k, :3], R_obj, self._palm_velocity(zeta[k : k + 1], R_obj[None])[0]
             )
             and self._in_time(eta, t_star, t, late=self.cfg.follow_late)
         )  # fmt: skip
@@ -1397,7 +1408,7 @@ class Catcher:
         jr = self.cfg.joint_reach
         return self.kin.first_in_time(
             self.q_cmd, etas, jr.speed_fraction * budgets, jr.iters, self.vel_limits, jr.pos_tol, jr.rot_tol,
-            needs,
+            needs, jr.null_gain,
         )  # fmt: skip
 
     def _reachable_slice(
@@ -1614,7 +1625,7 @@ class Catcher:
         target beyond the stretched arm would leave the IK stuck short of it (the elbow straight), and
         one near the floor puts the hand on it.
         """
-        etas = np.ascontiguousarray(np.asarray(etas, dtype=np.float64).reshape(-1, 9))
+        etas = as_float64(etas).reshape(-1, 9)
         out = np.empty(etas.shape[0], dtype=np.bool_)
         cfg = self.cfg
         _slices.within_reach(  # compiled: in NumPy its ~6 calls took ~40 us

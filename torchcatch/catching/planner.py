@@ -1740,7 +1740,7 @@ class CatchPlanner:
     def _plan_numba(self, *inputs: Any) -> PlanResult:
         """:meth:`plan` with the compiled search: inputs go to it as float64 arrays, checks included."""
         try:
-            arrays = [_as_float64(x) for x in inputs]
+            arrays = [as_float64(x) for x in inputs]
         except (TypeError, ValueError, RuntimeError):
             arrays = None
         T = arrays[0].shape[0] if arrays is not None and arrays[0].ndim == 1 else -1
@@ -1850,8 +1850,7 @@ class CatchPlanner:
             nb = self._nb
             return bool(
                 _nb_pose_feasible(
-                    *(np.ascontiguousarray(np.asarray(x, dtype=np.float64)).reshape(sh)
-                      for x, sh in ((eta, 9), (obj_R, (3, 3)), (obj_p, 3), (obj_v, 3))),
+                    *(as_float64(x).reshape(sh) for x, sh in ((eta, 9), (obj_R, (3, 3)), (obj_p, 3), (obj_v, 3))),
                     nb[0], nb[1], nb[2], nb[6], nb[7], nb[8], float(self.grasp_log_threshold),
                     float(self.reach_log_threshold), self._palm_col, float(self._palm_sign), float(self.cfg.palm_d),
                     self._shell_arr,
@@ -2103,7 +2102,9 @@ class CatchPlanner:
         return tangent_step(eta, A, b, orientation_only=True)
 
 
-def _as_float64(x: Any) -> np.ndarray:
+def as_float64(x: Any) -> np.ndarray:
+    """``x`` (a tensor or an array) as a C-contiguous float64 array; a CPU tensor's memory through
+    ``Tensor.numpy`` (``np.asarray`` on a tensor takes its ``__array__`` path, ~5-10 us a call)."""
     if isinstance(x, Tensor):
         x = x.numpy(force=x.requires_grad or x.device.type != "cpu")
     return np.ascontiguousarray(x, dtype=np.float64)
