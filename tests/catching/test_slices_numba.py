@@ -138,3 +138,32 @@ def test_within_reach_is_the_distance_and_height_cut(
     np.testing.assert_array_equal(out, ref)
     if max_reach is not None or min_height is not None:
         assert 50 <= out.sum() <= 450  # both sides of the cut occur
+
+
+def _candidates_reference(feasible, log_lik, first, times, soonest, n_max):
+    """The NumPy and list steps the candidate kernel replaced (``Catcher._reachable_slice``)."""
+    ranked = np.flatnonzero(feasible)
+    ranked = ranked[np.argsort(-log_lik[ranked], kind="stable")].tolist()
+    order = [first] + [k for k in ranked if k != first]
+    return [k for k in order if times[k] > soonest][:n_max]
+
+
+def test_candidate_slices_are_the_numpy_ranking():
+    """The planner's choice first, then the feasible slices by likelihood (ties by index, NaN last), only
+    those after ``soonest``, at most ``n_max``: as the stable argsort did, on float32 likelihoods with ties."""
+    rng = np.random.default_rng(4)
+    longest = 0
+    for trial in range(300):
+        T = int(rng.integers(1, 60))
+        feasible = rng.random(T) < rng.uniform(0.1, 1.0)
+        log_lik = rng.choice(np.array([-3.0, -1.0, 0.5, 2.0, np.nan, -np.inf]), T).astype(np.float32)
+        log_lik += rng.normal(size=T).astype(np.float32) * (trial % 2)  # half of them all ties
+        times = np.sort(rng.uniform(0.2, 0.9, T))
+        first = int(rng.integers(T))
+        soonest = float(rng.uniform(0.1, 0.8))
+        n_max = int(rng.integers(1, 10))
+        out = np.full(T, -1, dtype=np.int64)
+        n = nb.candidate_slices(feasible, log_lik, first, times, soonest, n_max, out)
+        assert out[:n].tolist() == _candidates_reference(feasible, log_lik, first, times, soonest, n_max)
+        longest = max(longest, n)
+    assert longest == 9  # n_max was reached

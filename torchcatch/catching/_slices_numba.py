@@ -16,7 +16,7 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["window_end", "near_slices", "plan_slices", "quat_matrices", "within_reach"]
+__all__ = ["window_end", "near_slices", "plan_slices", "quat_matrices", "within_reach", "candidate_slices"]
 
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
@@ -112,3 +112,37 @@ def within_reach(etas, center, max_reach, min_height, out):
         x, y, z = etas[k, 0], etas[k, 1], etas[k, 2]
         dx, dy, dz = x - center[0], y - center[1], z - center[2]
         out[k] = z >= min_height and math.sqrt(dx * dx + dy * dy + dz * dz) <= max_reach
+
+
+@_jit
+def candidate_slices(feasible, log_lik, first, times, soonest, n_max, out):
+    """The slices the joint-reach check tries, written to ``out (T,)``; returns their count (at most ``n_max``).
+
+    ``first`` (the planner's choice) leads, then the ``feasible (T,)`` slices by decreasing ``log_lik (T,)``
+    (ties and NaNs as a stable sort of ``-log_lik`` puts them: by index, NaNs last); only slices after
+    ``soonest`` (``times (T,)``) are kept.
+    """
+    T = times.shape[0]
+    taken = np.zeros(T, dtype=np.bool_)
+    taken[first] = True
+    n = 0
+    if times[first] > soonest:
+        out[0] = first
+        n = 1
+    while n < n_max:
+        best = -1
+        for k in range(T):
+            if feasible[k] and not taken[k]:
+                if best < 0:
+                    best = k
+                else:
+                    a, b = log_lik[k], log_lik[best]
+                    if a > b or (b != b and a == a):
+                        best = k
+        if best < 0:
+            break
+        taken[best] = True
+        if times[best] > soonest:
+            out[n] = best
+            n += 1
+    return n

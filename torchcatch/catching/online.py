@@ -1431,14 +1431,15 @@ class Catcher:
         jr = self.cfg.joint_reach
         if jr is None:
             return _Choice(float(plan.t), plan.eta.to(torch.float64), int(plan.index), 0.0)
-        # In NumPy on views of the plan's tensors: torch's per-call overhead was ~80% of this check.
-        feasible = np.flatnonzero(plan.slice_feasible.numpy())
-        ranked = feasible[np.argsort(-plan.slice_log_likelihood.numpy()[feasible], kind="stable")].tolist()
-        order = [plan.index] + [k for k in ranked if k != plan.index]
+        # Compiled, on views of the plan's tensors (in NumPy and lists the ranking took ~25 us). Slices with
+        # no time left at all are not worth an IK.
         ts = times.numpy()
-        soonest = t + self.cfg.motion.arrival_lead
-        order = [k for k in order if ts[k] > soonest]  # no time left at all: not worth an IK
-        cand = np.asarray(order[: jr.candidates], dtype=np.int64)
+        cand = np.empty(len(ts), dtype=np.int64)
+        n = _slices.candidate_slices(
+            plan.slice_feasible.numpy(), plan.slice_log_likelihood.numpy(), int(plan.index), ts,
+            t + self.cfg.motion.arrival_lead, jr.candidates, cand,
+        )  # fmt: skip
+        cand = cand[:n]
         etas = plan.slice_eta.numpy()[cand].astype(np.float64)
         ok = self._within_reach_many(etas)
         cand, etas = cand[ok], etas[ok]
