@@ -921,6 +921,55 @@ def test_follow_late_lets_a_correction_be_late_by_that_much_and_no_more(parts, s
             CatcherConfig(follow_late=bad)
 
 
+def test_target_slack_takes_a_replacement_no_later_than_a_late_target(parts, seds):
+    """With a target the arm is late for, ``target_slack`` lets a plan replace it if it is no later than the
+    target plus the slack; without it (None) only plans in time do; with a target in time nothing changes."""
+    from torchcatch.catching.online import Catcher, CatcherConfig, JointReachConfig, Target
+    from torchcatch.flight import BallisticModel
+    from torchcatch.geometry import pose9_from_pR
+
+    chain, planner, cds = parts
+
+    def pose(dq):
+        p, R = chain.fk((torch.tensor(IIWA_HOME, dtype=torch.float64) + torch.tensor(dq))[None])
+        return p[0], R[0], pose9_from_pR(p[0], R[0])
+
+    slack = 0.02
+    with_slack = CatcherConfig(joint_reach=JointReachConfig(target_slack=slack))
+    catchers = {
+        k: Catcher(chain, planner, BallisticModel(), seds, seds, cds, c)
+        for k, c in (("slack", with_slack), ("strict", CatcherConfig()))
+    }
+    p_t, R_t, eta_t = pose([0.8, 0.3, 0.0, -0.4, 0.0, 0.0, 0.0])  # the target
+    _, _, eta_n = pose([0.7, 0.3, 0.0, -0.4, 0.0, 0.0, 0.0])  # a nearer new plan
+    c = catchers["slack"]
+    c.reset(c.home)
+    lead = c.cfg.motion.arrival_lead
+    needs = np.full(2, np.inf)
+    c._first_in_time(np.stack([eta_t.numpy(), eta_n.numpy()]), np.full(2, -np.inf), needs)
+    need_t, need_n = needs
+    assert 0.2 < need_n < need_t < 1.0
+    t_star = lead + need_t - 0.1  # the target is 0.1 s late by the joint check
+    for c in catchers.values():
+        c.reset(c.home)
+        c.target = Target(p_t, R_t, t_star, None)
+    # The new plan at t_n is later than its time left by need_n - (t_n - lead): pick it 0.1 + slack / 2 late
+    # (no later than the target plus the slack) and 0.1 + 2 slack late (later).
+    ok_t, late_t = lead + need_n - 0.1 - slack / 2, lead + need_n - 0.1 - 2 * slack
+    chosen = catchers["slack"]._reachable_slice(_plan_at(eta_n, ok_t), torch.tensor([ok_t]), 0.0)
+    assert chosen is not None and chosen.t == pytest.approx(ok_t)
+    assert catchers["slack"]._reachable_slice(_plan_at(eta_n, late_t), torch.tensor([late_t]), 0.0) is None
+    assert catchers["strict"]._reachable_slice(_plan_at(eta_n, ok_t), torch.tensor([ok_t]), 0.0) is None
+    # A target in time: the slack gives no lateness.
+    c = catchers["slack"]
+    c.reset(c.home)
+    c.target = Target(p_t, R_t, lead + need_t + 0.2, None)
+    assert c._target_allowance(0.0) == 0.0
+    for bad in (math.nan, True, "0.1"):
+        with pytest.raises(ConfigError, match="key 'target_slack': expected null or a time"):
+            JointReachConfig(target_slack=bad)
+
+
 def test_without_a_target_the_least_late_pose_is_taken_up_to_first_target_excess(parts, seds):
     from torchcatch.catching.online import Catcher, CatcherConfig, JointReachConfig, Target
     from torchcatch.flight import BallisticModel

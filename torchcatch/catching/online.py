@@ -233,6 +233,11 @@ class JointReachConfig:
             ``motion.ik.null_gain``). The arm's own IK (one update a tick, hundreds before t*) ends where the
             pull vanishes; a check of ``iters`` updates only gets there if the pull is strong enough: with
             0.1 it takes ~40 (0.9^40 = 0.015 of the rest offset left), with 0.3 ~15 (0.005).
+        target_slack: with a target the arm is itself late for by this check (it was taken up to
+            ``first_target_excess`` late, or the arm fell behind), a new plan or a ``follow_object``
+            correction is taken if it is no later than the target plus this slack (s), instead of only if
+            in time (which the target itself is not: the arm then stays on the first, least informed plan).
+            None: only ones in time.
     """
 
     iters: int = 40
@@ -245,6 +250,7 @@ class JointReachConfig:
     sample_slices: int = 8
     sample_checks: int = 8
     null_gain: float | None = None
+    target_slack: float | None = None
 
     def __post_init__(self) -> None:
         _check_keys(
@@ -260,6 +266,9 @@ class JointReachConfig:
         g = self.null_gain
         if g is not None and (isinstance(g, bool) or not isinstance(g, (int, float)) or not 0 <= g <= 1):
             raise ConfigError(f"key 'null_gain': expected null or a number in [0, 1], got {g!r}")
+        x = self.target_slack
+        if x is not None and (isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x)):
+            raise ConfigError(f"key 'target_slack': expected null or a time (s), got {x!r}")
 
 
 @dataclasses.dataclass
@@ -1175,6 +1184,7 @@ class Catcher:
         self._init_t: list[float] = []
         self._init_z: list[np.ndarray] = []
         self.target: Target | None = None
+        self._allowance: tuple[tuple[float, float] | None, float] = (None, 0.0)  # _target_allowance's cache
         self.last_plan: PlanResult | None = None
         self.frozen = False
         self.ever_feasible = False
@@ -1378,7 +1388,7 @@ class Catcher:
             and self.planner.pose_feasible(  # a few microseconds (in arrays: ~40 in tensors), before the IK
                 eta, zeta[k, :3], R_obj, self._palm_velocity(zeta[k : k + 1], R_obj[None])[0]
             )
-            and self._in_time(eta, t_star, t, late=self.cfg.follow_late)
+            and self._in_time(eta, t_star, t, late=max(self.cfg.follow_late, self._target_allowance(t)))
         )  # fmt: skip
         if ok:
             self.target = Target(
@@ -1393,6 +1403,24 @@ class Catcher:
         if self._grasp_point is None:
             return zeta[:, 7:10]
         return point_velocity(zeta[:, 7:10], zeta[:, 3:7], zeta[:, 10:14], R, self._grasp_point)
+
+    def _target_allowance(self, t: float) -> float:
+        """How late (s of joint time, ``joint_reach.target_slack``) a replacement of the target may be at ``t``:
+        the target's own excess over its time left plus the slack where the target is late, else 0."""
+        jr = self.cfg.joint_reach
+        tgt = self.target
+        if jr is None or jr.target_slack is None or tgt is None:
+            return 0.0
+        if self._allowance[0] == (t, tgt.t):  # once per measurement: a plan and a follow check share it
+            return self._allowance[1]
+        R = tgt.R.numpy()
+        eta = np.concatenate((tgt.p.numpy(), R[:, 0], R[:, 1]))
+        need = np.full(1, np.inf)
+        self._first_in_time(eta[None], np.array([-np.inf]), need)  # never in time: only its need
+        excess = need[0] - jr.speed_fraction * (tgt.t - t - self.cfg.motion.arrival_lead)
+        allow = excess + jr.target_slack if math.isfinite(excess) and excess > 0.0 else 0.0
+        self._allowance = ((t, tgt.t), max(allow, 0.0))
+        return self._allowance[1]
 
     def _in_time(self, eta: np.ndarray, t_star: float, t: float, late: float = 0.0) -> bool:
         """Whether the arm gets from its commanded joints to the pose ``eta (9,)`` by ``t*`` (``joint_reach``),
@@ -1455,7 +1483,7 @@ class Catcher:
         jr = self.cfg.joint_reach
         budgets = ts - (t + self.cfg.motion.arrival_lead)
         needs = np.full(len(cand), np.inf)
-        i = self._first_in_time(etas, budgets, needs)
+        i = self._first_in_time(etas, budgets + self._target_allowance(t) / jr.speed_fraction, needs)
         excess = needs - jr.speed_fraction * budgets
         if i < 0 and self.target is None and (jr.first_target_excess is not None or not late_ok):
             # No target yet and none in time: the arm standing still misses for certain, so it starts
