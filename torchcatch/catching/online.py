@@ -1388,7 +1388,7 @@ class Catcher:
             and self.planner.pose_feasible(  # a few microseconds (in arrays: ~40 in tensors), before the IK
                 eta, zeta[k, :3], R_obj, self._palm_velocity(zeta[k : k + 1], R_obj[None])[0]
             )
-            and self._in_time(eta, t_star, t, late=max(self.cfg.follow_late, self._target_allowance(t)))
+            and self._in_time(eta, t_star, t, late=self.cfg.follow_late, slack=True)
         )  # fmt: skip
         if ok:
             self.target = Target(
@@ -1422,13 +1422,23 @@ class Catcher:
         self._allowance = ((t, tgt.t), max(allow, 0.0))
         return self._allowance[1]
 
-    def _in_time(self, eta: np.ndarray, t_star: float, t: float, late: float = 0.0) -> bool:
+    def _in_time(
+        self, eta: np.ndarray, t_star: float, t: float, late: float = 0.0, slack: bool = False
+    ) -> bool:
         """Whether the arm gets from its commanded joints to the pose ``eta (9,)`` by ``t*`` (``joint_reach``),
-        or at most ``late`` seconds after."""
-        if self.cfg.joint_reach is None:
+        or at most ``late`` seconds after; with ``slack``, or at most :meth:`_target_allowance` after (looked up
+        only if it is not in time otherwise: it costs the target's own check)."""
+        jr = self.cfg.joint_reach
+        if jr is None:
             return True
-        budget = t_star - t - self.cfg.motion.arrival_lead + late
-        return self._first_in_time(eta[None], np.array([budget])) == 0
+        budget = t_star - t - self.cfg.motion.arrival_lead
+        need = np.full(1, np.inf)
+        if self._first_in_time(eta[None], np.array([budget + late]), need) == 0:
+            return True
+        if not slack or not math.isfinite(need[0]):
+            return False
+        allow = self._target_allowance(t)
+        return allow > late and need[0] <= jr.speed_fraction * (budget + allow)
 
     def _first_in_time(self, etas: np.ndarray, budgets: np.ndarray, needs: np.ndarray | None = None) -> int:
         """:meth:`ArmKinematics.first_in_time` from the commanded joints with ``joint_reach``'s options;
@@ -1483,8 +1493,15 @@ class Catcher:
         jr = self.cfg.joint_reach
         budgets = ts - (t + self.cfg.motion.arrival_lead)
         needs = np.full(len(cand), np.inf)
-        i = self._first_in_time(etas, budgets + self._target_allowance(t) / jr.speed_fraction, needs)
+        i = self._first_in_time(etas, budgets, needs)
         excess = needs - jr.speed_fraction * budgets
+        if i != 0 and self.target is not None and jr.target_slack is not None:
+            # The first candidate no later than the target plus the slack, if before the first in time (the
+            # needs of those before it are known). Looked up only then: it costs the target's own check.
+            tried = len(cand) if i < 0 else i
+            within = np.flatnonzero(excess[:tried] <= self._target_allowance(t))
+            if within.size:
+                i = int(within[0])
         if i < 0 and self.target is None and (jr.first_target_excess is not None or not late_ok):
             # No target yet and none in time: the arm standing still misses for certain, so it starts
             # toward the pose it is least late for, if not later than first_target_excess.
