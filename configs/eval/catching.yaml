@@ -45,9 +45,11 @@ catcher:
     max_step: 0.01
   ekf_init_frames: 3
   forecast_dt: 0.01          # s; slice spacing of the planner
-  forecast_step: 0.03        # s; RK4 step (slices between steps interpolated). A 0.5-s bottle forecast: 0.17 ms
-                             # (10 ms steps 0.63, 20 ms 0.24); against 10 ms steps 0.03-0.18 mm off (racket
-                             # 2.6 mm, quaternion 4e-3), far below the forecast's own error (20 ms: 0.01-0.5 mm)
+  forecast_step: 0.04        # s; RK4 step (slices between steps interpolated). 0.6 s ahead from the test throws'
+                             # true states, against 10-ms steps: largest offset per forecast, median 0.1-1.2 mm
+                             # and 0.04-0.34 deg (p95 0.5-5.4 mm, 0.1-1.3 deg, the racket's the most), at 30 ms
+                             # 0.03-0.4 mm; far below the forecast's own error (cm at 0.5 s). Forecast stage
+                             # 0.33 -> 0.28 ms against 30 ms; seeds 1000 and 4000 caught the same (README)
   forecast_kernel_dtype: float32  # the RBF loops over the support vectors in float32: ~0.7 of the cost; 0.6 s ahead
                              # 0.03-1.5 mm off with the shipped models (C up to 1000); float64: 64 vs 65 of 148 caught
   sliding_mass_step: 0.01    # s; RK4 step of the water bottle's SlidingMassModel (its soft limits are stiff: at 0.02-0.03
@@ -66,11 +68,18 @@ catcher:
   replan:
     stop_before_contact: 0.09  # s (paper Fig. 16)
   joint_reach:               # a feasible plan is followed only if the arm can get there in time from its joints:
-    iters: 40                # DLS updates from the commanded joints; they must converge to 1 cm / 0.1 rad ...
+    iters: 20                # DLS updates from the commanded joints; they must converge to 1 cm / 0.1 rad ...
     pos_tol: 0.01
     rot_tol: 0.1
     speed_fraction: 1.0      # ... and no joint may need more than the time left (t* - t - arrival_lead) at its
                              # velocity limit (10 throws per object: 1.0 and 1.25 both caught 11 of 27 counted)
+    null_gain: 0.3           # the updates' null-space pull to the ready posture (the IK's is 0.1): where 40 updates
+                             # at 0.1 end, 20 at 0.3 do (the pull's fixed point; 5 ms of joint time at p95), at half
+                             # the cost
+    target_slack: 0.02       # s; with a target the arm is itself late for by this check (the first one may be), a
+                             # new plan or correction no later than it plus this is taken (null: only in time; the
+                             # arm stayed on its first, least informed plan). Held-out seed 4000: 164 vs 157 of 213
+                             # (bounced 26 -> 18; 9 gained, 2 lost), +0.06 ms a plan (the target's own check)
     candidates: 8            # the planner's slice first, then the next most likely feasible ones
     first_target_excess: 0.1 # no target yet and none in time: the least late one, if <= 0.1 s late (standing
                              # still misses for certain). Seed 1000: 58 vs 55 of 148 (late 36 -> 21, limits
@@ -137,7 +146,7 @@ catcher:
     acceleration: null
 planner:
   seed: 0
-  steps: 6
+  steps: 4                   # ascent steps per slice (6: the same catches on seeds 1000 and 4000 but one; 0.05 ms more)
   step_size: 1.0
   candidates: 8
   prune_ratio: 1.0e-3
