@@ -955,10 +955,10 @@ class ArmKinematics:
         the updates' null-space pull to the rest posture (None: the IK's)."""
         etas = np.ascontiguousarray(etas, dtype=np.float64).reshape(-1, 9)
         budgets = np.ascontiguousarray(budgets, dtype=np.float64).reshape(-1)
-        if self._poe is None:
-            return self._first_in_time_numpy(q, etas, budgets, iters, vel, pos_tol, rot_tol, needs, null_gain)
         cfg = self.cfg
         null_gain = cfg.null_gain if null_gain is None else null_gain
+        if self._poe is None:
+            return self._first_in_time_numpy(q, etas, budgets, iters, vel, pos_tol, rot_tol, needs, null_gain)
         return int(
             self._nb.first_in_time(
                 np.ascontiguousarray(q, dtype=np.float64), etas, budgets, int(iters), *self._poe, self.lower,
@@ -1435,10 +1435,11 @@ class Catcher:
         need = np.full(1, np.inf)
         if self._first_in_time(eta[None], np.array([budget + late]), need) == 0:
             return True
-        if not slack or not math.isfinite(need[0]):
+        if not slack or not math.isfinite(need[0]):  # (not reached: no need of the target's own check)
             return False
-        allow = self._target_allowance(t)
-        return allow > late and need[0] <= jr.speed_fraction * (budget + allow)
+        # Late by no more than the allowance, in the units _first_choice compares it in (need - fraction x budget);
+        # an allowance below ``late`` passes nothing the check above did not.
+        return need[0] - jr.speed_fraction * budget <= self._target_allowance(t)
 
     def _first_in_time(self, etas: np.ndarray, budgets: np.ndarray, needs: np.ndarray | None = None) -> int:
         """:meth:`ArmKinematics.first_in_time` from the commanded joints with ``joint_reach``'s options;
