@@ -880,20 +880,66 @@ def _nb_accumulate(logp, top, lam, h, x, newton, A, b, N, r, g):
                 N[i, j] += A[i, j] + g[i] * g[j]
 
 
-def _nb_sandwich(A, Jm, AJ, H, add):
-    """H (lower triangle) = [H +] Jm^T A Jm for A (9, 9) symmetric, Jm (9, 6)."""
+def _nb_rotate_add(Ao, Rt, A):
+    """A += Omega Ao Omega^T for Ao (9, 9) symmetric in the object frame, Omega = diag(Rt, Rt, Rt).
+
+    Block by block, Rt Ao_ij Rt^T, the lower blocks only (the upper ones mirror them).
+    """
+    for bi in range(3):
+        for bj in range(bi + 1):
+            for a in range(3):
+                t0 = (
+                    Rt[a, 0] * Ao[3 * bi, 3 * bj]
+                    + Rt[a, 1] * Ao[3 * bi + 1, 3 * bj]
+                    + Rt[a, 2] * Ao[3 * bi + 2, 3 * bj]
+                )
+                t1 = (
+                    Rt[a, 0] * Ao[3 * bi, 3 * bj + 1]
+                    + Rt[a, 1] * Ao[3 * bi + 1, 3 * bj + 1]
+                    + Rt[a, 2] * Ao[3 * bi + 2, 3 * bj + 1]
+                )
+                t2 = (
+                    Rt[a, 0] * Ao[3 * bi, 3 * bj + 2]
+                    + Rt[a, 1] * Ao[3 * bi + 1, 3 * bj + 2]
+                    + Rt[a, 2] * Ao[3 * bi + 2, 3 * bj + 2]
+                )
+                for c in range(3):
+                    val = t0 * Rt[c, 0] + t1 * Rt[c, 1] + t2 * Rt[c, 2]
+                    A[3 * bi + a, 3 * bj + c] += val
+                    if bi != bj:
+                        A[3 * bj + c, 3 * bi + a] += val
+
+
+def _nb_tangent_sandwich(A, e, AJ, H):
+    """H (6, 6, lower triangle) = J^T A J for A (9, 9) symmetric and the tangent basis J of the pose e.
+
+    J maps d = [dp; omega] to d eta = [dp; omega x r_1; omega x r_2] (r_b = e[3b:3b+3]); its
+    orientation blocks are -[r_b]x, so for any 3-vector v, (-[r_b]x)^T v = r_b x v: A J and J^T (A J)
+    take two cross products per column instead of dense 9 x 6 products. ``AJ`` (9, 6) is scratch.
+    """
     for i in range(9):
-        for c in range(6):
-            s = 0.0
-            for j in range(9):
-                s += A[i, j] * Jm[j, c]
-            AJ[i, c] = s
-    for a in range(6):
+        for c in range(3):
+            AJ[i, c] = A[i, c]
+        s0 = s1 = s2 = 0.0
+        for b in (1, 2):
+            r0, r1, r2 = e[3 * b], e[3 * b + 1], e[3 * b + 2]
+            a0, a1, a2 = A[i, 3 * b], A[i, 3 * b + 1], A[i, 3 * b + 2]
+            s0 += r1 * a2 - r2 * a1
+            s1 += r2 * a0 - r0 * a2
+            s2 += r0 * a1 - r1 * a0
+        AJ[i, 3], AJ[i, 4], AJ[i, 5] = s0, s1, s2
+    for a in range(3):
         for c in range(a + 1):
-            s = 0.0
-            for i in range(9):
-                s += Jm[i, a] * AJ[i, c]
-            H[a, c] = H[a, c] + s if add else s
+            H[a, c] = AJ[a, c]
+    for c in range(6):
+        s0 = s1 = s2 = 0.0
+        for b in (1, 2):
+            r0, r1, r2 = e[3 * b], e[3 * b + 1], e[3 * b + 2]
+            a0, a1, a2 = AJ[3 * b, c], AJ[3 * b + 1, c], AJ[3 * b + 2, c]
+            s0 += r1 * a2 - r2 * a1
+            s1 += r2 * a0 - r0 * a2
+            s2 += r0 * a1 - r1 * a0
+        H[3, c], H[4, c], H[5, c] = s0, s1, s2
 
 
 def _nb_cholesky(S, n):
@@ -1133,14 +1179,12 @@ def _nb_search(
     bg = np.empty(9)
     Ar = np.empty((9, 9))
     br = np.empty(9)
-    J = np.zeros((9, 6))
-    Jo = np.zeros((9, 6))
+    gv = np.empty(9)
     AJ = np.empty((9, 6))
     H = np.empty((6, 6))
     Hn = np.empty((6, 6))
     Ng = np.empty((9, 9))
     Nr = np.empty((9, 9))
-    gt = np.empty(3)
     rhs = np.empty(6)
     dstep = np.empty(6)
     thr_sum = thr_g + thr_r
@@ -1334,24 +1378,8 @@ def _nb_search(
                 top_r_ = _nb_log_dens(e, mu_r, P_r, c_r, lr, gsc)
                 _nb_accumulate(lg, top_g, lam_g, h_g, x_obj, newton and not on_cone, Ag, bg, Ng, rg, gsc)
                 _nb_accumulate(lr, top_r_, lam_r, h_r, e, newton and not on_cone, Ar, br, Nr, rr, gsc)
-                # J: d eta = [dp; omega x e1; omega x e2]; Jo = Omega^T J (object frame)
-                for a in range(3):
-                    J[a, a] = 1.0
-                for blk in (1, 2):
-                    r0, r1, r2 = e[3 * blk], e[3 * blk + 1], e[3 * blk + 2]
-                    # omega x r = -[r]x omega: columns are e_c x r
-                    J[3 * blk, 3], J[3 * blk, 4], J[3 * blk, 5] = 0.0, r2, -r1
-                    J[3 * blk + 1, 3], J[3 * blk + 1, 4], J[3 * blk + 1, 5] = -r2, 0.0, r0
-                    J[3 * blk + 2, 3], J[3 * blk + 2, 4], J[3 * blk + 2, 5] = r1, -r0, 0.0
-                for blk in range(3):
-                    for a in range(3):
-                        for c in range(6):
-                            Jo[3 * blk + a, c] = (
-                                Rt[0, a] * J[3 * blk, c]
-                                + Rt[1, a] * J[3 * blk + 1, c]
-                                + Rt[2, a] * J[3 * blk + 2, c]
-                            )
-                # H = Jo^T Ag Jo + J^T Ar J; rhs = Jo^T (bg - Ag x_obj) + J^T (br - Ar e)
+                # In the robot frame: the gradient g = Omega (bg - Ag x_obj) + (br - Ar e), the
+                # mean-shift matrix A = Omega Ag Omega^T + Ar; the tangent step's H = J^T A J, rhs = J^T g.
                 for i in range(9):
                     gi = bg[i]
                     ri = br[i]
@@ -1360,31 +1388,42 @@ def _nb_search(
                         ri -= Ar[i, j] * e[j]
                     bg[i] = gi
                     br[i] = ri
-                for a in range(6):
-                    rhs[a] = 0.0
-                    for i in range(9):
-                        rhs[a] += Jo[i, a] * bg[i] + J[i, a] * br[i]
-                _nb_sandwich(Ag, Jo, AJ, H, False)
-                _nb_sandwich(Ar, J, AJ, H, True)
+                for blk in range(3):
+                    for a in range(3):
+                        gv[3 * blk + a] = (
+                            Rt[a, 0] * bg[3 * blk] + Rt[a, 1] * bg[3 * blk + 1] + Rt[a, 2] * bg[3 * blk + 2]
+                        ) + br[3 * blk + a]
+                for a in range(3):
+                    rhs[a] = gv[a]
+                for c in range(3):
+                    rhs[3 + c] = 0.0
+                for blk in (1, 2):
+                    r0, r1, r2 = e[3 * blk], e[3 * blk + 1], e[3 * blk + 2]
+                    g0, g1, g2 = gv[3 * blk], gv[3 * blk + 1], gv[3 * blk + 2]
+                    rhs[3] += r1 * g2 - r2 * g1
+                    rhs[4] += r2 * g0 - r0 * g2
+                    rhs[5] += r0 * g1 - r1 * g0
+                _nb_rotate_add(Ag, Rt, Ar)
+                _nb_tangent_sandwich(Ar, e, AJ, H)
                 # On the palm cone the projected iteration's fixed point depends on the step's matrix:
                 # there the mean-shift step is kept (the fixed point of the paper's ascent).
                 use_newton = newton and not on_cone
                 if use_newton:
                     # Newton: minus the Riemannian Hessian, J^T N J minus the curvature of the
                     # rotation, sum_i sym(g_i r_i^T) - (g_i . r_i) I over both columns r_i.
-                    _nb_sandwich(Ng, Jo, AJ, Hn, False)
-                    _nb_sandwich(Nr, J, AJ, Hn, True)
+                    _nb_rotate_add(Ng, Rt, Nr)
+                    _nb_tangent_sandwich(Nr, e, AJ, Hn)
                     for blk in (1, 2):
-                        for a in range(3):
-                            gt[a] = (
-                                Rt[a, 0] * bg[3 * blk]
-                                + Rt[a, 1] * bg[3 * blk + 1]
-                                + Rt[a, 2] * bg[3 * blk + 2]
-                            ) + br[3 * blk + a]
-                        gr = gt[0] * e[3 * blk] + gt[1] * e[3 * blk + 1] + gt[2] * e[3 * blk + 2]
+                        gr = (
+                            gv[3 * blk] * e[3 * blk]
+                            + gv[3 * blk + 1] * e[3 * blk + 1]
+                            + gv[3 * blk + 2] * e[3 * blk + 2]
+                        )
                         for a in range(3):
                             for c in range(a + 1):
-                                cc = 0.5 * (gt[a] * e[3 * blk + c] + gt[c] * e[3 * blk + a])
+                                cc = 0.5 * (
+                                    gv[3 * blk + a] * e[3 * blk + c] + gv[3 * blk + c] * e[3 * blk + a]
+                                )
                                 if a == c:
                                     cc -= gr
                                 Hn[3 + a, 3 + c] -= cc
@@ -1402,10 +1441,14 @@ def _nb_search(
                     _nb_cho_solve(H, rhs, dstep, 6)
                 for i in range(9):
                     prev[i] = e[i]
-                    s = 0.0
-                    for c in range(6):
-                        s += J[i, c] * dstep[c]
-                    e[i] += step_size * s
+                for a in range(3):
+                    e[a] += step_size * dstep[a]
+                w0, w1, w2 = dstep[3], dstep[4], dstep[5]
+                for blk in (1, 2):  # d r_b = omega x r_b
+                    r0, r1, r2 = prev[3 * blk], prev[3 * blk + 1], prev[3 * blk + 2]
+                    e[3 * blk] += step_size * (w1 * r2 - w2 * r1)
+                    e[3 * blk + 1] += step_size * (w2 * r0 - w0 * r2)
+                    e[3 * blk + 2] += step_size * (w0 * r1 - w1 * r0)
                 on_cone = _nb_retract(e, u[t], moving[t], col, sign, cos_t, sin_t)
                 # The palm projection can undo most of a step: watch eta itself.
                 moved = 0.0
@@ -1517,7 +1560,8 @@ if _jit is not None:
     _nb_log_dens = _jit(_nb_log_dens)
     _nb_logsumexp = _jit(_nb_logsumexp)
     _nb_accumulate = _jit(_nb_accumulate)
-    _nb_sandwich = _jit(_nb_sandwich)
+    _nb_rotate_add = _jit(_nb_rotate_add)
+    _nb_tangent_sandwich = _jit(_nb_tangent_sandwich)
     _nb_cholesky = _jit(_nb_cholesky)
     _nb_cho_solve = _jit(_nb_cho_solve)
     _nb_insert = _jit(_nb_insert)
