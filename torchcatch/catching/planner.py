@@ -795,23 +795,52 @@ def _nb_retract(e, u, moving, col, sign, cos_t, sin_t):
 def _nb_log_dens(x, mu, P, cst, out, d):
     """out[c] = log pi_c N(x | mu_c, Sigma_c) (-inf when negligible); returns the largest value.
 
-    z = (x - mu_c)^T P_c with P_c upper triangular (P_c P_c^T = Sigma_c^-1): its first three entries
-    depend on the position only and their squares alone bound the density from above, so a component
-    whose bound is _SKIP_GAP below the best value found is not evaluated further. ``d`` (9,) is scratch.
+    As :func:`_nb_log_dens_lead` from component 0.
+    """
+    return _nb_log_dens_lead(x, mu, P, cst, out, d, 0)[0]
+
+
+def _nb_log_dens_lead(x, mu, P, cst, out, d, lead):
+    """out[c] = log pi_c N(x | mu_c, Sigma_c) (-inf when negligible); returns (largest value, its index).
+
+    z = d^T P_c with d = (x - mu_c) in orientation-first order (x[3:9], then x[0:3]) and P_c upper
+    triangular (P_c P_c^T the precision in that order): its first six entries depend on the
+    orientation only and their squares alone bound the density from above (the orientation
+    marginal), so a component whose bound is _SKIP_GAP below the best value found is not evaluated
+    further; so are those of the position-free part of the first three entries. Component ``lead``
+    (the best of the last call, along an ascent) is evaluated first, so the best is known early.
+    ``d`` (9,) is scratch.
     """
     best = -np.inf
-    for c in range(mu.shape[0]):
-        d0, d1, d2 = x[0] - mu[c, 0], x[1] - mu[c, 1], x[2] - mu[c, 2]
-        z0 = d0 * P[c, 0, 0]
-        z1 = d0 * P[c, 0, 1] + d1 * P[c, 1, 1]
-        z2 = d0 * P[c, 0, 2] + d1 * P[c, 1, 2] + d2 * P[c, 2, 2]
-        q = z0 * z0 + z1 * z1 + z2 * z2
-        if cst[c] - 0.5 * q < best - _SKIP_GAP:
+    arg = lead
+    C = mu.shape[0]
+    for cc in range(C + 1):
+        c = lead if cc == 0 else cc - 1
+        if cc > 0 and c == lead:
+            continue
+        for i in range(6):
+            d[i] = x[i + 3] - mu[c, i + 3]
+        for i in range(3):
+            d[6 + i] = x[i] - mu[c, i]
+        floor = 2.0 * (cst[c] - best + _SKIP_GAP)  # q above it: negligible
+        q = 0.0
+        for j in range(3):
+            z = 0.0
+            for i in range(j + 1):
+                z += d[i] * P[c, i, j]
+            q += z * z
+        if q > floor:
             out[c] = -np.inf
             continue
-        for i in range(9):
-            d[i] = x[i] - mu[c, i]
-        for j in range(3, 9):
+        for j in range(3, 6):
+            z = 0.0
+            for i in range(j + 1):
+                z += d[i] * P[c, i, j]
+            q += z * z
+        if q > floor:
+            out[c] = -np.inf
+            continue
+        for j in range(6, 9):
             z = 0.0
             for i in range(j + 1):
                 z += d[i] * P[c, i, j]
@@ -820,7 +849,8 @@ def _nb_log_dens(x, mu, P, cst, out, d):
         out[c] = val
         if val > best:
             best = val
-    return best
+            arg = c
+    return best, arg
 
 
 def _nb_logsumexp(x, top):
@@ -1180,6 +1210,8 @@ def _nb_search(
     Ar = np.empty((9, 9))
     br = np.empty(9)
     gv = np.empty(9)
+    lead_g = 0
+    lead_r = 0
     AJ = np.empty((9, 6))
     H = np.empty((6, 6))
     Hn = np.empty((6, 6))
@@ -1374,8 +1406,8 @@ def _nb_search(
             # ascent (eq. 11): Gauss-Newton on the mean-shift quadratic in the tangent space
             for _ in range(steps):
                 _nb_to_object(e, Rt, pt, x_obj)
-                top_g = _nb_log_dens(x_obj, mu_g, P_g, c_g, lg, gsc)
-                top_r_ = _nb_log_dens(e, mu_r, P_r, c_r, lr, gsc)
+                top_g, lead_g = _nb_log_dens_lead(x_obj, mu_g, P_g, c_g, lg, gsc, lead_g)
+                top_r_, lead_r = _nb_log_dens_lead(e, mu_r, P_r, c_r, lr, gsc, lead_r)
                 _nb_accumulate(lg, top_g, lam_g, h_g, x_obj, newton and not on_cone, Ag, bg, Ng, rg, gsc)
                 _nb_accumulate(lr, top_r_, lam_r, h_r, e, newton and not on_cone, Ar, br, Nr, rr, gsc)
                 # In the robot frame: the gradient g = Omega (bg - Ag x_obj) + (br - Ar e), the
@@ -1461,8 +1493,8 @@ def _nb_search(
             if skip:
                 out[t, 9 + i] = e[i]
         _nb_to_object(e, Rt, pt, x_obj)
-        lgt = _nb_logsumexp(lg, _nb_log_dens(x_obj, mu_g, P_g, c_g, lg, gsc))
-        lrt = _nb_logsumexp(lr, _nb_log_dens(e, mu_r, P_r, c_r, lr, gsc))
+        lgt = _nb_logsumexp(lg, _nb_log_dens_lead(x_obj, mu_g, P_g, c_g, lg, gsc, lead_g)[0])
+        lrt = _nb_logsumexp(lr, _nb_log_dens_lead(e, mu_r, P_r, c_r, lr, gsc, lead_r)[0])
         out[t, 18], out[t, 19] = lgt, lrt
         palm, in_shell = _nb_palm_and_shell(e, u[t], moving[t], col, sign, shell)
         out[t, 20] = palm
@@ -1558,6 +1590,7 @@ def _nb_choose(out, mask, best_only):
 if _jit is not None:
     _nb_retract = _jit(_nb_retract)
     _nb_log_dens = _jit(_nb_log_dens)
+    _nb_log_dens_lead = _jit(_nb_log_dens_lead)
     _nb_logsumexp = _jit(_nb_logsumexp)
     _nb_accumulate = _jit(_nb_accumulate)
     _nb_rotate_add = _jit(_nb_rotate_add)
@@ -2158,10 +2191,13 @@ def _numba_terms(grasp: RawMixture, reach: RawMixture, n_grid: int = 32) -> tupl
     """The slice-independent arrays of :func:`_nb_search` (float64, contiguous), bound tables included."""
 
     def parts(mix: RawMixture) -> list[Tensor]:
-        chol = torch.linalg.cholesky(mix.covariances)
+        # the factor in orientation-first order (see _nb_log_dens_lead)
+        order = torch.tensor([3, 4, 5, 6, 7, 8, 0, 1, 2])
+        chol = torch.linalg.cholesky(mix.covariances[:, order][:, :, order])
         eye = torch.eye(9, dtype=chol.dtype).expand_as(chol)
-        P = torch.linalg.solve_triangular(chol, eye, upper=False).mT  # upper, P P^T = Sigma^-1
-        lam = P @ P.mT
+        P = torch.linalg.solve_triangular(chol, eye, upper=False).mT  # upper, P P^T = Sigma^-1 (reordered)
+        back = torch.argsort(order)
+        lam = (P @ P.mT)[:, back][:, :, back]  # the precision in the pose's own order
         lam = 0.5 * (lam + lam.mT)
         h = (lam @ mix.means.unsqueeze(-1)).squeeze(-1)
         c = torch.log(mix.weights) - 4.5 * _LOG_2PI + torch.log(torch.diagonal(P, dim1=-2, dim2=-1)).sum(-1)
