@@ -733,6 +733,8 @@ _SKIP_GAP = 40.0
 # Newton steps longer than this (m, rad, per coordinate) are replaced by the mean-shift step.
 _NEWTON_RADIUS = 0.02
 _LN2 = math.log(2.0)
+# The first slice bound counts the pairs within this many nats of its top as 1, the others as exp(-it).
+_BOUND_BAND = 12.0
 
 
 def _nb_retract(e, u, moving, col, sign, cos_t, sin_t):
@@ -1117,7 +1119,7 @@ def _nb_search(
     ts, p, R, v, hand,
     mu_g, P_g, c_g, lam_g, h_g, cov_g,
     mu_r, P_r, c_r, lam_r, h_r, cov_r,
-    log_wk, log_wl, bound_grid, bound_g, rad_g, a_r, P_kl, c_kl, e_kl,
+    log_wk, log_wl, P_kl, c_kl, e_kl,
     n_cand, n_keep, steps, step_size, log_ratio, position_only, col, sign, palm_d, tol,
     thr_g, thr_r, prune_slices, best_only, newton, shell, stride, out,
 ):  # fmt: skip
@@ -1135,12 +1137,13 @@ def _nb_search(
     ``(valid, index, any_feasible)``: ``valid`` is False (nothing computed) when the inputs fail
     the checks of :func:`_nb_valid`; ``index`` is the chosen slice.
 
-    The bound: every Gaussian satisfies log pi N(x) <= c - 1/2 (x_p - mu_p)^T Sigma_pp^-1 (x_p - mu_p)
-    <= c - a/2 |x_p - mu_p|^2 (c its log-density constant, a the smallest eigenvalue of the
-    position marginal's precision); with rho = |x_p - p_t| the grasp one is at most
-    c_k - a_k/2 max(0, rho - |mu_kp|)^2, whose logsumexp G(rho) (decreasing) is tabulated once, and
-    the reach one at most c_l - a_l/2 max(0, |p_t - mu_lp| - rho)^2 (increasing in rho). On each
-    interval of the rho grid G takes its left value and the reach term its right one.
+    The bound: the joint density is the sum of the K x L product components (eq. 8-10), so its
+    maximum is at most the sum of their maxima, log w_kl - 1/2 log det(2 pi Sigma_kl) =
+    log pi_k pi_l - 9 log 2 pi - 1/2 (log det Sigma_k + log det Sigma_l) - q_kl / 2, with q_kl the
+    Mahalanobis distance of eq. 10 (det S cancels). A lower bound of q_kl (the block-scalar bound of
+    S, see _numba_terms) bounds it from above (c_kl + e_kl - q / 2); the first visit uses the
+    bound's position part (three of the nine terms of q, computed once a slice and kept for the
+    slice's pair loop), the pair loop the whole quadratic of the pairs it short-lists.
     """
     if not _nb_valid(ts, p, R, v, hand):
         return False, -1, False
@@ -1156,32 +1159,43 @@ def _nb_search(
             s = -1.0 / math.sqrt(s2)
             for a in range(3):
                 u[t, a] = v[t, a] * s
-    # upper bounds of the joint log-density per slice
-    n_grid = bound_grid.shape[0]
+    # upper bounds of the joint log-density per slice, from the pairs' position parts (see the docstring)
     bound = np.empty(T)
-    dist_l = np.empty(L)
-    top_r = -np.inf
-    for l_ in range(L):
-        top_r = max(top_r, c_r[l_])
-    log_l = math.log(L)
+    mu_mt = np.empty((T, K, 9))  # the moved grasp means (eq. 5) per slice
+    q_pos = np.empty((T, K * L))
     for t in range(T):
-        for l_ in range(L):
-            dist_l[l_] = math.sqrt(
-                (p[t, 0] - mu_r[l_, 0]) ** 2 + (p[t, 1] - mu_r[l_, 1]) ** 2 + (p[t, 2] - mu_r[l_, 2]) ** 2
-            )
-        best = bound_g[n_grid - 1] + top_r  # the last interval reaches to infinity
-        for i in range(n_grid - 1):
-            rho = bound_grid[i + 1]
-            rb = -np.inf
+        Rt, pt = R[t], p[t]
+        for k in range(K):
+            for a in range(3):
+                for blk in range(3):
+                    mu_mt[t, k, 3 * blk + a] = (
+                        Rt[a, 0] * mu_g[k, 3 * blk]
+                        + Rt[a, 1] * mu_g[k, 3 * blk + 1]
+                        + Rt[a, 2] * mu_g[k, 3 * blk + 2]
+                    )
+                mu_mt[t, k, a] += pt[a]
+        top = -np.inf
+        for k in range(K):
+            m0, m1, m2 = mu_mt[t, k, 0], mu_mt[t, k, 1], mu_mt[t, k, 2]
             for l_ in range(L):
-                gap = max(dist_l[l_] - rho, 0.0)
-                rb = max(rb, c_r[l_] - 0.5 * a_r[l_] * gap * gap)
-            best = max(best, bound_g[i] + rb)
-        bound[t] = best + log_l
+                d0, d1, d2 = m0 - mu_r[l_, 0], m1 - mu_r[l_, 1], m2 - mu_r[l_, 2]
+                z0 = d0 * P_kl[k, l_, 0, 0]
+                z1 = d0 * P_kl[k, l_, 0, 1] + d1 * P_kl[k, l_, 1, 1]
+                z2 = d0 * P_kl[k, l_, 0, 2] + d1 * P_kl[k, l_, 1, 2] + d2 * P_kl[k, l_, 2, 2]
+                q = z0 * z0 + z1 * z1 + z2 * z2
+                q_pos[t, k * L + l_] = q
+                top = max(top, c_kl[k, l_] + e_kl[k, l_] - 0.5 * q)
+        # logsumexp over the pairs without exponentials: 1 for those within _BOUND_BAND of the top,
+        # exp(-_BOUND_BAND) for the others
+        near = 0
+        for k in range(K):
+            for l_ in range(L):
+                if c_kl[k, l_] + e_kl[k, l_] - 0.5 * q_pos[t, k * L + l_] > top - _BOUND_BAND:
+                    near += 1
+        bound[t] = top + math.log(near + (K * L - near) * math.exp(-_BOUND_BAND))
     order = np.argsort(-bound)
 
     # scratch
-    mu_m = np.empty((K, 9))
     cov_m = np.empty((K, 9, 9))
     have_cov = np.zeros(K, dtype=np.bool_)
     cand_v = np.empty(n_cand)
@@ -1262,32 +1276,16 @@ def _nb_search(
         )
         count = 0
         if not skip:
-            # moved grasp means (eq. 5)
+            mu_m = mu_mt[t]
             for k in range(K):
                 have_cov[k] = False
-                for a in range(3):
-                    for blk in range(3):
-                        mu_m[k, 3 * blk + a] = (
-                            Rt[a, 0] * mu_g[k, 3 * blk]
-                            + Rt[a, 1] * mu_g[k, 3 * blk + 1]
-                            + Rt[a, 2] * mu_g[k, 3 * blk + 2]
-                        )
-                    mu_m[k, a] += pt[a]
             # short list: the n_cand highest upper bounds of the eq. 10 weights (position part first),
             # log pi_k pi_l N-bound(mu'_k - mu_l) with Sigma'_k + Sigma_l replaced by its block-scalar
             # bounds (see _numba_terms); each pair's bound on its product's maximum (pair_b) on the way.
             pair_top = -np.inf
             for k in range(K):
                 for l_ in range(L):
-                    d0, d1, d2 = (
-                        mu_m[k, 0] - mu_r[l_, 0],
-                        mu_m[k, 1] - mu_r[l_, 1],
-                        mu_m[k, 2] - mu_r[l_, 2],
-                    )
-                    z0 = d0 * P_kl[k, l_, 0, 0]
-                    z1 = d0 * P_kl[k, l_, 0, 1] + d1 * P_kl[k, l_, 1, 1]
-                    z2 = d0 * P_kl[k, l_, 0, 2] + d1 * P_kl[k, l_, 1, 2] + d2 * P_kl[k, l_, 2, 2]
-                    q = z0 * z0 + z1 * z1 + z2 * z2
+                    q = q_pos[t, k * L + l_]
                     base = c_kl[k, l_]
                     if count == n_cand and not base - 0.5 * q > cand_v[n_cand - 1]:
                         w_b[k * L + l_] = base - 0.5 * q  # q: its position part
@@ -2187,8 +2185,8 @@ def as_float64(x: Any) -> np.ndarray:
     return np.ascontiguousarray(x, dtype=np.float64)
 
 
-def _numba_terms(grasp: RawMixture, reach: RawMixture, n_grid: int = 32) -> tuple[np.ndarray, ...]:
-    """The slice-independent arrays of :func:`_nb_search` (float64, contiguous), bound tables included."""
+def _numba_terms(grasp: RawMixture, reach: RawMixture) -> tuple[np.ndarray, ...]:
+    """The slice-independent arrays of :func:`_nb_search` (float64, contiguous), the bounds' terms included."""
 
     def parts(mix: RawMixture) -> list[Tensor]:
         # the factor in orientation-first order (see _nb_log_dens_lead)
@@ -2204,13 +2202,6 @@ def _numba_terms(grasp: RawMixture, reach: RawMixture, n_grid: int = 32) -> tupl
         return [mix.means, P, c, lam, h, mix.covariances]
 
     g, r = parts(grasp), parts(reach)
-    # smallest eigenvalue of each position-marginal precision (1 / largest eigenvalue of Sigma_pp)
-    a_g = 1.0 / torch.linalg.eigvalsh(grasp.covariances[:, :3, :3])[:, -1]
-    a_r = 1.0 / torch.linalg.eigvalsh(reach.covariances[:, :3, :3])[:, -1]
-    radius = torch.linalg.vector_norm(grasp.means[:, :3], dim=-1)
-    grid = torch.linspace(0.0, float((radius + 10.0 / a_g.sqrt()).max()), n_grid, dtype=torch.float64)
-    gap = (grid.unsqueeze(-1) - radius).clamp_min(0.0)
-    bound_g = torch.logsumexp(g[2] - 0.5 * a_g * gap * gap, dim=-1)
     # Bounds of the eq. 10 weights, rotation-invariant so precomputed: lower and upper bounds of
     # Sigma'_k = Omega Sigma_k Omega^T that commute with every Omega = diag(R, R, R) are block-scalar,
     # D = diag(d_p I3, d_1 I3, d_2 I3). With d_i the extreme eigenvalues of Sigma_k's diagonal blocks
@@ -2253,7 +2244,7 @@ def _numba_terms(grasp: RawMixture, reach: RawMixture, n_grid: int = 32) -> tupl
         - 0.5 * (log_det_k.unsqueeze(-1) + log_det_l)
         - c_kl
     )
-    extra = [torch.log(grasp.weights), torch.log(reach.weights), grid, bound_g, radius, a_r, P_kl, c_kl, e_kl]
+    extra = [torch.log(grasp.weights), torch.log(reach.weights), P_kl, c_kl, e_kl]
     return tuple(np.ascontiguousarray(x.numpy(), dtype=np.float64) for x in g + r + extra)
 
 
