@@ -881,16 +881,16 @@ def _nb_accumulate(logp, top, lam, h, x, newton, A, b, N, r, g):
     inv = 1.0 / total
     for i in range(9):
         b[i] = 0.0
-        for j in range(9):
+        for j in range(i + 1):
             A[i, j] = 0.0
             N[i, j] = 0.0
-    for c in range(C):
+    for c in range(C):  # the lower triangles, mirrored at the end
         w = r[c] * inv
         if w == 0.0:
             continue
         for i in range(9):
             b[i] += w * h[c, i]
-            for j in range(9):
+            for j in range(i + 1):
                 A[i, j] += w * lam[c, i, j]
         if newton:
             for i in range(9):
@@ -899,8 +899,12 @@ def _nb_accumulate(logp, top, lam, h, x, newton, A, b, N, r, g):
                     s -= lam[c, i, j] * x[j]
                 g[i] = s
             for i in range(9):
-                for j in range(9):
-                    N[i, j] -= w * g[i] * g[j]
+                wg = w * g[i]
+                for j in range(i + 1):
+                    N[i, j] -= wg * g[j]
+    for i in range(9):
+        for j in range(i):
+            A[j, i] = A[i, j]
     if newton:
         for i in range(9):
             s = b[i]
@@ -908,8 +912,9 @@ def _nb_accumulate(logp, top, lam, h, x, newton, A, b, N, r, g):
                 s -= A[i, j] * x[j]
             g[i] = s
         for i in range(9):
-            for j in range(9):
+            for j in range(i + 1):
                 N[i, j] += A[i, j] + g[i] * g[j]
+                N[j, i] = N[i, j]
 
 
 def _nb_rotate_add(Ao, Rt, A):
