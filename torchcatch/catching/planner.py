@@ -980,7 +980,8 @@ def _nb_tangent_sandwich(A, e, AJ, H):
 
 
 def _nb_cholesky(S, n):
-    """In place: the lower Cholesky factor of S[:n, :n]; returns log det, or nan if not positive definite.
+    """In place: the lower Cholesky factor of S[:n, :n], its diagonal stored as reciprocals (the
+    solves multiply); returns log det, or nan if not positive definite.
 
     The determinant is accumulated as a product (brought back to [1, 2) when it leaves [2^-64, 2^64]):
     one logarithm instead of n.
@@ -998,28 +999,42 @@ def _nb_cholesky(S, n):
             e = math.floor(math.log2(det))
             det = math.ldexp(det, -e)
             scale += e
-        s = math.sqrt(s)
-        S[j, j] = s
+        inv = 1.0 / math.sqrt(s)
+        S[j, j] = inv
         for i in range(j + 1, n):
             t = S[i, j]
             for k in range(j):
                 t -= S[i, k] * S[j, k]
-            S[i, j] = t / s
+            S[i, j] = t * inv
     return math.log(det) + scale * _LN2
 
 
-def _nb_cho_solve(Lf, b, x, n):
-    """x = (L L^T)^-1 b for the factor of :func:`_nb_cholesky`."""
+def _nb_forward(Lf, b, y, n):
+    """y = L^-1 b for the factor of :func:`_nb_cholesky`; returns |y|^2 (= b^T (L L^T)^-1 b)."""
+    sq = 0.0
     for i in range(n):
         s = b[i]
         for k in range(i):
-            s -= Lf[i, k] * x[k]
-        x[i] = s / Lf[i, i]
+            s -= Lf[i, k] * y[k]
+        s *= Lf[i, i]
+        y[i] = s
+        sq += s * s
+    return sq
+
+
+def _nb_backward(Lf, x, n):
+    """In place: x = L^-T x for the factor of :func:`_nb_cholesky`."""
     for i in range(n - 1, -1, -1):
         s = x[i]
         for k in range(i + 1, n):
             s -= Lf[k, i] * x[k]
-        x[i] = s / Lf[i, i]
+        x[i] = s * Lf[i, i]
+
+
+def _nb_cho_solve(Lf, b, x, n):
+    """x = (L L^T)^-1 b for the factor of :func:`_nb_cholesky`."""
+    _nb_forward(Lf, b, x, n)
+    _nb_backward(Lf, x, n)
 
 
 def _nb_insert(vals, idx, count, val, item):
@@ -1061,7 +1076,10 @@ def _nb_insert_row(vals, idx, X, count, val, item, x):
 def _nb_product_weight(
     k, l_, Rt, have_cov, cov_m, cov_g, mu_m, mu_r, cov_r, log_wk, log_wl, S, tmp3, delta, xs
 ):
-    """Exact log eq. 10 weight of the pair (k, l) at a slice (NaN if S is singular); xs = S^-1 (mu'_k - mu_l).
+    """Exact log eq. 10 weight of the pair (k, l) at a slice (NaN if S is singular).
+
+    Leaves S's factor in S and L^-1 (mu'_k - mu_l) in xs: ``_nb_backward(S, xs, 9)`` makes it
+    S^-1 (mu'_k - mu_l), for the product's mean (eq. 9), when the pair is kept.
 
     The moved grasp covariance (eq. 6, blocks R Sigma_ij R^T) is formed on first use (``have_cov``).
     """
@@ -1085,10 +1103,7 @@ def _nb_product_weight(
         for j in range(i + 1):
             S[i, j] = cov_m[k, i, j] + cov_r[l_, i, j]
     log_det = _nb_cholesky(S, 9)
-    _nb_cho_solve(S, delta, xs, 9)
-    quad = 0.0
-    for i in range(9):
-        quad += delta[i] * xs[i]
+    quad = _nb_forward(S, delta, xs, 9)
     return log_wk[k] + log_wl[l_] - 0.5 * (9.0 * math.log(2.0 * math.pi) + log_det + quad)
 
 
@@ -1333,7 +1348,8 @@ def _nb_search(
                 lw = _nb_product_weight(
                     k, l_, Rt, have_cov, cov_m, cov_g, mu_m, mu_r, cov_r, log_wk, log_wl, S, tmp3, delta, xs
                 )
-                if lw == lw:  # not NaN (a singular S)
+                if lw == lw and (n_kept < n_keep or lw > keep_v[n_keep - 1]):  # not NaN (a singular S)
+                    _nb_backward(S, xs, 9)
                     n_kept = _nb_insert_row(keep_v, keep_i, keep_x, n_kept, lw, cand_i[ci], xs)
             if count == n_cand and (n_kept < n_keep or keep_v[n_keep - 1] < cand_v[n_cand - 1]):
                 # not proven within the short list: the other pairs, each skipped by its bound (the
@@ -1374,7 +1390,8 @@ def _nb_search(
                             delta,
                             xs,
                         )
-                        if lw == lw:
+                        if lw == lw and (n_kept < n_keep or lw > keep_v[n_keep - 1]):
+                            _nb_backward(S, xs, 9)
                             n_kept = _nb_insert_row(keep_v, keep_i, keep_x, n_kept, lw, k * L + l_, xs)
                 for ci in range(count):
                     listed[cand_i[ci]] = False
@@ -1599,6 +1616,8 @@ if _jit is not None:
     _nb_rotate_add = _jit(_nb_rotate_add)
     _nb_tangent_sandwich = _jit(_nb_tangent_sandwich)
     _nb_cholesky = _jit(_nb_cholesky)
+    _nb_forward = _jit(_nb_forward)
+    _nb_backward = _jit(_nb_backward)
     _nb_cho_solve = _jit(_nb_cho_solve)
     _nb_insert = _jit(_nb_insert)
     _nb_insert_row = _jit(_nb_insert_row)
