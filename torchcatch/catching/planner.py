@@ -1246,6 +1246,8 @@ def _nb_search(
     gv = np.empty(9)
     lead_g = 0
     lead_r = 0
+    hand_lrt = np.nan  # the reach log-density of the hand pose where no palm projection moves it
+    hand_moved = False
     AJ = np.empty((9, 6))
     H = np.empty((6, 6))
     Hn = np.empty((6, 6))
@@ -1334,7 +1336,7 @@ def _nb_search(
         if skip:
             for i in range(9):
                 e[i] = hand[i]
-            _nb_retract(e, u[t], moving[t], col, sign, cos_t, sin_t)
+            hand_moved = _nb_retract(e, u[t], moving[t], col, sign, cos_t, sin_t)
             out[t, 21] = 0.0
         else:
             # exact eq. 10 weights down the short list, the n_keep heaviest; done when no remaining
@@ -1514,7 +1516,12 @@ def _nb_search(
                 out[t, 9 + i] = e[i]
         _nb_to_object(e, Rt, pt, x_obj)
         lgt = _nb_logsumexp(lg, _nb_log_dens_lead(x_obj, mu_g, P_g, c_g, lg, gsc, lead_g)[0])
-        lrt = _nb_logsumexp(lr, _nb_log_dens_lead(e, mu_r, P_r, c_r, lr, gsc, lead_r)[0])
+        if skip and not hand_moved and hand_lrt == hand_lrt:
+            lrt = hand_lrt  # the hand pose off the palm cone's reach (the same pose at every such slice)
+        else:
+            lrt = _nb_logsumexp(lr, _nb_log_dens_lead(e, mu_r, P_r, c_r, lr, gsc, lead_r)[0])
+            if skip and not hand_moved:
+                hand_lrt = lrt
         out[t, 18], out[t, 19] = lgt, lrt
         palm, in_shell = _nb_palm_and_shell(e, u[t], moving[t], col, sign, shell)
         out[t, 20] = palm
