@@ -71,6 +71,7 @@ is a projected fixed-point iteration and every returned pose satisfies the const
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any, Literal, NamedTuple
@@ -212,6 +213,51 @@ class PlanResult:
     slice_palm_cos: Tensor
     slice_feasible: Tensor
     slice_kept: Tensor
+
+
+class _TablePlanResult(PlanResult):
+    """A :class:`PlanResult` of the compiled search: the per-slice tensors are views of its (T, 23) table
+    (columns as :func:`_nb_search` writes them), made on first use. Most callers read the choice
+    only; ten tensors made at every plan took ~25 us of a ~0.6 ms call."""
+
+    def __init__(self, table: np.ndarray, flags: np.ndarray, t: float, index: int, feasible: bool) -> None:
+        self._table, self._flags = table, flags  # flags: the float64 table's kept and feasible columns
+        joint = table[:, 18] + table[:, 19]
+        self._joint = joint
+        self.eta = torch.from_numpy(table[index, :9])
+        self.t, self.log_likelihood, self.index, self.feasible = t, float(joint[index]), index, feasible
+
+    @functools.cached_property
+    def slice_eta(self) -> Tensor:  # type: ignore[override]
+        return torch.from_numpy(self._table[:, :9])
+
+    @functools.cached_property
+    def slice_start(self) -> Tensor:  # type: ignore[override]
+        return torch.from_numpy(self._table[:, 9:18])
+
+    @functools.cached_property
+    def slice_log_likelihood(self) -> Tensor:  # type: ignore[override]
+        return torch.from_numpy(self._joint)
+
+    @functools.cached_property
+    def slice_grasp_log_prob(self) -> Tensor:  # type: ignore[override]
+        return torch.from_numpy(self._table[:, 18])
+
+    @functools.cached_property
+    def slice_reach_log_prob(self) -> Tensor:  # type: ignore[override]
+        return torch.from_numpy(self._table[:, 19])
+
+    @functools.cached_property
+    def slice_palm_cos(self) -> Tensor:  # type: ignore[override]
+        return torch.from_numpy(self._table[:, 20])
+
+    @functools.cached_property
+    def slice_feasible(self) -> Tensor:  # type: ignore[override]
+        return torch.from_numpy(self._flags[:, 1] > 0.5)
+
+    @functools.cached_property
+    def slice_kept(self) -> Tensor:  # type: ignore[override]
+        return torch.from_numpy(self._flags[:, 0].astype(np.int64))
 
 
 class OrientationResult(NamedTuple):
@@ -1869,22 +1915,7 @@ class CatchPlanner:
             raise DataError("obj_R must be rotation matrices and all inputs finite")
         # The result from NumPy views of one cast table: a few microseconds, against ~100 for torch indexing.
         table = out if self.dtype == torch.float64 else out.astype(np.float32)
-        joint = table[:, 18] + table[:, 19]
-        return PlanResult(
-            eta=torch.from_numpy(table[index, :9]),
-            t=float(arrays[0][index]),
-            log_likelihood=float(joint[index]),
-            index=int(index),
-            feasible=bool(any_feasible),
-            slice_eta=torch.from_numpy(table[:, :9]),
-            slice_start=torch.from_numpy(table[:, 9:18]),
-            slice_log_likelihood=torch.from_numpy(joint),
-            slice_grasp_log_prob=torch.from_numpy(table[:, 18]),
-            slice_reach_log_prob=torch.from_numpy(table[:, 19]),
-            slice_palm_cos=torch.from_numpy(table[:, 20]),
-            slice_feasible=torch.from_numpy(out[:, 22] > 0.5),
-            slice_kept=torch.from_numpy(out[:, 21].astype(np.int64)),
-        )
+        return _TablePlanResult(table, out[:, 21:23], float(arrays[0][index]), int(index), bool(any_feasible))
 
     def _search_options(self) -> dict[str, Any]:
         cfg = self.cfg
