@@ -295,6 +295,55 @@ def test_numba_search_equals_torch_search() -> None:
         assert (a.slice_kept == b.slice_kept).all() and (a.slice_feasible == b.slice_feasible).all()
 
 
+def test_compiled_tangent_system_equals_the_dense_products() -> None:
+    # The ascent step's H = J^T (Omega Ag Omega^T + Ar) J by cross products equals the dense 9 x 6 products.
+    from torchcatch.catching.planner import _nb_rotate_add, _nb_tangent_sandwich
+
+    rng = np.random.default_rng(7)
+    for _ in range(5):
+        Rt = axis_angle_to_matrix(torch.as_tensor(rng.normal(size=3))).numpy()
+        F = axis_angle_to_matrix(torch.as_tensor(rng.normal(size=3))).numpy()
+        e = np.concatenate([rng.normal(size=3), F[:, 0], F[:, 1]])
+        Ag, Ar = (M @ M.T for M in (rng.normal(size=(9, 9)), rng.normal(size=(9, 9))))
+        J = np.zeros((9, 6))
+        J[:3, :3] = np.eye(3)
+        for b in (1, 2):  # d r_b = omega x r_b = -[r_b]x omega
+            r = e[3 * b : 3 * b + 3]
+            J[3 * b : 3 * b + 3, 3:] = -np.array([[0, -r[2], r[1]], [r[2], 0, -r[0]], [-r[1], r[0], 0]])
+        Om = np.kron(np.eye(3), Rt)
+        A = Ar.copy()
+        _nb_rotate_add(Ag, Rt, A)
+        np.testing.assert_allclose(A, Om @ Ag @ Om.T + Ar, atol=1e-12, rtol=0)
+        H = np.zeros((6, 6))
+        _nb_tangent_sandwich(A, e, np.empty((9, 6)), H)
+        np.testing.assert_allclose(np.tril(H), np.tril(J.T @ A @ J), atol=1e-11, rtol=0)
+
+
+def test_compiled_log_densities_from_any_lead_are_the_mixtures() -> None:
+    # Orientation-first factors with the orientation bound: every component within the skip gap of the
+    # best has its exact log pi N(x), the others are below it (or -inf), whichever component goes first.
+    from torchcatch.catching.planner import _SKIP_GAP, _nb_log_dens_lead, _numba_terms
+
+    grasp, reach, _, _ = _problem(8, K=3, L=9)
+    mu, P, cst = (_numba_terms(grasp, reach)[i] for i in (6, 7, 8))
+    rng = np.random.default_rng(8)
+    for _ in range(10):
+        x = mu[rng.integers(len(mu))] + rng.normal(scale=0.2, size=9)
+        exact = np.log(reach.weights.numpy()) + np.array(
+            [
+                multivariate_normal(m, c).logpdf(x)
+                for m, c in zip(reach.means.numpy(), reach.covariances.numpy(), strict=True)
+            ]
+        )
+        for lead in range(len(mu)):
+            out = np.empty(len(mu))
+            best, arg = _nb_log_dens_lead(x, mu, P, cst, out, np.empty(9), lead)
+            assert best == pytest.approx(exact.max(), abs=1e-9) and arg == exact.argmax()
+            near = exact > exact.max() - _SKIP_GAP
+            np.testing.assert_allclose(out[near], exact[near], atol=1e-9, rtol=0)
+            assert (out[~near] < exact.max() - _SKIP_GAP).all()
+
+
 def test_skipped_slices_change_no_choice() -> None:
     # The slice bound is an upper bound: skipping slices never changes the chosen slice or pose,
     # feasible problems or not, and skipped slices are infeasible and below the chosen likelihood.

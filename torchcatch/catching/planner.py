@@ -45,16 +45,21 @@ The compiled search (``backend="numba"``, the default when numba imports; :func:
 the same work slice by slice in scalar code, since at this size torch's per-op cost dominates
 (about 2000 dispatched ops per plan). It also skips work that provably cannot matter:
 
-- Slices: an upper bound of each slice's joint log-density (position marginals, a 1-D table over
-  the distance to the object) skips slices that can neither be feasible nor beat the best slice
-  found so far; skipped slices report the hand pose and ``slice_kept`` = 0 (``prune_slices``).
+- Slices: an upper bound of each slice's joint log-density (the sum of its K x L product components'
+  maxima, first with the position part of their eq. 10 distances, then with all of it for the
+  pairs short-listed) skips slices that can neither be feasible nor beat the best slice found so
+  far; skipped slices report the hand pose and ``slice_kept`` = 0 (``prune_slices``).
 - The start: upper bounds of the eq. 10 weights (``Sigma'_k + Sigma_l`` replaced by ``Sigma_l`` plus
   the extreme eigenvalues of ``Sigma_k``, rotation-invariant, so precomputed) order the pairs, and
   exact weights are computed down that order until no bound can beat the ``keep_top``-th: the kept
   components are the exact ``keep_top`` heaviest of all K x L (``candidates`` only sizes the first
   short list).
-- Components: a Gaussian whose position-only part already puts it 40 nats below the best is not
-  evaluated further (share < 4e-18).
+- Components: a Gaussian whose orientation part already puts it 40 nats below the best is not
+  evaluated further (share < 4e-18); the factors are kept in orientation-first order for this, since
+  the position ruled out none of the reach components at the benchmark's poses and the orientation
+  89%, and the last best component is evaluated first.
+- Each step forms one 6 x 6 tangent system in the robot frame (the grasp sums rotated once), by cross
+  products with the pose's columns instead of dense 9 x 6 products.
 - Steps (``ascent="newton"``): off the palm cone, Newton steps with the exact Hessian of the
   log-density (minus the curvature term of the rotation), converging quadratically to the same
   stationary point; on the cone (where a projected iteration's fixed point depends on the step's
