@@ -1,7 +1,7 @@
 # Catch-planner latency and agreement with the NumPy reference (issue 7):
 #   python -m eval.bench_planner --config configs/eval/bench_planner.yaml
 seed: 0
-# The trained models (issue 7): the bottle's graspable space (K = 4 by BIC) and the IIWA's reachable space (L = 48).
+# The trained models (issue 7): the bottle's all-round graspable space (K = 2 by BIC) and the IIWA's reachable space (L = 48).
 # null builds a handle grasp mixture of n_grasp and an arm-like reach mixture of n_reach components instead (the
 # paper's K ~ 15, L ~ 22; that synthetic reach mixture's palm axis is -x: --planner.palm_axis "-x").
 grasp_model: models/grasp/bottle.safetensors
