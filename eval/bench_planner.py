@@ -368,7 +368,7 @@ def run(cfg: BenchPlannerConfig) -> dict:
         np_times.append((time.perf_counter() - t0) * 1e3)
         np_cpu_times.append((time.process_time() - c0) * 1e3)
 
-    agree, feasible, worst_cm, worst_deg = 0, 0, 0.0, 0.0
+    agree, feasible, worst_cm, worst_deg, searched = 0, 0, 0.0, 0.0, []
     for pr, prt in zip(problems, tensors, strict=True):
         ref = numpy_plan(grasp, reach, pcfg, (g_thr, r_thr), pr, cfg.numpy_steps)
         got = call(prt)
@@ -377,6 +377,7 @@ def run(cfg: BenchPlannerConfig) -> dict:
         ok = same and cm * 100 <= cfg.agree_cm and deg <= cfg.agree_deg
         agree += ok
         feasible += ref["feasible"]
+        searched.append(int((got.slice_kept > 0).sum()))  # the slices the search did not skip by its bounds
         if same:
             worst_cm, worst_deg = max(worst_cm, cm * 100), max(worst_deg, deg)
     planner_med = median(times)
@@ -392,6 +393,7 @@ def run(cfg: BenchPlannerConfig) -> dict:
         "feasible_rate": feasible / len(problems),
         "worst_agreeing_cm": worst_cm,
         "worst_agreeing_deg": worst_deg,
+        "searched_slices_mean": float(np.mean(searched)),
         "n_slices": cfg.n_slices,
         "K": len(grasp.weights),
         "L": len(reach.weights),

@@ -1,0 +1,23 @@
+"""eval.bench_planner on a small synthetic problem: the metrics the issue asks for, and the search agrees."""
+
+import json
+
+from eval.bench_planner import BenchPlannerConfig, run
+from torchcatch.catching import PlannerConfig
+
+
+def test_small_benchmark_writes_the_metrics_and_agrees(tmp_path) -> None:
+    cfg = BenchPlannerConfig(
+        grasp_model=None, reach_model=None, n_grasp=4, n_reach=6, n_slices=12, n_problems=12, repeats=12,
+        numpy_repeats=1, out_dir=str(tmp_path), planner=PlannerConfig(palm_axis="-x", steps=16),
+    )  # fmt: skip
+    m = run(cfg)
+    assert json.loads((tmp_path / "metrics.json").read_text()) == m
+    for key in ("planner_ms_median", "planner_ms_p99", "numpy_ms_median", "agree_rate"):
+        assert m[key] > 0.0, key
+    assert m["planner_ms_median"] <= m["planner_ms_p99"]
+    # the compiled search against the plain NumPy one, 16 against 20 ascent steps, on every problem
+    assert m["agree_rate"] == 1.0
+    # bounds skip slices without changing the choice; with 12 slices at most all are searched
+    assert 1.0 <= m["searched_slices_mean"] <= 12.0
+    assert (m["K"], m["L"], m["n_slices"]) == (4, 6, 12)
