@@ -845,6 +845,17 @@ def _nb_retract(e, u, moving, col, sign, cos_t, sin_t):
     return projected
 
 
+def _nb_tri_squares(d, P, c, j0, j1):
+    """sum over j in [j0, j1) of z_j^2, z = d^T P[c] with P[c] upper triangular."""
+    q = 0.0
+    for j in range(j0, j1):
+        z = 0.0
+        for i in range(j + 1):
+            z += d[i] * P[c, i, j]
+        q += z * z
+    return q
+
+
 def _nb_log_dens(x, mu, P, cst, out, d):
     """out[c] = log pi_c N(x | mu_c, Sigma_c) (-inf when negligible); returns the largest value.
 
@@ -876,28 +887,15 @@ def _nb_log_dens_lead(x, mu, P, cst, out, d, lead):
         for i in range(3):
             d[6 + i] = x[i] - mu[c, i]
         floor = 2.0 * (cst[c] - best + _SKIP_GAP)  # q above it: negligible
-        q = 0.0
-        for j in range(3):
-            z = 0.0
-            for i in range(j + 1):
-                z += d[i] * P[c, i, j]
-            q += z * z
+        q = _nb_tri_squares(d, P, c, 0, 3)
         if q > floor:
             out[c] = -np.inf
             continue
-        for j in range(3, 6):
-            z = 0.0
-            for i in range(j + 1):
-                z += d[i] * P[c, i, j]
-            q += z * z
+        q += _nb_tri_squares(d, P, c, 3, 6)
         if q > floor:
             out[c] = -np.inf
             continue
-        for j in range(6, 9):
-            z = 0.0
-            for i in range(j + 1):
-                z += d[i] * P[c, i, j]
-            q += z * z
+        q += _nb_tri_squares(d, P, c, 6, 9)
         val = cst[c] - 0.5 * q
         out[c] = val
         if val > best:
@@ -1668,6 +1666,7 @@ def _nb_choose(out, mask, best_only):
 if _jit is not None:
     _nb_retract = _jit(_nb_retract)
     _nb_log_dens = _jit(_nb_log_dens)
+    _nb_tri_squares = _jit(_nb_tri_squares)
     _nb_log_dens_lead = _jit(_nb_log_dens_lead)
     _nb_logsumexp = _jit(_nb_logsumexp)
     _nb_accumulate = _jit(_nb_accumulate)
