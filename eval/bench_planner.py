@@ -368,7 +368,7 @@ def run(cfg: BenchPlannerConfig) -> dict:
         np_times.append((time.perf_counter() - t0) * 1e3)
         np_cpu_times.append((time.process_time() - c0) * 1e3)
 
-    agree, feasible, worst_cm, worst_deg, searched = 0, 0, 0.0, 0.0, []
+    agree, feasible, worst_cm, worst_deg, searched, is_feasible = 0, 0, 0.0, 0.0, [], []
     for pr, prt in zip(problems, tensors, strict=True):
         ref = numpy_plan(grasp, reach, pcfg, (g_thr, r_thr), pr, cfg.numpy_steps)
         got = call(prt)
@@ -377,10 +377,16 @@ def run(cfg: BenchPlannerConfig) -> dict:
         ok = same and cm * 100 <= cfg.agree_cm and deg <= cfg.agree_deg
         agree += ok
         feasible += ref["feasible"]
+        is_feasible.append(bool(ref["feasible"]))
         searched.append(int((got.slice_kept > 0).sum()))  # the slices the search did not skip by its bounds
         if same:
             worst_cm, worst_deg = max(worst_cm, cm * 100), max(worst_deg, deg)
     planner_med = median(times)
+    # With no feasible slice, only slices that cannot beat the best joint found are skipped: those
+    # problems search most slices and make the tail of the latency.
+    by_class = {True: [], False: []}
+    for i, ms in enumerate(times):
+        by_class[is_feasible[i % len(problems)]].append(ms)
     numpy_med = median(np_times)
     metrics = {
         "planner_ms_median": planner_med,
@@ -391,6 +397,8 @@ def run(cfg: BenchPlannerConfig) -> dict:
         "numpy_cpu_ms_median": median(np_cpu_times),
         "agree_rate": agree / len(problems),
         "feasible_rate": feasible / len(problems),
+        "planner_ms_median_feasible": median(by_class[True]) if by_class[True] else None,
+        "planner_ms_median_infeasible": median(by_class[False]) if by_class[False] else None,
         "worst_agreeing_cm": worst_cm,
         "worst_agreeing_deg": worst_deg,
         "searched_slices_mean": float(np.mean(searched)),

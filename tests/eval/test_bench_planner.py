@@ -21,3 +21,7 @@ def test_small_benchmark_writes_the_metrics_and_agrees(tmp_path) -> None:
     # bounds skip slices without changing the choice; with 12 slices at most all are searched
     assert 1.0 <= m["searched_slices_mean"] <= 12.0
     assert (m["K"], m["L"], m["n_slices"]) == (4, 6, 12)
+    # the latency split by whether the reference found a feasible slice: a figure for each class present
+    for name, share in (("feasible", m["feasible_rate"]), ("infeasible", 1.0 - m["feasible_rate"])):
+        value = m[f"planner_ms_median_{name}"]
+        assert (value is None) == (share == 0.0) and (value is None or value > 0.0), (name, value, share)
