@@ -344,6 +344,21 @@ def test_compiled_log_densities_from_any_lead_are_the_mixtures() -> None:
             assert (out[~near] < exact.max() - _SKIP_GAP).all()
 
 
+def test_compiled_plan_result_makes_its_slice_tensors_once_and_pickles() -> None:
+    import pickle
+
+    grasp, reach, thr, pr = _problem(9, T=15)
+    plan = _plan(_planner(grasp, reach, thr, dtype="float64", backend="numba"), pr)
+    assert plan.slice_eta is plan.slice_eta  # made on first use, then kept
+    assert plan.slice_eta.shape == (15, 9) and plan.slice_kept.dtype == torch.int64
+    assert plan.slice_feasible.dtype == torch.bool and bool(plan.slice_feasible[plan.index]) == plan.feasible
+    torch.testing.assert_close(plan.slice_eta[plan.index], plan.eta, atol=0, rtol=0)
+    assert float(plan.slice_log_likelihood[plan.index]) == plan.log_likelihood
+    copy = pickle.loads(pickle.dumps(plan))
+    assert copy.index == plan.index and copy.t == plan.t
+    torch.testing.assert_close(copy.slice_start, plan.slice_start, atol=0, rtol=0)
+
+
 def test_skipped_slices_change_no_choice() -> None:
     # The slice bound is an upper bound: skipping slices never changes the chosen slice or pose,
     # feasible problems or not, and skipped slices are infeasible and below the chosen likelihood.
