@@ -868,12 +868,12 @@ def _nb_log_dens_lead(x, mu, P, cst, out, d, lead):
     """out[c] = log pi_c N(x | mu_c, Sigma_c) (-inf when negligible); returns (largest value, its index).
 
     z = d^T P_c with d = (x - mu_c) in orientation-first order (x[3:9], then x[0:3]) and P_c upper
-    triangular (P_c P_c^T the precision in that order): its first six entries depend on the
-    orientation only and their squares alone bound the density from above (the orientation
-    marginal), so a component whose bound is _SKIP_GAP below the best value found is not evaluated
-    further; so are those of the position-free part of the first three entries. Component ``lead``
-    (the best of the last call, along an ascent) is evaluated first, so the best is known early.
-    ``d`` (9,) is scratch.
+    triangular (P_c P_c^T the precision in that order): its first j entries depend on the first j
+    coordinates only, and the sum of their squares grows with j. So after three and after six
+    entries (the first column's part, then the orientation marginal's) the partial sum bounds the
+    density from above, and a component whose bound is _SKIP_GAP below the best value found is not
+    evaluated further. Component ``lead`` (the best of the last call, along an ascent) is evaluated
+    first, so the best is known early. ``d`` (9,) is scratch.
     """
     best = -np.inf
     arg = lead
