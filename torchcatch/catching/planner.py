@@ -996,6 +996,18 @@ def _nb_rotate_add(Ao, Rt, A):
                         A[3 * bj + c, 3 * bi + a] += val
 
 
+def _nb_cross_sum(e, v3, v4, v5, v6, v7, v8):
+    """The orientation rows of J^T v for a 9-vector v (its entries 3-8 given), J the tangent basis of the
+    pose e (see :func:`_nb_tangent_sandwich`): r_1 x v[3:6] + r_2 x v[6:9], r_b = e[3b:3b+3]."""
+    s0 = e[4] * v5 - e[5] * v4
+    s1 = e[5] * v3 - e[3] * v5
+    s2 = e[3] * v4 - e[4] * v3
+    s0 += e[7] * v8 - e[8] * v7
+    s1 += e[8] * v6 - e[6] * v8
+    s2 += e[6] * v7 - e[7] * v6
+    return s0, s1, s2
+
+
 def _nb_tangent_sandwich(A, e, AJ, H):
     """H (6, 6, lower triangle) = J^T A J for A (9, 9) symmetric and the tangent basis J of the pose e.
 
@@ -1006,26 +1018,14 @@ def _nb_tangent_sandwich(A, e, AJ, H):
     for i in range(9):
         for c in range(3):
             AJ[i, c] = A[i, c]
-        s0 = s1 = s2 = 0.0
-        for b in (1, 2):
-            r0, r1, r2 = e[3 * b], e[3 * b + 1], e[3 * b + 2]
-            a0, a1, a2 = A[i, 3 * b], A[i, 3 * b + 1], A[i, 3 * b + 2]
-            s0 += r1 * a2 - r2 * a1
-            s1 += r2 * a0 - r0 * a2
-            s2 += r0 * a1 - r1 * a0
-        AJ[i, 3], AJ[i, 4], AJ[i, 5] = s0, s1, s2
+        AJ[i, 3], AJ[i, 4], AJ[i, 5] = _nb_cross_sum(e, A[i, 3], A[i, 4], A[i, 5], A[i, 6], A[i, 7], A[i, 8])
     for a in range(3):
         for c in range(a + 1):
             H[a, c] = AJ[a, c]
     for c in range(6):
-        s0 = s1 = s2 = 0.0
-        for b in (1, 2):
-            r0, r1, r2 = e[3 * b], e[3 * b + 1], e[3 * b + 2]
-            a0, a1, a2 = AJ[3 * b, c], AJ[3 * b + 1, c], AJ[3 * b + 2, c]
-            s0 += r1 * a2 - r2 * a1
-            s1 += r2 * a0 - r0 * a2
-            s2 += r0 * a1 - r1 * a0
-        H[3, c], H[4, c], H[5, c] = s0, s1, s2
+        H[3, c], H[4, c], H[5, c] = _nb_cross_sum(
+            e, AJ[3, c], AJ[4, c], AJ[5, c], AJ[6, c], AJ[7, c], AJ[8, c]
+        )
 
 
 def _nb_cholesky(S, n):
@@ -1498,14 +1498,7 @@ def _nb_search(
                         ) + br[3 * blk + a]
                 for a in range(3):
                     rhs[a] = gv[a]
-                for c in range(3):
-                    rhs[3 + c] = 0.0
-                for blk in (1, 2):
-                    r0, r1, r2 = e[3 * blk], e[3 * blk + 1], e[3 * blk + 2]
-                    g0, g1, g2 = gv[3 * blk], gv[3 * blk + 1], gv[3 * blk + 2]
-                    rhs[3] += r1 * g2 - r2 * g1
-                    rhs[4] += r2 * g0 - r0 * g2
-                    rhs[5] += r0 * g1 - r1 * g0
+                rhs[3], rhs[4], rhs[5] = _nb_cross_sum(e, gv[3], gv[4], gv[5], gv[6], gv[7], gv[8])
                 _nb_rotate_add(Ag, Rt, Ar)
                 _nb_tangent_sandwich(Ar, e, AJ, H)
                 # On the palm cone the projected iteration's fixed point depends on the step's matrix:
@@ -1671,6 +1664,7 @@ if _jit is not None:
     _nb_logsumexp = _jit(_nb_logsumexp)
     _nb_accumulate = _jit(_nb_accumulate)
     _nb_rotate_add = _jit(_nb_rotate_add)
+    _nb_cross_sum = _jit(_nb_cross_sum)
     _nb_tangent_sandwich = _jit(_nb_tangent_sandwich)
     _nb_cholesky = _jit(_nb_cholesky)
     _nb_forward = _jit(_nb_forward)
