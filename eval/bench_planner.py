@@ -368,7 +368,7 @@ def run(cfg: BenchPlannerConfig) -> dict:
         np_times.append((time.perf_counter() - t0) * 1e3)
         np_cpu_times.append((time.process_time() - c0) * 1e3)
 
-    agree, feasible, worst_cm, worst_deg, searched, is_feasible = 0, 0, 0.0, 0.0, [], []
+    agree, worst_cm, worst_deg, searched, is_feasible = 0, 0.0, 0.0, [], []
     for pr, prt in zip(problems, tensors, strict=True):
         ref = numpy_plan(grasp, reach, pcfg, (g_thr, r_thr), pr, cfg.numpy_steps)
         got = call(prt)
@@ -376,7 +376,6 @@ def run(cfg: BenchPlannerConfig) -> dict:
         same = got.index == ref["index"] and got.feasible == ref["feasible"]
         ok = same and cm * 100 <= cfg.agree_cm and deg <= cfg.agree_deg
         agree += ok
-        feasible += ref["feasible"]
         is_feasible.append(bool(ref["feasible"]))
         searched.append(int((got.slice_kept > 0).sum()))  # the slices the search did not skip by its bounds
         if same:
@@ -396,7 +395,7 @@ def run(cfg: BenchPlannerConfig) -> dict:
         "planner_cpu_ms_median": median(cpu_times),
         "numpy_cpu_ms_median": median(np_cpu_times),
         "agree_rate": agree / len(problems),
-        "feasible_rate": feasible / len(problems),
+        "feasible_rate": sum(is_feasible) / len(problems),
         "planner_ms_median_feasible": median(by_class[True]) if by_class[True] else None,
         "planner_ms_median_infeasible": median(by_class[False]) if by_class[False] else None,
         "worst_agreeing_cm": worst_cm,
