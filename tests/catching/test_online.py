@@ -16,11 +16,12 @@ from torchcatch.catching.online import (
     MotionConfig,
     _quat_matrices,
     classify,
+    contact_direction,
     plannable_slices,
 )
 from torchcatch.data.recording import RecordingConfig
 from torchcatch.ds import TimingController
-from torchcatch.exceptions import ConfigError
+from torchcatch.exceptions import ConfigError, ShapeError
 from torchcatch.geometry import quat_to_matrix
 from torchcatch.robot import IIWA_HOME
 
@@ -215,6 +216,29 @@ def test_frozen_gmr_compiled_reach_time_equals_the_timing_controllers_integratio
 )
 def test_classify_by_cause(args, expected):
     assert classify(*args, cfg=ClassifyConfig()) == expected
+
+
+@pytest.mark.parametrize(
+    ("v", "expected"),
+    [
+        ([-3.0, 0.0, 0.0], "head_on"),  # along -x, into the palm
+        ([-3.0, 1.0, 1.0], "head_on"),  # 0.3 of the speed along y and z: still head-on
+        ([-2.0, 0.5, 2.5], "toward_tips"),  # sliding along the fingers (+z) to their open tips
+        ([-2.0, 0.5, -2.5], "toward_wrist"),  # toward the thumb and the wrist
+        ([-2.0, -3.0, 1.0], "across"),
+        ([0.0, 0.0, 0.0], "head_on"),
+    ],
+)
+def test_contact_direction_in_the_palm_frame(v, expected):
+    assert contact_direction(v) == expected
+    assert contact_direction(2.0 * np.asarray(v)) == expected  # the direction, not the speed
+
+
+def test_contact_direction_rejects_a_bad_velocity():
+    with pytest.raises(ShapeError, match="v_palm must be a finite"):
+        contact_direction([1.0, 2.0])
+    with pytest.raises(ShapeError, match="v_palm must be a finite"):
+        contact_direction([1.0, np.nan, 0.0])
 
 
 def test_bad_motion_config_names_the_key():

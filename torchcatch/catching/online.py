@@ -76,6 +76,7 @@ __all__ = [
     "FORECAST_SOURCES",
     "PALM_VELOCITIES",
     "APPROACHES",
+    "CONTACT_DIRECTIONS",
     "MotionConfig",
     "CatcherConfig",
     "ClassifyConfig",
@@ -85,6 +86,7 @@ __all__ = [
     "Catcher",
     "ThrowResult",
     "classify",
+    "contact_direction",
     "point_velocity",
     "run_throw",
 ]
@@ -94,6 +96,9 @@ FAILURE_CLASSES = ("unreachable", "late", "bounced", "limits", "other")
 
 # Where the online loop's flight forecast comes from (CatcherConfig.forecast_source); all but "model" are diagnostics.
 FORECAST_SOURCES = ("model", "truth", "true_state")
+
+# Which way a thrown object met the hand (contact_direction), by its velocity in the palm frame.
+CONTACT_DIRECTIONS = ("toward_tips", "toward_wrist", "across", "head_on")
 
 # Which velocity the palm constraint opposes (CatcherConfig.palm_velocity).
 PALM_VELOCITIES = ("object", "grasp_point")
@@ -1850,6 +1855,10 @@ class ThrowResult:
         palm_angle_at_catch_deg: palm angle to the planned orientation at t* (deg), or None.
         palm_error_at_contact: the same at the first hand contact (m), or None without one.
         palm_angle_at_contact_deg: the same (deg).
+        contact_velocity_palm: the object's velocity (m/s) in the palm frame (+x the normal, +z toward the
+            finger tips) at the tick before the first hand contact: which way it met the hand
+            (:func:`contact_direction`). None without a contact, or one without a target or more than
+            0.15 s before t*.
         joint_limit: an arm joint reached its hard range on the approach; torque_limit: a motor
             saturated for ``torque_steps`` ticks on the approach; velocity_limit: a joint ran at its
             velocity limit for ``velocity_steps`` ticks on the approach (the approach: before t* and
@@ -1894,6 +1903,7 @@ class ThrowResult:
     warnings: dict[str, int]
     palm_error_at_contact: float | None = None
     palm_angle_at_contact_deg: float | None = None
+    contact_velocity_palm: list[float] | None = None
     velocity_limit: bool = False
     torque_saturated_ticks: int = 0
     torque_saturated_ticks_impact: int = 0
@@ -1916,6 +1926,26 @@ class ThrowResult:
         return {
             k: v for k, v in dataclasses.asdict(self).items() if k not in ("plan_ms", "tick_ms", "frames")
         }
+
+
+_CONTACT_WINDOW = 0.15  # s before t*: from then on the loop keeps the object's velocity in the palm frame
+_CONTACT_SIDEWAYS = 0.4  # a component of more than 0.4 of the speed along an axis of the palm plane: along it
+
+
+def contact_direction(v_palm: Sequence[float] | np.ndarray) -> str:
+    """Which way an object met the hand, from its velocity ``v_palm (3,)`` in the palm frame
+    (:attr:`ThrowResult.contact_velocity_palm`): ``toward_tips`` or ``toward_wrist`` when its component
+    along the fingers (+z) is more than 0.4 of its speed, else ``across`` when the one across the palm
+    (y) is, else ``head_on``."""
+    v = np.asarray(v_palm, dtype=np.float64)
+    if v.shape != (3,) or not np.isfinite(v).all():
+        raise ShapeError(f"v_palm must be a finite (3,) velocity, got {v!r}")
+    s = float(np.linalg.norm(v))
+    if s == 0.0:
+        return "head_on"
+    if abs(v[2]) > _CONTACT_SIDEWAYS * s:
+        return "toward_tips" if v[2] > 0.0 else "toward_wrist"
+    return "across" if abs(v[1]) > _CONTACT_SIDEWAYS * s else "head_on"
 
 
 def classify(
@@ -2017,6 +2047,7 @@ def run_throw(
     palm_err = palm_ang = contact_err = contact_ang = None
     first_target: Target | None = None
     first_dist = first_lead = None
+    pre_contact_v = contact_v = None  # the object's velocity in the palm frame, the tick before a contact
     checked_catch = False
     frames: list[np.ndarray] = []
     steps = 0
@@ -2036,12 +2067,15 @@ def run_throw(
             first_target = tgt
             first_dist = float(torch.linalg.vector_norm(catcher.chain.fk(catcher.q_ik)[0][0] - tgt.p))
             first_lead = tgt.t - t
+        if hand_time is None and tgt is not None and t >= tgt.t - _CONTACT_WINDOW:
+            pre_contact_v = env.palm_pose()[1].T @ env.object_velocity()[0]
         env.step(np.concatenate([out.q, [float(synergy_to_action(out.synergy))]]))
         steps += 1
         t = env.time
         contacts = env.contacts()
         if contacts.hand and hand_time is None:
             hand_time = t
+            contact_v = None if pre_contact_v is None else [float(x) for x in pre_contact_v]
             if tgt is not None and t < tgt.t:  # the catch is decided here, before t*
                 contact_err, contact_ang = palm_error(tgt)
         if contacts.floor and floor_time is None:
@@ -2110,6 +2144,7 @@ def run_throw(
         warnings=env.warnings(),
         palm_error_at_contact=contact_err,
         palm_angle_at_contact_deg=contact_ang,
+        contact_velocity_palm=contact_v,
         velocity_limit=velocity_limit,
         torque_saturated_ticks=sat_ticks,
         torque_saturated_ticks_impact=sat_ticks_impact,
