@@ -17,6 +17,12 @@ covariance), so the covariances have the near-singular orientation structure of 
 ``metrics.json``: ``planner_ms_median``, ``planner_ms_p99``, ``numpy_ms_median``, ``speedup``,
 ``agree_rate``, ``feasible_rate``, the CPU-time medians ``planner_cpu_ms_median`` and
 ``numpy_cpu_ms_median`` (less disturbed by other processes) and the settings.
+
+``--baseline REV`` (a git revision) also times the planner module at that revision in the same run, problem by
+problem with this tree's, alternating which goes first (``baseline_rounds`` x best of ``baseline_best_of``):
+``baseline_ms_median``, ``planner_ms_median_interleaved``, ``ratio_vs_baseline`` (the median of the per-call
+ratios; on this shared machine the load moves separate runs by 20-40%, the ratio by a few percent) and
+``baseline_same_plan_rate`` (problems where both give the same plan).
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ from eval.common import emit_metrics, median
 from torchcatch.catching.planner import CatchPlanner, PlannerConfig, RawMixture
 from torchcatch.config import dump, parse_cli
 from torchcatch.exceptions import ConfigError
+from torchcatch.io import write_text
 
 _LOG_2PI = math.log(2.0 * math.pi)
 
@@ -56,6 +63,11 @@ class BenchPlannerConfig:
     agree_deg: float = 5.0
     threads: int = 1
     out_dir: Path = Path("runs/bench_planner")
+    # A git revision (e.g. HEAD, a commit): the planner module at it is timed against this tree's in the same run,
+    # problem by problem, alternating which goes first; metrics then hold baseline_* and ratio_vs_baseline.
+    baseline: str | None = None
+    baseline_rounds: int = 3  # interleaved rounds over the problems, each call the best of baseline_best_of
+    baseline_best_of: int = 3
 
     def __post_init__(self) -> None:
         for key in (
@@ -67,6 +79,8 @@ class BenchPlannerConfig:
             "numpy_repeats",
             "numpy_steps",
             "threads",
+            "baseline_rounds",
+            "baseline_best_of",
         ):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -333,6 +347,94 @@ def _load_or_build(path: Path | None, build, rng) -> tuple[RawMixture, float]:
     return mix, (thr if math.isfinite(thr) else log_threshold(mix, rng))
 
 
+# ---------------------------------------------------------------------- a baseline revision
+def load_baseline_planner(rev: str, cache_dir: Path) -> tuple[object, str]:
+    """The module ``torchcatch/catching/planner.py`` at git revision ``rev``, and the commit it resolves to.
+
+    Its source is written under ``cache_dir`` (one file per commit, so the compiled search is cached with
+    it) and imported there; its imports of the rest of ``torchcatch`` are this tree's.
+
+    Raises:
+        ConfigError: not a git checkout, or ``rev`` unknown, or no planner module at it.
+    """
+    import importlib.util
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+
+    def git(*args: str) -> str:
+        try:
+            done = subprocess.run(["git", *args], cwd=root, capture_output=True, text=True, check=True)
+        except (OSError, subprocess.CalledProcessError) as err:
+            detail = getattr(err, "stderr", "") or str(err)
+            raise ConfigError(f"key 'baseline': git {' '.join(args)} failed: {detail.strip()}") from err
+        return done.stdout
+
+    commit = git("rev-parse", "--verify", "--quiet", f"{rev}^{{commit}}").strip()
+    source = git("show", f"{commit}:torchcatch/catching/planner.py")
+    name = f"_bench_baseline_planner_{commit[:12]}"
+    path = Path(cache_dir) / f"{name}.py"
+    source = source.replace("from . import", "from torchcatch.catching import").replace(
+        "from .", "from torchcatch.catching."
+    )
+    if not path.is_file() or path.read_text() != source:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_text(path, source)
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module  # dataclasses and numba look the module up by name
+    spec.loader.exec_module(module)
+    return module, commit
+
+
+def _baseline_metrics(cfg: BenchPlannerConfig, planner: CatchPlanner, grasp, reach, pcfg, tensors) -> dict:
+    """Interleaved timing of this tree's planner against the one at ``cfg.baseline`` on the same problems."""
+    import time
+
+    module, commit = load_baseline_planner(cfg.baseline, Path(cfg.out_dir) / "baseline")
+    fields = {f.name for f in dataclasses.fields(module.PlannerConfig)}
+    mine = dataclasses.asdict(pcfg)
+    dropped = sorted(k for k in mine if k not in fields)
+    old = module.CatchPlanner(
+        grasp, reach, module.PlannerConfig(**{k: v for k, v in mine.items() if k in fields})
+    )
+
+    def call(pl, pr: dict):
+        return pl.plan(pr["t"], pr["p"], pr["R"], pr["v"], pr["hand"])
+
+    for pr in tensors[:5]:  # compile and warm both
+        call(old, pr), call(planner, pr)
+    best: dict[str, list[float]] = {"new": [], "old": []}
+    pair = (("new", planner), ("old", old))
+    for r in range(cfg.baseline_rounds):
+        for i, pr in enumerate(tensors):
+            for name, pl in pair if (r + i) % 2 == 0 else pair[::-1]:
+                b = math.inf
+                for _ in range(cfg.baseline_best_of):
+                    t0 = time.perf_counter()
+                    call(pl, pr)
+                    b = min(b, time.perf_counter() - t0)
+                best[name].append(b * 1e3)
+    new, base = np.array(best["new"]), np.array(best["old"])
+    same = 0
+    for pr in tensors:
+        a, b = call(planner, pr), call(old, pr)
+        same += (
+            a.index == b.index
+            and a.feasible == b.feasible
+            and bool(np.allclose(a.slice_eta.double().numpy(), b.slice_eta.double().numpy(), rtol=0, atol=1e-6))
+        )  # fmt: skip
+    return {
+        "baseline": commit,
+        "baseline_config_dropped": dropped,  # options of this tree the baseline does not have
+        "baseline_ms_median": float(np.median(base)),
+        "planner_ms_median_interleaved": float(np.median(new)),
+        "ratio_vs_baseline": float(np.median(new / base)),  # median over problems and rounds of the ratio
+        "baseline_same_plan_rate": same / len(tensors),  # the same slice, feasibility and every slice's pose
+    }
+
+
 def run(cfg: BenchPlannerConfig) -> dict:
     """Run the benchmark; returns the metrics (also written to ``cfg.out_dir/metrics.json``)."""
     torch.set_num_threads(cfg.threads)
@@ -412,6 +514,8 @@ def run(cfg: BenchPlannerConfig) -> dict:
         "ascent": pcfg.ascent,
         "threads": cfg.threads,
     }
+    if cfg.baseline is not None:
+        metrics.update(_baseline_metrics(cfg, planner, grasp, reach, pcfg, tensors))
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.yaml").write_text(dump(cfg))

@@ -17,6 +17,9 @@ agree_cm: 1.0
 agree_deg: 5.0
 threads: 1
 out_dir: runs/bench_planner
+baseline: null           # a git revision (--baseline HEAD): its planner timed against this tree's in the same run,
+baseline_rounds: 3       # problem by problem, alternating which goes first (metrics: ratio_vs_baseline,
+baseline_best_of: 3      # baseline_same_plan_rate); on this machine separate runs move by 20-40%, the ratio by a few %
 planner:
   steps: 16
   candidates: 8

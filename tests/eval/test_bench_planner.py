@@ -1,9 +1,14 @@
 """eval.bench_planner on a small synthetic problem: the metrics the issue asks for, and the search agrees."""
 
 import json
+import subprocess
+from pathlib import Path
 
-from eval.bench_planner import BenchPlannerConfig, run
+import pytest
+
+from eval.bench_planner import BenchPlannerConfig, load_baseline_planner, run
 from torchcatch.catching import PlannerConfig
+from torchcatch.exceptions import ConfigError
 
 
 def test_small_benchmark_writes_the_metrics_and_agrees(tmp_path) -> None:
@@ -25,3 +30,34 @@ def test_small_benchmark_writes_the_metrics_and_agrees(tmp_path) -> None:
     for name, share in (("feasible", m["feasible_rate"]), ("infeasible", 1.0 - m["feasible_rate"])):
         value = m[f"planner_ms_median_{name}"]
         assert (value is None) == (share == 0.0) and (value is None or value > 0.0), (name, value, share)
+
+
+def test_unknown_baseline_revision_is_a_config_error(tmp_path) -> None:
+    with pytest.raises(ConfigError, match="key 'baseline': git rev-parse"):
+        load_baseline_planner("no-such-revision-anywhere", tmp_path)
+
+
+@pytest.mark.slow
+def test_baseline_revision_is_timed_in_the_same_run(tmp_path) -> None:
+    # HEAD's planner module against this tree's, interleaved: with an unmodified planner the same plans.
+    root = Path(__file__).resolve().parents[2]
+    try:
+        diff = subprocess.run(
+            ["git", "diff", "--quiet", "HEAD", "--", "torchcatch/catching/planner.py"], cwd=root, check=False
+        )
+    except OSError:
+        pytest.skip("git is not installed")
+    if diff.returncode > 1:
+        pytest.skip("not a git checkout")
+    cfg = BenchPlannerConfig(
+        grasp_model=None, reach_model=None, n_grasp=3, n_reach=4, n_slices=8, n_problems=6, repeats=6,
+        numpy_repeats=1, out_dir=str(tmp_path), planner=PlannerConfig(palm_axis="-x", steps=8),
+        baseline="HEAD", baseline_rounds=2, baseline_best_of=1,
+    )  # fmt: skip
+    m = run(cfg)
+    assert len(m["baseline"]) == 40 and m["baseline_config_dropped"] == []
+    assert m["baseline_ms_median"] > 0.0 and m["planner_ms_median_interleaved"] > 0.0
+    assert m["ratio_vs_baseline"] > 0.0
+    if diff.returncode == 0:
+        assert m["baseline_same_plan_rate"] == 1.0
+    assert (tmp_path / "baseline" / f"_bench_baseline_planner_{m['baseline'][:12]}.py").is_file()
