@@ -8,6 +8,10 @@ the exact McNemar p-value of those discordant pairs (the chance of a split at le
 change did nothing). A difference of a few throws in 150 is usually within it; the outcome transitions
 (``success -> bounced``, ...) say where the change acted.
 
+Where the runs record which way each throw met the hand (``contact_velocity_palm``), ``contact_direction`` counts
+the throws counted in both by direction, in each run (``{"a": {direction: {throws, success, bounced}}, "b": ...}``;
+each run's throws by their own direction): whether a change moved where objects meet the hand.
+
 Each run's ``config.yaml`` (written by ``eval.catching``) is compared too: ``config_diff`` lists every
 setting that differs (``{key: [a, b]}``, output and logging options left out), so that a comparison says
 what changed between the runs and not only what the runs were named.
@@ -27,6 +31,7 @@ from typing import Any
 import yaml
 
 from eval.common import mcnemar_exact_p, wilson_interval
+from torchcatch.catching.online import CONTACT_DIRECTIONS, contact_direction
 from torchcatch.exceptions import ConfigError, DataError
 from torchcatch.io import read_json, write_json
 
@@ -55,6 +60,30 @@ def load_run(run: str | Path) -> tuple[dict[str, Any], dict[tuple[str, int], str
             raise DataError(f"{files[1]}:{n}: a throw record needs 'object', 'index' and 'outcome'")
         outcomes[(rec["object"], int(rec["index"]))] = rec["outcome"]
     return metrics, outcomes
+
+
+def contact_directions(run: str | Path) -> dict[tuple[str, int], str]:
+    """``{(object, index): direction}`` (:func:`~torchcatch.catching.online.contact_direction`) of the throws of a
+    run whose records hold ``contact_velocity_palm`` (runs before it was recorded: empty)."""
+    out: dict[tuple[str, int], str] = {}
+    for line in (Path(run) / "throws.jsonl").read_text().splitlines():
+        rec = json.loads(line) if line.strip() else {}
+        if rec.get("contact_velocity_palm") is not None:
+            out[(rec["object"], int(rec["index"]))] = contact_direction(rec["contact_velocity_palm"])
+    return out
+
+
+def _by_direction(
+    outcomes: dict[tuple[str, int], str], directions: dict[tuple[str, int], str], keys: list
+) -> dict[str, dict[str, int]]:
+    met = {d: {"throws": 0, "success": 0, "bounced": 0} for d in CONTACT_DIRECTIONS}
+    for k in keys:
+        if k in directions:
+            m = met[directions[k]]
+            m["throws"] += 1
+            m["success"] += outcomes[k] == "success"
+            m["bounced"] += outcomes[k] == "bounced"
+    return met
 
 
 def _flat(d: Any, prefix: str = "") -> dict[str, Any]:
@@ -114,6 +143,8 @@ def compare(run_a: str | Path, run_b: str | Path) -> dict[str, Any]:
         raise ConfigError(f"{run_a} and {run_b} have no throw (object, index) in common")
     objects = sorted({k[0] for k in keys})
     transitions = collections.Counter(f"{a[k]} -> {b[k]}" for k in keys if a[k] != b[k])
+    both = [k for k in keys if a[k] != "unreachable" and b[k] != "unreachable"]
+    da, db = contact_directions(run_a), contact_directions(run_b)
     return {
         "run_a": str(run_a),
         "run_b": str(run_b),
@@ -124,6 +155,9 @@ def compare(run_a: str | Path, run_b: str | Path) -> dict[str, Any]:
         "excluded_a_only": sum(a[k] == "unreachable" and b[k] != "unreachable" for k in keys),
         "excluded_b_only": sum(b[k] == "unreachable" and a[k] != "unreachable" for k in keys),
         "transitions": dict(transitions.most_common()),
+        "contact_direction": (
+            {"a": _by_direction(a, da, both), "b": _by_direction(b, db, both)} if da or db else None
+        ),
         "config_diff": config_diff(run_a, run_b),
     }
 
@@ -151,6 +185,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         changed = ", ".join(f"{k}: {va!r} -> {vb!r}" for k, (va, vb) in diff.items())
         print(f"config: {changed or 'the same'}", file=sys.stderr)
     print(_table(c), file=sys.stderr)
+    if c["contact_direction"] is not None:
+        ca, cb = c["contact_direction"]["a"], c["contact_direction"]["b"]
+        met = ", ".join(
+            f"{d} {ca[d]['throws']}/{ca[d]['bounced']} -> {cb[d]['throws']}/{cb[d]['bounced']}"
+            for d in CONTACT_DIRECTIONS
+        )
+        print(f"met the hand (throws/bounced, A -> B): {met}", file=sys.stderr)
     out = Path(args.out_dir if args.out_dir is not None else args.run_b)
     write_json(out / "comparison.json", c)  # not metrics.json: RUN_B's own metrics stay as they are
     print(json.dumps(c), flush=True)

@@ -37,10 +37,14 @@ def test_mcnemar_exact_p_is_the_two_sided_binomial_test_of_the_discordant_pairs(
         mcnemar_exact_p(-1, 2)
 
 
-def _run(path, seed, outcomes):
+def _run(path, seed, outcomes, velocities=None):
     path.mkdir()
     (path / "metrics.json").write_text(json.dumps({"seed": seed, "success_rate_overall": 0.5}))
-    lines = [json.dumps({"object": o, "index": i, "outcome": out}) for (o, i), out in outcomes.items()]
+    v = velocities or {}
+    lines = [
+        json.dumps({"object": o, "index": i, "outcome": out, "contact_velocity_palm": v.get((o, i))})
+        for (o, i), out in outcomes.items()
+    ]
     (path / "throws.jsonl").write_text("\n".join(lines) + "\n")
 
 
@@ -63,6 +67,7 @@ def test_compare_pairs_the_throws_counted_in_both_and_names_what_changed(tmp_pat
     assert c["per_object"]["bottle"]["only_b"] == 1 and c["per_object"]["box"]["only_a"] == 1
     assert c["excluded_a_only"] == 1 and c["excluded_b_only"] == 1
     assert c["transitions"]["bounced -> success"] == 1 and "success -> success" not in c["transitions"]
+    assert c["contact_direction"] is None  # neither run recorded which way the throws met the hand
     before = (tmp_path / "b" / "metrics.json").read_text()
     main([str(tmp_path / "a"), str(tmp_path / "b")])
     assert json.loads((tmp_path / "b" / "comparison.json").read_text())["overall"] == json.loads(
@@ -110,3 +115,21 @@ def test_compare_names_the_settings_that_differ_between_the_runs_configs(tmp_pat
     assert compare(tmp_path / "a", tmp_path / "a")["config_diff"] == {}
     (tmp_path / "a" / "config.yaml").unlink()  # a run from before config.yaml was written
     assert compare(tmp_path / "a", tmp_path / "b")["config_diff"] is None
+
+
+def test_compare_counts_which_way_the_throws_counted_in_both_met_the_hand(tmp_path):
+    from eval.compare_catching import compare
+
+    tips, wrist, head_on = [-2.0, 0.0, 2.5], [-2.0, 0.0, -2.5], [-3.0, 0.0, 0.0]
+    a = {("box", 0): "bounced", ("box", 1): "success", ("box", 2): "success", ("box", 3): "unreachable"}
+    b = {("box", 0): "success", ("box", 1): "success", ("box", 2): "bounced", ("box", 3): "success"}
+    va = {("box", 0): tips, ("box", 1): head_on, ("box", 2): wrist, ("box", 3): tips}
+    vb = {("box", 0): wrist, ("box", 1): head_on, ("box", 2): wrist, ("box", 3): tips}
+    _run(tmp_path / "a", 3, a, va)
+    _run(tmp_path / "b", 3, b, vb)
+    met = compare(tmp_path / "a", tmp_path / "b")["contact_direction"]
+    # box 3 is excluded in A, so left out of both; each run's throws by their own direction
+    assert met["a"]["toward_tips"] == {"throws": 1, "success": 0, "bounced": 1}
+    assert met["b"]["toward_tips"] == {"throws": 0, "success": 0, "bounced": 0}
+    assert met["b"]["toward_wrist"] == {"throws": 2, "success": 1, "bounced": 1}
+    assert met["a"]["head_on"] == met["b"]["head_on"] == {"throws": 1, "success": 1, "bounced": 0}
