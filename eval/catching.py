@@ -52,7 +52,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
-from eval.common import emit_metrics, median, wilson_interval
+from eval.common import count_by_direction, emit_metrics, median, wilson_interval
 from torchcatch import config
 from torchcatch.catching.online import (
     CONTACT_DIRECTIONS,
@@ -521,14 +521,14 @@ def _metrics(cfg: CatchingEvalConfig, records: list[dict[str, Any]], wall: float
     out["targets_sampled"] = sum(r.get("targets_sampled", 0) for r in records)
     # Which way the counted throws met the hand (their velocity in the palm frame the tick before the first
     # contact): an object sliding toward the open finger tips leaves the hand more often than one coming head-on.
-    met = {d: {"throws": 0, "success": 0, "bounced": 0} for d in CONTACT_DIRECTIONS}
-    for r in records:
-        if r.get("contact_velocity_palm") is not None and r["outcome"] != "unreachable":
-            m = met[contact_direction(r["contact_velocity_palm"])]
-            m["throws"] += 1
-            m["success"] += r["outcome"] == "success"
-            m["bounced"] += r["outcome"] == "bounced"
-    out["contact_direction"] = met
+    out["contact_direction"] = count_by_direction(
+        (
+            (contact_direction(r["contact_velocity_palm"]), r["outcome"])
+            for r in records
+            if r.get("contact_velocity_palm") is not None and r["outcome"] != "unreachable"
+        ),
+        CONTACT_DIRECTIONS,
+    )
     out["aim"] = None if cfg.aim is None else config.to_dict(cfg.aim)
     out["home_qpos"] = cfg.home_qpos
     plan = [x for r in records for x in r["plan_ms"]]

@@ -6,7 +6,7 @@ import json
 import math
 import statistics
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -63,3 +63,17 @@ def mcnemar_exact_p(only_a: int, only_b: int) -> float:
         return 1.0
     tail = sum(math.comb(n, i) for i in range(k + 1)) / 2.0**n
     return min(1.0, 2.0 * tail)
+
+
+def count_by_direction(
+    pairs: Iterable[tuple[str, str]], directions: Iterable[str]
+) -> dict[str, dict[str, int]]:
+    """``{direction: {"throws", "success", "bounced"}}`` of ``(direction, outcome)`` pairs of catching throws,
+    every one of ``directions`` present (the directions of ``torchcatch.catching.online.CONTACT_DIRECTIONS``)."""
+    met = {d: {"throws": 0, "success": 0, "bounced": 0} for d in directions}
+    for direction, outcome in pairs:
+        m = met[direction]
+        m["throws"] += 1
+        m["success"] += outcome == "success"
+        m["bounced"] += outcome == "bounced"
+    return met

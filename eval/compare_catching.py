@@ -30,7 +30,7 @@ from typing import Any
 
 import yaml
 
-from eval.common import mcnemar_exact_p, wilson_interval
+from eval.common import count_by_direction, mcnemar_exact_p, wilson_interval
 from torchcatch.catching.online import CONTACT_DIRECTIONS, contact_direction
 from torchcatch.exceptions import ConfigError, DataError
 from torchcatch.io import read_json, write_json
@@ -71,19 +71,6 @@ def contact_directions(run: str | Path) -> dict[tuple[str, int], str]:
         if rec.get("contact_velocity_palm") is not None:
             out[(rec["object"], int(rec["index"]))] = contact_direction(rec["contact_velocity_palm"])
     return out
-
-
-def _by_direction(
-    outcomes: dict[tuple[str, int], str], directions: dict[tuple[str, int], str], keys: list
-) -> dict[str, dict[str, int]]:
-    met = {d: {"throws": 0, "success": 0, "bounced": 0} for d in CONTACT_DIRECTIONS}
-    for k in keys:
-        if k in directions:
-            m = met[directions[k]]
-            m["throws"] += 1
-            m["success"] += outcomes[k] == "success"
-            m["bounced"] += outcomes[k] == "bounced"
-    return met
 
 
 def _flat(d: Any, prefix: str = "") -> dict[str, Any]:
@@ -156,7 +143,12 @@ def compare(run_a: str | Path, run_b: str | Path) -> dict[str, Any]:
         "excluded_b_only": sum(b[k] == "unreachable" and a[k] != "unreachable" for k in keys),
         "transitions": dict(transitions.most_common()),
         "contact_direction": (
-            {"a": _by_direction(a, da, both), "b": _by_direction(b, db, both)} if da or db else None
+            {
+                "a": count_by_direction(((da[k], a[k]) for k in both if k in da), CONTACT_DIRECTIONS),
+                "b": count_by_direction(((db[k], b[k]) for k in both if k in db), CONTACT_DIRECTIONS),
+            }
+            if da or db
+            else None
         ),
         "config_diff": config_diff(run_a, run_b),
     }
