@@ -404,7 +404,8 @@ def _baseline_metrics(cfg: BenchPlannerConfig, planner: CatchPlanner, grasp, rea
         return pl.plan(pr["t"], pr["p"], pr["R"], pr["v"], pr["hand"])
 
     for pr in tensors[:5]:  # compile and warm both
-        call(old, pr), call(planner, pr)
+        call(old, pr)
+        call(planner, pr)
     best: dict[str, list[float]] = {"new": [], "old": []}
     pair = (("new", planner), ("old", old))
     for r in range(cfg.baseline_rounds):
