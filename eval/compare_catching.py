@@ -39,8 +39,12 @@ from torchcatch.io import read_json, write_json
 _NOT_COMPARED = ("out_dir", "progress_bar", "workers", "video_throws", "video_fps", "video_size", "camera")
 
 
-def load_run(run: str | Path) -> tuple[dict[str, Any], dict[tuple[str, int], str]]:
-    """``(metrics, {(object, index): outcome})`` of an ``eval.catching`` output folder.
+def load_run(
+    run: str | Path,
+) -> tuple[dict[str, Any], dict[tuple[str, int], str], dict[tuple[str, int], str]]:
+    """``(metrics, {(object, index): outcome}, {(object, index): direction})`` of an ``eval.catching`` output
+    folder. The directions (:func:`~torchcatch.catching.online.contact_direction`) are those of the throws whose
+    records hold ``contact_velocity_palm`` (runs before it was recorded: none).
 
     Raises:
         DataError: no ``metrics.json`` or ``throws.jsonl`` there, or a record without object, index or outcome.
@@ -52,25 +56,18 @@ def load_run(run: str | Path) -> tuple[dict[str, Any], dict[tuple[str, int], str
         raise DataError(f"{run}: not an eval.catching run (missing {', '.join(missing)})")
     metrics = read_json(files[0])
     outcomes: dict[tuple[str, int], str] = {}
+    directions: dict[tuple[str, int], str] = {}
     for n, line in enumerate(files[1].read_text().splitlines(), 1):
         if not line.strip():
             continue
         rec = json.loads(line)
         if not all(k in rec for k in ("object", "index", "outcome")):
             raise DataError(f"{files[1]}:{n}: a throw record needs 'object', 'index' and 'outcome'")
-        outcomes[(rec["object"], int(rec["index"]))] = rec["outcome"]
-    return metrics, outcomes
-
-
-def contact_directions(run: str | Path) -> dict[tuple[str, int], str]:
-    """``{(object, index): direction}`` (:func:`~torchcatch.catching.online.contact_direction`) of the throws of a
-    run whose records hold ``contact_velocity_palm`` (runs before it was recorded: empty)."""
-    out: dict[tuple[str, int], str] = {}
-    for line in (Path(run) / "throws.jsonl").read_text().splitlines():
-        rec = json.loads(line) if line.strip() else {}
+        key = (rec["object"], int(rec["index"]))
+        outcomes[key] = rec["outcome"]
         if rec.get("contact_velocity_palm") is not None:
-            out[(rec["object"], int(rec["index"]))] = contact_direction(rec["contact_velocity_palm"])
-    return out
+            directions[key] = contact_direction(rec["contact_velocity_palm"])
+    return metrics, outcomes, directions
 
 
 def _flat(d: Any, prefix: str = "") -> dict[str, Any]:
@@ -118,8 +115,8 @@ def compare(run_a: str | Path, run_b: str | Path) -> dict[str, Any]:
         DataError: a run folder without its outputs.
         ConfigError: the runs threw different throws (another seed, or no throw in common).
     """
-    ma, a = load_run(run_a)
-    mb, b = load_run(run_b)
+    ma, a, da = load_run(run_a)
+    mb, b, db = load_run(run_b)
     if ma.get("seed") != mb.get("seed"):
         raise ConfigError(
             f"the runs threw different throws: seed {ma.get('seed')!r} ({run_a}) and {mb.get('seed')!r} "
@@ -131,7 +128,6 @@ def compare(run_a: str | Path, run_b: str | Path) -> dict[str, Any]:
     objects = sorted({k[0] for k in keys})
     transitions = collections.Counter(f"{a[k]} -> {b[k]}" for k in keys if a[k] != b[k])
     both = [k for k in keys if a[k] != "unreachable" and b[k] != "unreachable"]
-    da, db = contact_directions(run_a), contact_directions(run_b)
     return {
         "run_a": str(run_a),
         "run_b": str(run_b),
