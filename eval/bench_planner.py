@@ -421,10 +421,15 @@ def _baseline_metrics(cfg: BenchPlannerConfig, planner: CatchPlanner, grasp, rea
     same = 0
     for pr in tensors:
         a, b = call(planner, pr), call(old, pr)
+        ea, eb = a.slice_eta.double().numpy(), b.slice_eta.double().numpy()
+        # The chosen pose and every slice both searched: a tighter bound skips more slices, whose
+        # reported pose is then the hand's.
+        both = (a.slice_kept.numpy() > 0) & (b.slice_kept.numpy() > 0)
         same += (
             a.index == b.index
             and a.feasible == b.feasible
-            and bool(np.allclose(a.slice_eta.double().numpy(), b.slice_eta.double().numpy(), rtol=0, atol=1e-6))
+            and bool(np.allclose(ea[a.index], eb[b.index], rtol=0, atol=1e-6))
+            and bool(np.allclose(ea[both], eb[both], rtol=0, atol=1e-6))
         )  # fmt: skip
     return {
         "baseline": commit,
@@ -432,7 +437,7 @@ def _baseline_metrics(cfg: BenchPlannerConfig, planner: CatchPlanner, grasp, rea
         "baseline_ms_median": float(np.median(base)),
         "planner_ms_median_interleaved": float(np.median(new)),
         "ratio_vs_baseline": float(np.median(new / base)),  # median over problems and rounds of the ratio
-        "baseline_same_plan_rate": same / len(tensors),  # the same slice, feasibility and every slice's pose
+        "baseline_same_plan_rate": same / len(tensors),  # the same choice and pose, every slice both searched
     }
 
 

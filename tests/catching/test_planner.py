@@ -382,6 +382,49 @@ def test_skipped_slices_change_no_choice() -> None:
     assert n_skipped > 100 and n_infeasible > 0
 
 
+def test_pair_bound_on_the_palm_cone_is_the_half_space_minimum() -> None:
+    # The refined bound of a product component (k, l): the minimum of Q_k + Q_l over the poses whose
+    # palm column n satisfies a . n >= c is eq. 10's quadratic q plus the half-space term of the
+    # product Gaussian, against a constrained minimization; q itself when the product's mean is inside.
+    from scipy.optimize import minimize
+
+    from torchcatch.catching.planner import _nb_cholesky, _nb_cone_quad, _nb_forward
+
+    def two_quadratics(x, mu_k, lk, mu_l, ll):
+        return (x - mu_k) @ lk @ (x - mu_k) + (x - mu_l) @ ll @ (x - mu_l)
+
+    def palm_side(x, a, o, c):
+        return a @ x[o : o + 3] - c
+
+    rng = np.random.default_rng(5)
+    active = 0
+    for trial in range(12):
+        A, B = rng.normal(size=(9, 9)), rng.normal(size=(9, 9))
+        cov_k, cov_l = A @ A.T / 9 + 0.05 * np.eye(9), B @ B.T / 9 + 0.05 * np.eye(9)
+        mu_k, mu_l = rng.normal(size=9), rng.normal(size=9)
+        a = rng.normal(size=3)
+        a /= np.linalg.norm(a)
+        o, c = (3, 6)[trial % 2], float(rng.uniform(-0.5, 2.0))
+        S = cov_k + cov_l
+        _nb_cholesky(S, 9)
+        y = np.empty(9)
+        q = _nb_forward(S, mu_k - mu_l, y, 9)
+        got = _nb_cone_quad(S, y, mu_l[None], cov_l[None], 0, a, o, c, np.empty(9), np.empty(9))
+        lk, ll = np.linalg.inv(cov_k), np.linalg.inv(cov_l)
+        x0 = np.linalg.solve(lk + ll, lk @ mu_k + ll @ mu_l)  # the product's mean
+        cons = {"type": "ineq", "fun": palm_side, "args": (a, o, c)}
+        best = minimize(
+            two_quadratics, x0, args=(mu_k, lk, mu_l, ll), constraints=[cons], method="SLSQP",
+            options={"ftol": 1e-12, "maxiter": 500},
+        )  # fmt: skip
+        inside = a @ x0[o : o + 3] >= c
+        want = two_quadratics(x0, mu_k, lk, mu_l, ll) if inside else best.fun
+        active += not inside
+        assert got == pytest.approx(want, rel=1e-6, abs=1e-8)
+        assert got >= q - 1e-9
+    assert 3 <= active <= 10
+
+
 def test_with_search_options_is_a_planner_built_with_them() -> None:
     grasp, reach, thr, pr = _problem(5, T=30)
     base = _planner(grasp, reach, thr, dtype="float64")

@@ -786,6 +786,9 @@ _NEWTON_RADIUS = 0.02
 _LN2 = math.log(2.0)
 # The first slice bound counts the pairs within this many nats of its top as 1, the others as exp(-it).
 _BOUND_BAND = 12.0
+# A slice whose bound is within this many nats of being skipped has it refined by the palm cone (eq. 12)
+# after its exact eq. 10 weights; further above, the refinement rarely skips it and costs ~5% of the search.
+_REFINE_BAND = 3.0
 
 
 def _nb_retract(e, u, moving, col, sign, cos_t, sin_t):
@@ -1156,6 +1159,45 @@ def _nb_product_weight(
     return log_wk[k] + log_wl[l_] - 0.5 * (9.0 * math.log(2.0 * math.pi) + log_det + quad)
 
 
+def _nb_cone_quad(S, y, mu_r, cov_r, l_, a, o, cos_b, w, z):
+    """A lower bound of the Mahalanobis distance of eq. 10's product component (k, l) to the palm cone.
+
+    The product N(mu_kl, Sigma_kl) of the pair whose exact weight :func:`_nb_product_weight` just
+    formed (S's factor in S, y = L^-1 (mu'_k - mu_l)) peaks at its mean, where the quadratic of its
+    maximum is q = |y|^2. Every ascent pose keeps its palm column n (entries o..o+2) on the cone's
+    side a . n >= cos_b (a = the palm sign times the incoming direction), so its maximum there is at
+    most that of the half-space: q + max(0, cos_b - a . mu_kl,n)^2 / (a^T Sigma_kl,nn a), with
+    Sigma_kl = Sigma_l - Sigma_l S^-1 Sigma_l and mu_kl = mu_l + Sigma_l S^-1 (mu'_k - mu_l).
+    ``w``, ``z`` (9,) are scratch.
+    """
+    quad = 0.0
+    for i in range(9):
+        quad += y[i] * y[i]
+    a0, a1, a2 = a[0], a[1], a[2]
+    for i in range(9):  # w = Sigma_l a, a in the palm block
+        w[i] = cov_r[l_, i, o] * a0 + cov_r[l_, i, o + 1] * a1 + cov_r[l_, i, o + 2] * a2
+    zz = _nb_forward(S, w, z, 9)
+    zy = 0.0
+    for i in range(9):
+        zy += z[i] * y[i]
+    var = w[o] * a0 + w[o + 1] * a1 + w[o + 2] * a2 - zz
+    gap = cos_b - (mu_r[l_, o] * a0 + mu_r[l_, o + 1] * a1 + mu_r[l_, o + 2] * a2 + zy)
+    if gap > 0.0 and var > 1e-300:
+        quad += gap * gap / var
+    return quad
+
+
+def _nb_lower_pair(pair_b, i, value, top):
+    """pair_b[i] = min(pair_b[i], value); returns the change of the bound's sum (terms exp(b - top))."""
+    old = pair_b[i]
+    if not value < old:
+        return 0.0
+    pair_b[i] = value
+    if old <= top - _SKIP_GAP:  # not in the sum
+        return 0.0
+    return math.exp(value - top) - math.exp(old - top)
+
+
 def _nb_to_object(e, Rt, pt, x):
     """x = Omega^T (e - P): the pose e (9,) in the object frame of rotation Rt, position pt."""
     for a in range(3):
@@ -1212,7 +1254,10 @@ def _nb_search(
     Mahalanobis distance of eq. 10 (det S cancels). A lower bound of q_kl (the block-scalar bound of
     S, see _numba_terms) bounds it from above (c_kl + e_kl - q / 2); the first visit uses the
     bound's position part (three of the nine terms of q, computed once a slice and kept for the
-    slice's pair loop), the pair loop the whole quadratic of the pairs it short-lists.
+    slice's pair loop), the pair loop the whole quadratic of the pairs it short-lists. Every pose the
+    ascent visits has its palm on the eq. 12 cone's side, so a slice near being skipped has the pairs
+    whose exact weights it forms bounded by their maxima over that half-space (:func:`_nb_cone_quad`),
+    and is skipped if that bound shows it cannot be chosen, before its ascent.
     """
     if not _nb_valid(ts, p, R, v, hand):
         return False, -1, False
@@ -1304,6 +1349,10 @@ def _nb_search(
     Nr = np.empty((9, 9))
     rhs = np.empty(6)
     dstep = np.empty(6)
+    a_palm = np.zeros(3)
+    o_palm = 3 + 3 * col
+    w9 = np.empty(9)
+    z9 = np.empty(9)
     thr_sum = thr_g + thr_r
     best_feasible = -np.inf
     best_joint = -np.inf
@@ -1388,6 +1437,14 @@ def _nb_search(
             hand_moved = _nb_retract(e, u[t], moving[t], col, sign, cos_t, sin_t)
             out[t, 21] = 0.0
         else:
+            # Near being skipped, the exact pairs' maxima are refined by the palm cone (its column linear
+            # in eta): cos palm_d, the margin below the retraction's cos_t, so rounding cannot break it.
+            need = tight - max(best_feasible if best_only else -np.inf, min(thr_sum, best_joint))
+            refine = prune_slices and moving[t] and col < 2 and need < _REFINE_BAND
+            moved_sum = 0.0
+            if refine:
+                for a in range(3):
+                    a_palm[a] = sign * u[t, a]
             # exact eq. 10 weights down the short list, the n_keep heaviest; done when no remaining
             # bound can beat the lightest of them (then they are the n_keep heaviest of all K x L)
             n_kept = 0
@@ -1399,6 +1456,11 @@ def _nb_search(
                 lw = _nb_product_weight(
                     k, l_, Rt, have_cov, cov_m, cov_g, mu_m, mu_r, cov_r, log_wk, log_wl, S, tmp3, delta, xs
                 )
+                if refine and lw == lw:
+                    qc = _nb_cone_quad(S, xs, mu_r, cov_r, l_, a_palm, o_palm, palm_d, w9, z9)
+                    moved_sum += _nb_lower_pair(
+                        pair_b, cand_i[ci], c_kl[k, l_] + e_kl[k, l_] - 0.5 * qc, pair_top
+                    )
                 if lw == lw and (n_kept < n_keep or lw > keep_v[n_keep - 1]):  # not NaN (a singular S)
                     _nb_backward(S, xs, 9)
                     n_kept = _nb_insert_row(keep_v, keep_i, keep_x, n_kept, lw, cand_i[ci], xs)
@@ -1441,38 +1503,63 @@ def _nb_search(
                             delta,
                             xs,
                         )
+                        if refine and lw == lw:
+                            qc = _nb_cone_quad(S, xs, mu_r, cov_r, l_, a_palm, o_palm, palm_d, w9, z9)
+                            moved_sum += _nb_lower_pair(
+                                pair_b, k * L + l_, c_kl[k, l_] + e_kl[k, l_] - 0.5 * qc, pair_top
+                            )
                         if lw == lw and (n_kept < n_keep or lw > keep_v[n_keep - 1]):
                             _nb_backward(S, xs, 9)
                             n_kept = _nb_insert_row(keep_v, keep_i, keep_x, n_kept, lw, k * L + l_, xs)
                 for ci in range(count):
                     listed[cand_i[ci]] = False
-            # the kept component closest to the hand (eq. 9 means)
-            best_d = np.inf
-            kept = 0
-            for ki in range(n_kept):
-                if keep_v[ki] < keep_v[0] + log_ratio:
-                    continue
-                kept += 1
-                l_ = keep_i[ki] - (keep_i[ki] // L) * L
-                dd = 0.0
-                for i in range(9):
-                    m = mu_r[l_, i]
-                    for j in range(9):
-                        m += cov_r[l_, i, j] * keep_x[ki, j]
-                    xs[i] = m
-                    if i < 3 or not position_only:
-                        dd += (m - hand[i]) ** 2
-                if dd < best_d:
-                    best_d = dd
-                    for i in range(9):
-                        e[i] = xs[i]
-            out[t, 21] = kept
-            if kept == 0:
+            if refine:
+                # the slice's bound again, the exactly weighted pairs' maxima held to the palm cone's side:
+                # its sum updated by their changes, summed anew if they carried nearly all of it
+                s0 = math.exp(tight - pair_top)
+                if s0 + moved_sum > 1e-8 * s0:
+                    tight = pair_top + math.log(s0 + moved_sum)
+                else:
+                    top2 = -np.inf
+                    for i in range(K * L):
+                        top2 = max(top2, pair_b[i])
+                    tight = _nb_logsumexp(pair_b, top2)
+                skip = (best_only and tight < best_feasible - 1e-6) or (
+                    tight < thr_sum - 1e-6 and tight < best_joint - 1e-6
+                )
+            if skip:
                 for i in range(9):
                     e[i] = hand[i]
-            on_cone = _nb_retract(e, u[t], moving[t], col, sign, cos_t, sin_t)
-            for i in range(9):
-                out[t, 9 + i] = e[i]
+                hand_moved = _nb_retract(e, u[t], moving[t], col, sign, cos_t, sin_t)
+                out[t, 21] = 0.0
+            else:
+                # the kept component closest to the hand (eq. 9 means)
+                best_d = np.inf
+                kept = 0
+                for ki in range(n_kept):
+                    if keep_v[ki] < keep_v[0] + log_ratio:
+                        continue
+                    kept += 1
+                    l_ = keep_i[ki] - (keep_i[ki] // L) * L
+                    dd = 0.0
+                    for i in range(9):
+                        m = mu_r[l_, i]
+                        for j in range(9):
+                            m += cov_r[l_, i, j] * keep_x[ki, j]
+                        xs[i] = m
+                        if i < 3 or not position_only:
+                            dd += (m - hand[i]) ** 2
+                    if dd < best_d:
+                        best_d = dd
+                        for i in range(9):
+                            e[i] = xs[i]
+                out[t, 21] = kept
+                if kept == 0:
+                    for i in range(9):
+                        e[i] = hand[i]
+                on_cone = _nb_retract(e, u[t], moving[t], col, sign, cos_t, sin_t)
+                for i in range(9):
+                    out[t, 9 + i] = e[i]
         if not skip:
             # ascent (eq. 11): Gauss-Newton on the mean-shift quadratic in the tangent space
             for _ in range(steps):
@@ -1673,6 +1760,8 @@ if _jit is not None:
     _nb_insert = _jit(_nb_insert)
     _nb_insert_row = _jit(_nb_insert_row)
     _nb_product_weight = _jit(_nb_product_weight)
+    _nb_cone_quad = _jit(_nb_cone_quad)
+    _nb_lower_pair = _jit(_nb_lower_pair)
     _nb_to_object = _jit(_nb_to_object)
     _nb_valid = _jit(_nb_valid)
     _nb_choose = _jit(_nb_choose)
