@@ -175,6 +175,13 @@ def test_frozen_gmr_equals_the_module(seds):
     torch.testing.assert_close(frozen(x), ref, atol=1e-12, rtol=1e-12)
     torch.testing.assert_close(frozen(x[0]), ref[0], atol=1e-12, rtol=1e-12)
     np.testing.assert_allclose(frozen.numpy(np.zeros(3)), 0.0, atol=1e-15)  # the attractor
+    # one state through the compiled kernel (the 500 Hz tick's path): the same values, a fresh array each call
+    xs = x.numpy()
+    ones = [frozen.one(xs[i]) for i in range(len(xs))]
+    np.testing.assert_allclose(np.stack(ones), ref.numpy(), atol=1e-12, rtol=1e-12)
+    assert ones[0] is not ones[1] and not np.shares_memory(ones[0], ones[1])
+    with pytest.raises(ShapeError, match=r"x must have shape \(3,\), got \(1, 3\)"):
+        frozen.one(xs[:1])
 
 
 def test_frozen_gmr_compiled_reach_time_equals_the_timing_controllers_integration(seds):

@@ -711,13 +711,14 @@ class FrozenGMR:
             self.in_scale = float(model.in_scale)
             self.out_scale = float(model.out_scale)
         self.d_in, self.d_out = d, model.d_out
-        # The compiled reach_time's model arguments, after (e, boost, h, t_end, radius): built once, it runs
-        # every few ticks.
+        # The compiled kernels' model arguments (reach_time's after (e, boost, h, t_end, radius), gmr_eval's
+        # after x): built once, they run every tick.
         origin = np.broadcast_to(np.asarray(self.origin, dtype=np.float64), (d,))
         self._kernel_args = (
             np.ascontiguousarray(origin), self.in_scale, self.out_scale,
             *(np.ascontiguousarray(a, dtype=np.float64) for a in (self.mu, self.inv_l11, self.log_const, self.gains)),
         )  # fmt: skip
+        self._scratch = (np.empty(d), np.empty(self.mu.shape[0]))
 
     def reach_time(self, e: np.ndarray, boost: float, h: float, t_end: float, radius: float) -> float:
         """The reach-time integration of :meth:`~torchcatch.ds.TimingController.predict_reach_time` on this
@@ -731,6 +732,19 @@ class FrozenGMR:
                 *self._kernel_args,
             )
         )  # fmt: skip
+
+    def one(self, x: np.ndarray) -> np.ndarray:
+        """``x (d_in,) -> (d_out,)``, one state through the compiled kernel
+        (:func:`torchcatch.ds._gmr_numba.gmr_eval`): ~1.5 us, against ~28 for :meth:`numpy` on a batch of one.
+        The 500 Hz tick evaluates four DS."""
+        from torchcatch.ds import _gmr_numba
+
+        x = np.ascontiguousarray(x, dtype=np.float64)
+        if x.shape != (self.d_in,):
+            raise ShapeError(f"x must have shape ({self.d_in},), got {x.shape}")
+        out = np.empty(self.d_out)
+        _gmr_numba.gmr_eval(x, *self._kernel_args, *self._scratch, out)
+        return out
 
     def numpy(self, x: np.ndarray) -> np.ndarray:
         """``x: (..., d_in) -> (..., d_out)`` in numpy float64."""
@@ -1048,6 +1062,14 @@ def _numpy_ds(ds: Any) -> Callable[[np.ndarray], np.ndarray]:
     return lambda x: ds(torch.from_numpy(np.asarray(x, dtype=np.float64))).detach().numpy()
 
 
+def _one_state_np(ds: Any) -> Callable[[np.ndarray], np.ndarray]:
+    """``(d,) -> (d,)`` in numpy: a :class:`FrozenGMR`'s compiled :meth:`~FrozenGMR.one`, else a batch of one."""
+    if isinstance(ds, FrozenGMR):
+        return ds.one
+    batch = _numpy_ds(ds)
+    return lambda x: batch(np.asarray(x, dtype=np.float64)[None])[0]
+
+
 def _single_state(ds: Any) -> Callable[[torch.Tensor], torch.Tensor]:
     """``(d,) -> (d,)`` for the timing controller: a :class:`FrozenGMR` itself (it takes any leading shape and
     has the compiled ``reach_time``), another DS through a batch of one."""
@@ -1139,10 +1161,10 @@ class Catcher:
         self._clip = clip_joint_targets
         self.ik = DLSIK(chain, cfg.limits, cfg.motion.ik)
         self.kin = ArmKinematics(self.ik)
-        self._position_np = _numpy_ds(self.position_ds)
-        self._orientation_np = _numpy_ds(self.orientation_ds)
-        self._inference_np = _numpy_ds(self._inference)
-        self._slave_np = _numpy_ds(self._slave)
+        self._position_np = _one_state_np(self.position_ds)
+        self._orientation_np = _one_state_np(self.orientation_ds)
+        self._inference_np = _one_state_np(self._inference)
+        self._slave_np = _one_state_np(self._slave)
         self.seed = int(seed)
         self.mocap = Mocap(cfg.measurement, np.random.default_rng(seed))
         m = cfg.motion
@@ -1729,8 +1751,8 @@ class Catcher:
             # inference and slave models: xi_f~ = E[xi_f | |x + x_dot dt|], xi_f += alpha f_f(beta (xi_f - xi_f~)) dt.
             c = self.cds.config
             step = self._p - tp  # x + x_dot dt, in base axes (same norm in either frame)
-            psi = np.array([[math.sqrt(float(step @ step))]])
-            f_dot = self._slave_np(c.beta * (self._xi_f - self._inference_np(psi)))
+            psi = np.array([math.sqrt(float(step @ step))])
+            f_dot = self._slave_np(c.beta * (self._xi_f[0] - self._inference_np(psi)))
             self._xi_f = np.clip(self._xi_f + c.alpha * f_dot * dt, 0.0, 1.0)
             s = float(1.0 - self._xi_f[0, 0])
             if m.close_lead is not None:
@@ -1780,7 +1802,7 @@ class Catcher:
             zero = torch.zeros(3, dtype=torch.float64)
             x_dot = self.position_timing.step(torch.from_numpy(x), zero, time_left).x_dot.numpy()
         else:
-            x_dot = self.position_timing.boost * self._position_np(x[None])[0]
+            x_dot = self.position_timing.boost * self._position_np(x)
         x_dot = _no_overshoot(x, x_dot, dt)
         v = _cap_speed(tR @ x_dot if m.position_frame == "target" else x_dot, m.max_speed)
         self._p = self._p + v * dt
@@ -1790,7 +1812,7 @@ class Catcher:
             zero = torch.zeros(3, dtype=torch.float64)
             w = self.orientation_timing.step(torch.from_numpy(xi_o), zero, time_left).x_dot.numpy()
         else:
-            w = self.orientation_timing.boost * self._orientation_np(xi_o[None])[0]
+            w = self.orientation_timing.boost * self._orientation_np(xi_o)
         w = _cap_speed(_no_overshoot(xi_o, w, dt), m.max_angular_speed)
         self._R = tR @ _exp_rotation(xi_o + w * dt)
 
