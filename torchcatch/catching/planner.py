@@ -1431,12 +1431,7 @@ def _nb_search(
                 (best_only and tight < best_feasible - 1e-6)
                 or (tight < thr_sum - 1e-6 and tight < best_joint - 1e-6)
             )
-        if skip:
-            for i in range(9):
-                e[i] = hand[i]
-            hand_moved = _nb_retract(e, u[t], moving[t], col, sign, cos_t, sin_t)
-            out[t, 21] = 0.0
-        else:
+        if not skip:
             # Near being skipped, the exact pairs' maxima are refined by the palm cone (its column linear
             # in eta): cos palm_d, the margin below the retraction's cos_t, so rounding cannot break it.
             need = tight - max(best_feasible if best_only else -np.inf, min(thr_sum, best_joint))
@@ -1527,40 +1522,39 @@ def _nb_search(
                 skip = (best_only and tight < best_feasible - 1e-6) or (
                     tight < thr_sum - 1e-6 and tight < best_joint - 1e-6
                 )
-            if skip:
+        if skip:
+            for i in range(9):
+                e[i] = hand[i]
+            hand_moved = _nb_retract(e, u[t], moving[t], col, sign, cos_t, sin_t)
+            out[t, 21] = 0.0
+        else:
+            # the kept component closest to the hand (eq. 9 means)
+            best_d = np.inf
+            kept = 0
+            for ki in range(n_kept):
+                if keep_v[ki] < keep_v[0] + log_ratio:
+                    continue
+                kept += 1
+                l_ = keep_i[ki] - (keep_i[ki] // L) * L
+                dd = 0.0
+                for i in range(9):
+                    m = mu_r[l_, i]
+                    for j in range(9):
+                        m += cov_r[l_, i, j] * keep_x[ki, j]
+                    xs[i] = m
+                    if i < 3 or not position_only:
+                        dd += (m - hand[i]) ** 2
+                if dd < best_d:
+                    best_d = dd
+                    for i in range(9):
+                        e[i] = xs[i]
+            out[t, 21] = kept
+            if kept == 0:
                 for i in range(9):
                     e[i] = hand[i]
-                hand_moved = _nb_retract(e, u[t], moving[t], col, sign, cos_t, sin_t)
-                out[t, 21] = 0.0
-            else:
-                # the kept component closest to the hand (eq. 9 means)
-                best_d = np.inf
-                kept = 0
-                for ki in range(n_kept):
-                    if keep_v[ki] < keep_v[0] + log_ratio:
-                        continue
-                    kept += 1
-                    l_ = keep_i[ki] - (keep_i[ki] // L) * L
-                    dd = 0.0
-                    for i in range(9):
-                        m = mu_r[l_, i]
-                        for j in range(9):
-                            m += cov_r[l_, i, j] * keep_x[ki, j]
-                        xs[i] = m
-                        if i < 3 or not position_only:
-                            dd += (m - hand[i]) ** 2
-                    if dd < best_d:
-                        best_d = dd
-                        for i in range(9):
-                            e[i] = xs[i]
-                out[t, 21] = kept
-                if kept == 0:
-                    for i in range(9):
-                        e[i] = hand[i]
-                on_cone = _nb_retract(e, u[t], moving[t], col, sign, cos_t, sin_t)
-                for i in range(9):
-                    out[t, 9 + i] = e[i]
-        if not skip:
+            on_cone = _nb_retract(e, u[t], moving[t], col, sign, cos_t, sin_t)
+            for i in range(9):
+                out[t, 9 + i] = e[i]
             # ascent (eq. 11): Gauss-Newton on the mean-shift quadratic in the tangent space
             for _ in range(steps):
                 _nb_to_object(e, Rt, pt, x_obj)
