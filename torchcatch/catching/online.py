@@ -58,7 +58,7 @@ from torchcatch.catching import _slices_numba as _slices
 from torchcatch.catching.planner import CatchPlanner, PlanResult, as_float64
 from torchcatch.catching.replanning import ReplanConfig, should_replan
 from torchcatch.data.recording import RecordingConfig
-from torchcatch.ds import CDS, TimingController
+from torchcatch.ds import CDS, TimingController, _gmr_numba
 from torchcatch.exceptions import ConfigError, DataError, ShapeError
 from torchcatch.flight import EKFConfig, PoseEKF, SlidingMassEKF, SlidingMassModel, SlidingMassNoise
 from torchcatch.flight.dynamics import GRAVITY
@@ -724,8 +724,6 @@ class FrozenGMR:
         """The reach-time integration of :meth:`~torchcatch.ds.TimingController.predict_reach_time` on this
         DS, compiled (:func:`torchcatch.ds._gmr_numba.reach_time`): midpoint steps of ``h`` of
         ``e_dot = boost f(e)`` from ``e (d_in,)`` until within ``radius`` of 0 (inf if not by ``t_end``)."""
-        from torchcatch.ds import _gmr_numba
-
         return float(
             _gmr_numba.reach_time(
                 np.ascontiguousarray(e, dtype=np.float64), float(boost), float(h), float(t_end), float(radius),
@@ -737,8 +735,6 @@ class FrozenGMR:
         """``x (d_in,) -> (d_out,)``, one state through the compiled kernel
         (:func:`torchcatch.ds._gmr_numba.gmr_eval`): ~1.5 us, against ~28 for :meth:`numpy` on a batch of one.
         The 500 Hz tick evaluates four DS."""
-        from torchcatch.ds import _gmr_numba
-
         x = np.ascontiguousarray(x, dtype=np.float64)
         if x.shape != (self.d_in,):
             raise ShapeError(f"x must have shape ({self.d_in},), got {x.shape}")
@@ -1055,19 +1051,12 @@ class ArmKinematics:
         return q
 
 
-def _numpy_ds(ds: Any) -> Callable[[np.ndarray], np.ndarray]:
-    """``(..., d) -> (..., d)`` in numpy: a :class:`FrozenGMR`'s own, else through torch."""
-    if isinstance(ds, FrozenGMR):
-        return ds.numpy
-    return lambda x: ds(torch.from_numpy(np.asarray(x, dtype=np.float64))).detach().numpy()
-
-
 def _one_state_np(ds: Any) -> Callable[[np.ndarray], np.ndarray]:
-    """``(d,) -> (d,)`` in numpy: a :class:`FrozenGMR`'s compiled :meth:`~FrozenGMR.one`, else a batch of one."""
+    """``(d,) -> (d,)`` in numpy: a :class:`FrozenGMR`'s compiled :meth:`~FrozenGMR.one`, else through torch
+    on a batch of one."""
     if isinstance(ds, FrozenGMR):
         return ds.one
-    batch = _numpy_ds(ds)
-    return lambda x: batch(np.asarray(x, dtype=np.float64)[None])[0]
+    return lambda x: ds(torch.from_numpy(np.asarray(x, dtype=np.float64)[None])).detach().numpy()[0]
 
 
 def _single_state(ds: Any) -> Callable[[torch.Tensor], torch.Tensor]:
