@@ -524,7 +524,7 @@ def run(cfg: BenchPlannerConfig) -> dict:
         metrics.update(_baseline_metrics(cfg, planner, grasp, reach, pcfg, tensors))
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "config.yaml").write_text(dump(cfg))
+    write_text(out / "config.yaml", dump(cfg))
     emit_metrics(out, metrics)
     return metrics
 
