@@ -388,8 +388,9 @@ class TimedPlanner(RecordingPlanner):
 
     def plan(self, forecast_t, obj_p, obj_R, obj_v, hand_eta):
         c = self.catcher_ref[0]
-        p_arm = torch.from_numpy(c.kin.fk_jacobian(c.q_cmd)[0]).to(obj_p.dtype)
-        self.offered.append((forecast_t.clone(), obj_p.clone(), p_arm, c.target is not None))
+        p_arm = torch.from_numpy(c.kin.fk_jacobian(c.q_cmd)[0].copy())
+        ts, pos = (torch.as_tensor(x).clone() for x in (forecast_t, obj_p))  # the loop passes arrays
+        self.offered.append((ts, pos, p_arm, c.target is not None))
         return super().plan(forecast_t, obj_p, obj_R, obj_v, hand_eta)
 
 
@@ -913,14 +914,12 @@ def test_a_plan_is_followed_only_if_the_joints_get_there_in_time(parts, seds):
     lead = catcher.cfg.motion.arrival_lead
     soon = lead + 0.08  # 0.5 m and more in 80 ms: no configuration of the arm gets there
     late = lead + 2.0
-    assert catcher._reachable_slice(_plan_at(eta, soon), torch.tensor([soon]), 0.0) is None
-    chosen = catcher._reachable_slice(_plan_at(eta, late), torch.tensor([late]), 0.0)
+    assert catcher._reachable_slice(_plan_at(eta, soon), np.array([soon]), 0.0) is None
+    chosen = catcher._reachable_slice(_plan_at(eta, late), np.array([late]), 0.0)
     assert chosen is not None and chosen[0] == pytest.approx(late)
-    assert (
-        catcher._reachable_slice(_plan_at(eta, late), torch.tensor([late]), late - lead + 0.01) is None
-    )  # past
+    assert catcher._reachable_slice(_plan_at(eta, late), np.array([late]), late - lead + 0.01) is None  # past
     off = Catcher(chain, planner, BallisticModel(), seds, seds, cds, CatcherConfig(joint_reach=None))
-    assert off._reachable_slice(_plan_at(eta, soon), torch.tensor([soon]), 0.0)[0] == pytest.approx(soon)
+    assert off._reachable_slice(_plan_at(eta, soon), np.array([soon]), 0.0)[0] == pytest.approx(soon)
     with pytest.raises(ConfigError, match="key 'speed_fraction'"):
         JointReachConfig(speed_fraction=0.0)
 
@@ -987,10 +986,10 @@ def test_target_slack_takes_a_replacement_no_later_than_a_late_target(parts, sed
     # The new plan at t_n is later than its time left by need_n - (t_n - lead): pick it 0.1 + slack / 2 late
     # (no later than the target plus the slack) and 0.1 + 2 slack late (later).
     ok_t, late_t = lead + need_n - 0.1 - slack / 2, lead + need_n - 0.1 - 2 * slack
-    chosen = catchers["slack"]._reachable_slice(_plan_at(eta_n, ok_t), torch.tensor([ok_t]), 0.0)
+    chosen = catchers["slack"]._reachable_slice(_plan_at(eta_n, ok_t), np.array([ok_t]), 0.0)
     assert chosen is not None and chosen.t == pytest.approx(ok_t)
-    assert catchers["slack"]._reachable_slice(_plan_at(eta_n, late_t), torch.tensor([late_t]), 0.0) is None
-    assert catchers["strict"]._reachable_slice(_plan_at(eta_n, ok_t), torch.tensor([ok_t]), 0.0) is None
+    assert catchers["slack"]._reachable_slice(_plan_at(eta_n, late_t), np.array([late_t]), 0.0) is None
+    assert catchers["strict"]._reachable_slice(_plan_at(eta_n, ok_t), np.array([ok_t]), 0.0) is None
     # A target in time: the slack gives no lateness.
     c = catchers["slack"]
     c.reset(c.home)
@@ -1020,15 +1019,15 @@ def test_without_a_target_the_least_late_pose_is_taken_up_to_first_target_excess
         0.2 < need < 1.0
     )  # the slowest joint at its limit (the DLS finds a configuration nearer than q_far)
     a_bit_late, too_late = lead + need - 0.05, lead + need - 0.15
-    chosen = catcher._reachable_slice(_plan_at(eta, a_bit_late), torch.tensor([a_bit_late]), 0.0)
+    chosen = catcher._reachable_slice(_plan_at(eta, a_bit_late), np.array([a_bit_late]), 0.0)
     assert chosen is not None and chosen[0] == pytest.approx(a_bit_late)
-    assert catcher._reachable_slice(_plan_at(eta, too_late), torch.tensor([too_late]), 0.0) is None
+    assert catcher._reachable_slice(_plan_at(eta, too_late), np.array([too_late]), 0.0) is None
     # With a target the arm is already moving: a late pose does not replace it.
     catcher.target = Target(p[0], R[0], 1.0, None)
-    assert catcher._reachable_slice(_plan_at(eta, a_bit_late), torch.tensor([a_bit_late]), 0.0) is None
+    assert catcher._reachable_slice(_plan_at(eta, a_bit_late), np.array([a_bit_late]), 0.0) is None
     default = Catcher(chain, planner, BallisticModel(), seds, seds, cds, CatcherConfig())
     default.reset(default.home)
-    assert default._reachable_slice(_plan_at(eta, a_bit_late), torch.tensor([a_bit_late]), 0.0) is None
+    assert default._reachable_slice(_plan_at(eta, a_bit_late), np.array([a_bit_late]), 0.0) is None
     with pytest.raises(ConfigError, match="key 'first_target_excess'"):
         JointReachConfig(first_target_excess=-0.1)
 

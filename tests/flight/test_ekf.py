@@ -304,3 +304,19 @@ def test_state_and_covariance_are_copies(drag_model, flight):
     ekf.state.zero_()
     ekf.covariance.zero_()
     assert float(ekf.state[3:7].norm()) == pytest.approx(1.0) and float(ekf.covariance[0, 0]) > 0
+
+
+def test_observe_is_update_without_the_returned_state(drag_model, flight):
+    a, meas = _started(drag_model, flight)
+    b, _ = _started(drag_model, flight)
+    bad = meas[5].clone()
+    bad[0] = float("nan")
+    for k, z in ((4, meas[4]), (5, bad), (6, None), (7, meas[7].numpy())):  # kept, rejected, dropped, NumPy
+        assert a.observe(k * DT, z) is None
+        b.update(k * DT, z)
+        assert torch.equal(a.state, b.state) and torch.equal(a.covariance, b.covariance)
+    assert (a.n_updates, a.n_rejected, a.n_dropped) == (b.n_updates, b.n_rejected, b.n_dropped) == (6, 1, 1)
+    x = a.zeta_numpy()
+    np.testing.assert_array_equal(x, a.zeta.numpy())
+    x[:] = 0.0  # a copy: the filter's state is not written
+    assert float(a.state[3:7].norm()) == pytest.approx(1.0)

@@ -261,3 +261,15 @@ def test_compiled_filter_equals_torch(air_model, airless_throw):
     t, zeta = filters[0].forecast_numpy(0.3, dt=0.01, step=0.01)
     assert zeta.shape == (31, 14) and t[0] == pytest.approx(filters[0].t)
     torch.testing.assert_close(torch.from_numpy(zeta[0]), filters[0].zeta)
+    # observe: update without the returned state, the same filter after it (the online loop's path)
+    same = SlidingMassEKF(air_model)
+    same.reset(rec.t[:3], meas[:3])
+    for i in range(3, 40):
+        z = None if i % 7 == 0 else meas[i]
+        assert same.observe(float(rec.t[i]), z) is None
+    assert torch.equal(same.state, filters[0].state) and torch.equal(same.covariance, filters[0].covariance)
+    assert same.n_dropped == filters[0].n_dropped and same.n_updates == filters[0].n_updates
+    x = same.zeta_numpy()
+    np.testing.assert_array_equal(x, same.zeta.numpy())
+    x[:] = 0.0  # a copy
+    assert float(same.zeta[3:7].norm()) == pytest.approx(1.0)

@@ -1277,7 +1277,7 @@ class Catcher:
                 self.ekf.reset(np.asarray(self._init_t), np.stack(self._init_z))
                 self._init_t, self._init_z = [], []
             else:
-                self.ekf.update(float(t), np.asarray(z, dtype=np.float64))  # NumPy: read without a torch call
+                self.ekf.observe(float(t), np.asarray(z, dtype=np.float64))  # NumPy: no torch call
         t_ekf = time.perf_counter()
         if (
             self.target is not None
@@ -1325,19 +1325,14 @@ class Catcher:
             self.n_empty_forecasts += 1
             self.timings["plan_ms"].append((t_fc - t_start) * 1e3)
             return False
-        # eta = [p; R e1; R e2] in NumPy (pose9_from_pR's checks and torch ops took ~30 us)
-        hand_eta = torch.from_numpy(np.concatenate((p_arm, R_arm[:, 0], R_arm[:, 1])))
-        slice_t = torch.from_numpy(times[idx])
+        # eta = [p; R e1; R e2] in NumPy (pose9_from_pR's checks and torch ops took ~30 us); the planner
+        # takes the arrays as they are (tensors made here went back to arrays in it: ~10 us a plan)
+        hand_eta = np.concatenate((p_arm, R_arm[:, 0], R_arm[:, 1]))
+        slice_t = times[idx]
         slice_R = np.empty((n, 3, 3))
         _slices.quat_matrices(zeta[:, 3:7], idx, n, slice_R)
         slice_v = self._palm_velocity(zeta[idx], slice_R)
-        plan = self.planner.plan(
-            slice_t,
-            torch.from_numpy(pos[idx]),
-            torch.from_numpy(slice_R),
-            torch.from_numpy(slice_v),
-            hand_eta,
-        )
+        plan = self.planner.plan(slice_t, pos[idx], slice_R, slice_v, hand_eta)
         t_plan = time.perf_counter()
         self.n_plans += 1
         self.last_plan = plan
@@ -1351,9 +1346,7 @@ class Catcher:
             self.ever_feasible = True
             chosen = self._reachable_slice(plan, slice_t, float(t), late_ok=not sampling)
         if sampling and (chosen is None or chosen.excess > 0.0):
-            sampled = self._sampled_slice(
-                slice_t.numpy(), pos[idx], slice_R, slice_v, float(t), p_arm, R_arm, J_arm
-            )
+            sampled = self._sampled_slice(slice_t, pos[idx], slice_R, slice_v, float(t), p_arm, R_arm, J_arm)
             if sampled is not None and (chosen is None or sampled.excess < chosen.excess):
                 chosen = sampled
             limit = self.cfg.joint_reach.first_target_excess
@@ -1467,7 +1460,7 @@ class Catcher:
         )  # fmt: skip
 
     def _reachable_slice(
-        self, plan: PlanResult, times: torch.Tensor, t: float, late_ok: bool = True
+        self, plan: PlanResult, times: np.ndarray, t: float, late_ok: bool = True
     ) -> _Choice | None:
         """The most likely feasible slice whose pose the arm can get to in time.
 
@@ -1488,7 +1481,7 @@ class Catcher:
             return _Choice(float(plan.t), plan.eta.to(torch.float64), int(plan.index), 0.0)
         # Compiled, on views of the plan's tensors (in NumPy and lists the ranking took ~25 us). Slices with
         # no time left at all are not worth an IK.
-        ts = times.numpy()
+        ts = times
         cand = np.empty(len(ts), dtype=np.int64)
         n = _slices.candidate_slices(
             plan.slice_feasible.numpy(), plan.slice_log_likelihood.numpy(), int(plan.index), ts,
@@ -1580,7 +1573,7 @@ class Catcher:
         cfg = self.cfg
         if cfg.horizon_margin is None:
             return cfg.forecast_horizon
-        x = np.ascontiguousarray(self.ekf.zeta.numpy(), dtype=np.float64)
+        x = self.ekf.zeta_numpy()
         t, fall = self._window_grid
         # compiled: the same grid in NumPy took ~50 us
         i = _slices.window_end(x, t, fall, cfg.max_slice_distance**2, cfg.floor_z)

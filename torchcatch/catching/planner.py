@@ -1948,9 +1948,16 @@ class CatchPlanner:
 
     # ------------------------------------------------------------------ the search
     def plan(
-        self, forecast_t: Tensor, obj_p: Tensor, obj_R: Tensor, obj_v: Tensor, hand_eta: Tensor
+        self,
+        forecast_t: Tensor | np.ndarray,
+        obj_p: Tensor | np.ndarray,
+        obj_R: Tensor | np.ndarray,
+        obj_v: Tensor | np.ndarray,
+        hand_eta: Tensor | np.ndarray,
     ) -> PlanResult:
         """Best catching pose and time over all forecast slices at once.
+
+        The inputs are tensors or arrays; the compiled search reads float64 NumPy arrays without a copy.
 
         Args:
             forecast_t: (T,) times of the slices (s).

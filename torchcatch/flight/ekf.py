@@ -364,6 +364,11 @@ class PoseEKF:
         """:attr:`state`: the ``[p, q, p_dot, q_dot]`` estimate, as a sliding-mass filter's ``zeta`` (a copy)."""
         return self.state
 
+    def zeta_numpy(self) -> np.ndarray:
+        """:attr:`zeta` as a float64 NumPy array ``(14,)`` (a copy), without a tensor."""
+        self._need()
+        return self._xn.copy()
+
     @property
     def covariance(self) -> Tensor:
         """``(14, 14)`` current state covariance (a copy)."""
@@ -464,10 +469,16 @@ class PoseEKF:
             torch.linalg.LinAlgError: ``S = P[:7, :7] + R`` is not positive definite (only if the covariance
                 was corrupted); the filter is left at the prediction.
         """
+        self.observe(t, meas)
+        return self.state
+
+    def observe(self, t: float, meas: Any | None) -> None:
+        """:meth:`update` without its returned copy of the state (the online loop reads the filter's arrays:
+        :meth:`zeta_numpy`, :meth:`forecast_numpy`)."""
         self._predict(t)
         if meas is None:
             self.n_dropped += 1
-            return self.state
+            return
         if self._correct_fn is not None:
             status, nis = self._correct_fn(self._xn, self._Pn, _pose_array(meas, "PoseEKF.update"), self._r)
             if status > 0:
@@ -479,10 +490,9 @@ class PoseEKF:
             status = 0 if nis is not None else -1
         if status < 0:
             self.n_rejected += 1
-            return self.state
+            return
         self.last_nis = nis
         self.n_updates += 1
-        return self.state
 
     def _correct_torch(self, z: Tensor) -> float | None:
         """The correction in torch ops (the path without numba; the kernel's reference): its NIS, or ``None``.

@@ -391,6 +391,18 @@ def _slice_times(horizon: float, dt: float, t0: float) -> np.ndarray:
     return out_t
 
 
+@functools.lru_cache(maxsize=64)
+def _time_grid(horizon: float, step: float, dt: float, nodes_only: bool) -> tuple[np.ndarray, ...]:
+    """:func:`forecast_arrays`' grids from ``t0 = 0``: the RK4 ``steps``, the nodes' times ``[0, cumsum(steps)]``
+    and (unless ``nodes_only``) the slices' ``dt * k``, to which the caller adds ``t0`` (the same sums as
+    :func:`_steps` and :func:`_slice_times` make). Cached: the online loop's horizons take a few values, and
+    these list and array steps were ~15 us of each forecast. The arrays are shared: not to be written."""
+    steps = np.array(_steps(horizon, step), dtype=np.float64)
+    node_t = np.concatenate([[0.0], np.cumsum(steps)])
+    slice_t = None if nodes_only else dt * np.arange(len(_steps(horizon, dt)) + 1, dtype=np.float64)
+    return steps, node_t, slice_t
+
+
 def _step_count(step: float, dt: float) -> int:
     """:func:`step_multiple`, raising the ConfigError of ``forecast(step=...)`` when it is 0."""
     k = step_multiple(step, dt)
@@ -548,18 +560,19 @@ def forecast_arrays(
     if isinstance(args, str):
         return None
     k = 1 if step is None else _step_count(step, dt)
-    steps = _steps(float(horizon), float(k * dt))
+    steps, node_t, slice_t = _time_grid(float(horizon), float(k * dt), float(dt), k == 1)
     traj = np.empty((len(steps) + 1, 1, 14))
     traj[0, 0] = x0
     kernels.project_quaternion(traj[0, 0])
-    if steps:
-        kernels.rbf_rk4(traj, np.array(steps, dtype=np.float64), *args)
-    node_t = np.concatenate([[0.0], np.cumsum(steps)]) + t0
-    if steps:
+    if len(steps):
+        kernels.rbf_rk4(traj, steps, *args)
+    node_t = node_t + t0
+    if len(steps):
         node_t[-1] = t0 + horizon
     if k == 1 or len(steps) == 0:
         return node_t, traj[:, 0]
-    out_t = _slice_times(horizon, dt, t0)
+    out_t = t0 + slice_t
+    out_t[-1] = t0 + horizon
     out = np.empty((1, out_t.shape[0], 14))
     kernels.hermite_slices(np.ascontiguousarray(traj.transpose(1, 0, 2)), node_t, out_t, out)
     return out_t, out[0]

@@ -366,21 +366,22 @@ class SlidingMassModel(nn.Module):
         the last step before.
         """
         from torchcatch.flight import _forecast_numba, _sliding_numba
-        from torchcatch.flight.forecast import _slice_times, _step_count, _steps
+        from torchcatch.flight.forecast import _step_count, _time_grid
 
         k = 1 if step is None else _step_count(step, dt)
-        steps = _steps(float(horizon), float(k * dt))
+        steps, node_t, slice_t = _time_grid(float(horizon), float(k * dt), float(dt), k == 1)
         traj = np.empty((len(steps) + 1, SLIDING_STATE_DIM))
         traj[0] = x0
-        done = _sliding_numba.sm_rk4(traj, np.array(steps), *self.kernel_args(kernel_dtype)) if steps else 0
-        node_t = np.concatenate([[0.0], np.cumsum(steps)]) + t0
-        if steps:
+        done = _sliding_numba.sm_rk4(traj, steps, *self.kernel_args(kernel_dtype)) if len(steps) else 0
+        node_t = node_t + t0
+        if len(steps):
             node_t[-1] = t0 + horizon
         traj, node_t = traj[: done + 1], node_t[: done + 1]
         zeta = np.ascontiguousarray(traj[:, _ZETA])
         if k == 1 or done == 0:
             return node_t, traj, zeta
-        out_t = _slice_times(horizon, dt, t0)
+        out_t = t0 + slice_t
+        out_t[-1] = t0 + horizon
         out_t = out_t[out_t <= node_t[-1] + 1e-12]
         out = np.empty((1, out_t.shape[0], 14))
         _forecast_numba.hermite_slices(zeta[None], node_t, out_t, out)
@@ -542,6 +543,11 @@ class SlidingMassEKF:
             DataError: ``t`` not finite or before the filter's time; the model gave NaN or infinite values
                 (the filter is then left as it was).
         """
+        self._predict(t)
+        return self.state
+
+    def _predict(self, t: float) -> None:
+        """:meth:`predict` without its returned copy of the state."""
         self._need()
         t = float(t)
         if not math.isfinite(t):
@@ -552,7 +558,7 @@ class SlidingMassEKF:
                 f"SlidingMassEKF: time went backwards: filter at t={self.t}, measurement at t={t}"
             )
         if dt == 0:
-            return self.state
+            return
         n = max(1, math.ceil(dt / self.cfg.max_step - 1e-9))
         h = dt / n
         if self.backend == "numba":
@@ -585,7 +591,6 @@ class SlidingMassEKF:
                 f"SlidingMassEKF: the model gave NaN or infinite values predicting from t={self.t} to t={t}"
             )
         self.t = t
-        return self.state
 
     def update(self, t: float, meas: Any | None) -> Tensor:
         """Predict to ``t`` and correct with the pose ``meas (7,)`` if it is usable (``None``: dropped).
@@ -594,10 +599,15 @@ class SlidingMassEKF:
             ShapeError: ``meas`` is not ``(7,)``.  DataError: as :meth:`predict`.
             torch.linalg.LinAlgError: the innovation covariance is not positive definite.
         """
-        self.predict(t)
+        self.observe(t, meas)
+        return self.state
+
+    def observe(self, t: float, meas: Any | None) -> None:
+        """:meth:`update` without its returned copy of the state (the online loop's path)."""
+        self._predict(t)
         if meas is None:
             self.n_dropped += 1
-            return self.state
+            return
         if self.backend == "numba":  # NumPy in, the checks in the kernel: ~10 torch calls less a measurement
             from torchcatch.flight._sliding_numba import sm_ekf_correct
 
@@ -609,20 +619,19 @@ class SlidingMassEKF:
                 )
             if status < 0:
                 self.n_rejected += 1
-                return self.state
+                return
             self.last_nis = nis
             self.n_updates += 1
             self._clip()
-            return self.state
+            return
         z = _as_pose(meas, "SlidingMassEKF.update").detach()
         if not _valid_pose(z):
             self.n_rejected += 1
-            return self.state
+            return
         x, self._P, self.last_nis = pose_correction(self._x, self._P, z, torch.diag(self._R), self.t)
         self._x = project_quaternion(x[None])[0]
         self.n_updates += 1
         self._clip()
-        return self.state
 
     def _clip(self) -> None:
         """The mass's offset into its widened joint range, its rate within ``max_offset_rate`` (in place)."""
@@ -635,6 +644,11 @@ class SlidingMassEKF:
         """``(14,)`` the pose part ``[p, q, p_dot, q_dot]`` of the estimate, as :attr:`PoseEKF.state` (a copy)."""
         self._need()
         return torch.from_numpy(self._x.numpy()[_ZETA])
+
+    def zeta_numpy(self) -> np.ndarray:
+        """:attr:`zeta` as a float64 NumPy array ``(14,)`` (a copy), without a tensor."""
+        self._need()
+        return self._x.numpy()[_ZETA]
 
     def forecast_numpy(
         self, horizon: float, dt: float = 0.01, step: float | None = None, kernel_dtype: str = "float64"
