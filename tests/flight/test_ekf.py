@@ -320,3 +320,19 @@ def test_observe_is_update_without_the_returned_state(drag_model, flight):
     np.testing.assert_array_equal(x, a.zeta.numpy())
     x[:] = 0.0  # a copy: the filter's state is not written
     assert float(a.state[3:7].norm()) == pytest.approx(1.0)
+
+
+def test_initial_state_does_not_depend_on_memory_layout():
+    # torch's LAPACK (MKL) solved this fit with last-bit differences that followed the arrays' alignment
+    # (3 distinct results in 3000 calls), so one throw could start from different states from run to run.
+    rng = np.random.default_rng(0)
+    times = np.array([0.0, 1.0, 2.0]) / 240.0
+    meas = rng.normal(size=(3, 7))
+    results, held = set(), []
+    for i in range(2000):
+        held.append(torch.empty(1 + (i * 7919) % 37, dtype=torch.float64))  # moves the next allocations
+        if len(held) > 40:
+            held.pop((i * 104729) % len(held))
+        _, x, P = init_from_measurements(torch.as_tensor(times), torch.as_tensor(meas), CFG)
+        results.add(x.numpy().tobytes() + P.numpy().tobytes())
+    assert len(results) == 1

@@ -279,6 +279,12 @@ _WRIST_JOINTS = slice(4, 7)
 _SPHERICAL_TOL = 1e-6
 
 
+def _lstsq(A: Tensor, b: Tensor) -> Tensor:
+    """The least-squares solution of ``A x = b`` (float64), in NumPy: torch's LAPACK (MKL) returns last-bit
+    differences that follow the arrays' memory alignment, and a fit should not change from run to run."""
+    return torch.from_numpy(np.linalg.lstsq(A.numpy(), b.numpy(), rcond=None)[0])
+
+
 @dataclasses.dataclass(frozen=True)
 class WristShell:
     """A kinematic bound of the reachable space that a Gaussian mixture cannot express: the wrist shell.
@@ -406,7 +412,7 @@ class WristShell:
         qb[:, : _WRIST_JOINTS.start] = qa[:, : _WRIST_JOINTS.start]
         (pa, Ra), (pb, Rb) = chain.fk(qa), chain.fk(qb)
         A, b = (Ra - Rb).reshape(-1, 3), (pb - pa).reshape(-1)
-        offset = torch.linalg.lstsq(A, b[:, None]).solution[:, 0]
+        offset = _lstsq(A, b)
         res_w = float((A @ offset - b).abs().max())
 
         groups = 20
@@ -417,7 +423,7 @@ class WristShell:
         w = p + R @ offset
         onehot = torch.eye(groups, dtype=torch.float64).repeat_interleave(per, dim=0)
         A2, b2 = torch.cat([2.0 * w, onehot], dim=1), (w * w).sum(-1)
-        center = torch.linalg.lstsq(A2, b2[:, None]).solution[:3, 0]
+        center = _lstsq(A2, b2)[:3]
         # Within an elbow group the distance must not vary: its spread is the shoulder fit's residual.
         spread = torch.linalg.vector_norm(w - center, dim=-1).view(groups, per)
         res_s = float((spread.amax(1) - spread.amin(1)).max())

@@ -208,17 +208,19 @@ def init_from_measurements(times: Any, meas: Any, cfg: EKFConfig) -> tuple[float
         P[7:10, 7:10] = torch.eye(3, dtype=torch.float64) * cfg.init_vel_std**2
         P[10:, 10:] = torch.eye(4, dtype=torch.float64) * cfg.init_quat_rate_std**2
     else:
-        tau = times - times[-1]
-        V = torch.stack([tau**i for i in range(min(k, 3))], dim=1)  # (K, degree + 1)
-        coef = torch.linalg.lstsq(V, meas).solution  # (degree + 1, 7)
+        # In NumPy: torch's LAPACK (MKL) gives results that differ in the last bits with the arrays' memory
+        # alignment, so the same throw could start from different states from run to run.
+        tau = (times - times[-1]).numpy()
+        V = np.stack([tau**i for i in range(min(k, 3))], axis=1)  # (K, degree + 1)
+        coef = torch.from_numpy(np.linalg.lstsq(V, meas.numpy(), rcond=None)[0])  # (degree + 1, 7)
         x[:7], x[7:] = coef[0], coef[1]
-        M = torch.linalg.inv(V.T @ V)[:2, :2]  # covariance of (value, slope) per unit noise variance
+        M = np.linalg.inv(V.T @ V)[:2, :2]  # covariance of (value, slope) per unit noise variance
         eye = torch.diag(var)
         P[:7, :7], P[:7, 7:], P[7:, :7], P[7:, 7:] = (
-            M[0, 0] * eye,
-            M[0, 1] * eye,
-            M[1, 0] * eye,
-            M[1, 1] * eye,
+            float(M[0, 0]) * eye,
+            float(M[0, 1]) * eye,
+            float(M[1, 0]) * eye,
+            float(M[1, 1]) * eye,
         )
     project_quaternion_(x[None])
     return float(times[-1]), x, P
