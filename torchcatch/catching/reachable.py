@@ -282,7 +282,8 @@ _SPHERICAL_TOL = 1e-6
 def _lstsq(A: Tensor, b: Tensor) -> Tensor:
     """The least-squares solution of ``A x = b`` (float64), in NumPy: torch's LAPACK (MKL) returns last-bit
     differences that follow the arrays' memory alignment, and a fit should not change from run to run."""
-    return torch.from_numpy(np.linalg.lstsq(A.numpy(), b.numpy(), rcond=None)[0])
+    A_np, b_np = (x.detach().cpu().numpy() for x in (A, b))
+    return torch.from_numpy(np.linalg.lstsq(A_np, b_np, rcond=None)[0]).to(A.device)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -210,9 +210,10 @@ def init_from_measurements(times: Any, meas: Any, cfg: EKFConfig) -> tuple[float
     else:
         # In NumPy: torch's LAPACK (MKL) gives results that differ in the last bits with the arrays' memory
         # alignment, so the same throw could start from different states from run to run.
-        tau = (times - times[-1]).numpy()
+        tau = (times - times[-1]).detach().cpu().numpy()
         V = np.stack([tau**i for i in range(min(k, 3))], axis=1)  # (K, degree + 1)
-        coef = torch.from_numpy(np.linalg.lstsq(V, meas.numpy(), rcond=None)[0])  # (degree + 1, 7)
+        z = meas.detach().cpu().numpy()
+        coef = torch.from_numpy(np.linalg.lstsq(V, z, rcond=None)[0])  # (degree + 1, 7)
         x[:7], x[7:] = coef[0], coef[1]
         M = np.linalg.inv(V.T @ V)[:2, :2]  # covariance of (value, slope) per unit noise variance
         eye = torch.diag(var)
