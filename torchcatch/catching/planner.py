@@ -1387,13 +1387,10 @@ def _nb_search(
         t = visit[vi]
         vi += 1
         Rt, pt = R[t], p[t]
-        skip = vi > forced_from or (
-            prune_slices
-            and (
-                (best_only and bound[t] < best_feasible - 1e-6)
-                or (bound[t] < thr_sum - 1e-6 and bound[t] < best_joint - 1e-6)
-            )
-        )
+        # The joint a slice's bound must reach not to be skipped: the best feasible joint found (best_only),
+        # or the lower of the thresholds' sum (never feasible) and the best joint found (never the fallback).
+        line = max(best_feasible if best_only else -np.inf, min(thr_sum, best_joint))
+        skip = vi > forced_from or (prune_slices and bound[t] < line - 1e-6)
         count = 0
         if not skip:
             mu_m = mu_mt[t]
@@ -1427,15 +1424,11 @@ def _nb_search(
                     count = _nb_insert(cand_v, cand_i, count, base - 0.5 * q, k * L + l_)
             # the slice's own bound (the sum over pairs of their maxima): no ascent if it cannot be chosen
             tight = _nb_logsumexp(pair_b, pair_top)
-            skip = prune_slices and (
-                (best_only and tight < best_feasible - 1e-6)
-                or (tight < thr_sum - 1e-6 and tight < best_joint - 1e-6)
-            )
+            skip = prune_slices and tight < line - 1e-6
         if not skip:
             # Near being skipped, the exact pairs' maxima are refined by the palm cone (its column linear
             # in eta): cos palm_d, the margin below the retraction's cos_t, so rounding cannot break it.
-            need = tight - max(best_feasible if best_only else -np.inf, min(thr_sum, best_joint))
-            refine = prune_slices and moving[t] and col < 2 and need < _REFINE_BAND
+            refine = prune_slices and moving[t] and col < 2 and tight - line < _REFINE_BAND
             moved_sum = 0.0
             if refine:
                 for a in range(3):
@@ -1519,9 +1512,7 @@ def _nb_search(
                     for i in range(K * L):
                         top2 = max(top2, pair_b[i])
                     tight = _nb_logsumexp(pair_b, top2)
-                skip = (best_only and tight < best_feasible - 1e-6) or (
-                    tight < thr_sum - 1e-6 and tight < best_joint - 1e-6
-                )
+                skip = tight < line - 1e-6
         if skip:
             for i in range(9):
                 e[i] = hand[i]
