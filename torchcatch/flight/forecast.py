@@ -386,21 +386,25 @@ def _steps(horizon: float, dt: float) -> list[float]:
 
 def _slice_times(horizon: float, dt: float, t0: float) -> np.ndarray:
     """``(T,)`` slice times ``t0 + k dt`` of a forecast, the last one exactly ``t0 + horizon``."""
-    out_t = t0 + dt * np.arange(len(_steps(float(horizon), float(dt))) + 1, dtype=np.float64)
+    out_t = t0 + _slice_offsets(float(horizon), float(dt))
     out_t[-1] = t0 + horizon
     return out_t
 
 
 @functools.lru_cache(maxsize=64)
-def _time_grid(horizon: float, step: float, dt: float, nodes_only: bool) -> tuple[np.ndarray, ...]:
-    """:func:`forecast_arrays`' grids from ``t0 = 0``: the RK4 ``steps``, the nodes' times ``[0, cumsum(steps)]``
-    and (unless ``nodes_only``) the slices' ``dt * k``, to which the caller adds ``t0`` (the same sums as
-    :func:`_steps` and :func:`_slice_times` make). Cached: the online loop's horizons take a few values, and
-    these list and array steps were ~15 us of each forecast. The arrays are shared: not to be written."""
+def _slice_offsets(horizon: float, dt: float) -> np.ndarray:
+    """``dt * k`` of :func:`_slice_times` (shared: not to be written). Cached, as :func:`_time_grid`."""
+    return dt * np.arange(len(_steps(horizon, dt)) + 1, dtype=np.float64)
+
+
+@functools.lru_cache(maxsize=64)
+def _time_grid(horizon: float, step: float) -> tuple[np.ndarray, np.ndarray]:
+    """The RK4 ``steps`` of a forecast (:func:`_steps`) as an array and the nodes' times from ``t0 = 0``,
+    ``[0, cumsum(steps)]``, to which the caller adds ``t0``. Cached: the online loop's horizons take a few
+    values, and these list and array steps were ~15 us of each forecast. The arrays are shared: not to be
+    written."""
     steps = np.array(_steps(horizon, step), dtype=np.float64)
-    node_t = np.concatenate([[0.0], np.cumsum(steps)])
-    slice_t = None if nodes_only else dt * np.arange(len(_steps(horizon, dt)) + 1, dtype=np.float64)
-    return steps, node_t, slice_t
+    return steps, np.concatenate([[0.0], np.cumsum(steps)])
 
 
 def _step_count(step: float, dt: float) -> int:
@@ -560,7 +564,7 @@ def forecast_arrays(
     if isinstance(args, str):
         return None
     k = 1 if step is None else _step_count(step, dt)
-    steps, node_t, slice_t = _time_grid(float(horizon), float(k * dt), float(dt), k == 1)
+    steps, node_t = _time_grid(float(horizon), float(k * dt))
     traj = np.empty((len(steps) + 1, 1, 14))
     traj[0, 0] = x0
     kernels.project_quaternion(traj[0, 0])
@@ -571,8 +575,7 @@ def forecast_arrays(
         node_t[-1] = t0 + horizon
     if k == 1 or len(steps) == 0:
         return node_t, traj[:, 0]
-    out_t = t0 + slice_t
-    out_t[-1] = t0 + horizon
+    out_t = _slice_times(horizon, dt, t0)
     out = np.empty((1, out_t.shape[0], 14))
     kernels.hermite_slices(np.ascontiguousarray(traj.transpose(1, 0, 2)), node_t, out_t, out)
     return out_t, out[0]

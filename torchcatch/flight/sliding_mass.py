@@ -366,10 +366,10 @@ class SlidingMassModel(nn.Module):
         the last step before.
         """
         from torchcatch.flight import _forecast_numba, _sliding_numba
-        from torchcatch.flight.forecast import _step_count, _time_grid
+        from torchcatch.flight.forecast import _slice_times, _step_count, _time_grid
 
         k = 1 if step is None else _step_count(step, dt)
-        steps, node_t, slice_t = _time_grid(float(horizon), float(k * dt), float(dt), k == 1)
+        steps, node_t = _time_grid(float(horizon), float(k * dt))
         traj = np.empty((len(steps) + 1, SLIDING_STATE_DIM))
         traj[0] = x0
         done = _sliding_numba.sm_rk4(traj, steps, *self.kernel_args(kernel_dtype)) if len(steps) else 0
@@ -380,8 +380,7 @@ class SlidingMassModel(nn.Module):
         zeta = np.ascontiguousarray(traj[:, _ZETA])
         if k == 1 or done == 0:
             return node_t, traj, zeta
-        out_t = t0 + slice_t
-        out_t[-1] = t0 + horizon
+        out_t = _slice_times(horizon, dt, t0)
         out_t = out_t[out_t <= node_t[-1] + 1e-12]
         out = np.empty((1, out_t.shape[0], 14))
         _forecast_numba.hermite_slices(zeta[None], node_t, out_t, out)
