@@ -1460,9 +1460,10 @@ class Catcher:
         )  # fmt: skip
 
     def _reachable_slice(
-        self, plan: PlanResult, times: np.ndarray, t: float, late_ok: bool = True
+        self, plan: PlanResult, ts: np.ndarray, t: float, late_ok: bool = True
     ) -> _Choice | None:
-        """The most likely feasible slice whose pose the arm can get to in time.
+        """The most likely feasible slice whose pose the arm can get to in time; ``ts (T,)``: the plan's slice
+        times.
 
         The reachable-space density says a pose is reachable by *some* configuration; the arm has to
         get there from the one it is in. From the commanded joints, ``joint_reach.iters`` DLS updates
@@ -1481,7 +1482,6 @@ class Catcher:
             return _Choice(float(plan.t), plan.eta.to(torch.float64), int(plan.index), 0.0)
         # Compiled, on views of the plan's tensors (in NumPy and lists the ranking took ~25 us). Slices with
         # no time left at all are not worth an IK.
-        ts = times
         cand = np.empty(len(ts), dtype=np.int64)
         n = _slices.candidate_slices(
             plan.slice_feasible.numpy(), plan.slice_log_likelihood.numpy(), int(plan.index), ts,
