@@ -153,6 +153,9 @@ class CatchingEvalConfig:
         servo_kp: stiffness of robosuite's joint-position servo, 1/s^2
             (:func:`torchcatch.sim.robot.controller_config`; natural frequency ``sqrt(kp)``).
         servo_damping_ratio: its damping ratio.
+        servo_feedforward: send the joint targets ahead of the filtered command by the servo's lag behind a
+            ramp (``catcher.motion.servo_lead`` = :func:`torchcatch.sim.robot.servo_lag` of these gains):
+            velocity feed-forward, so that the arm follows the command without that lag.
         video_throws: throws of the first object rendered into ``catching.mp4`` (0: no video).
         video_fps: frames per second of the video (simulated time).
         video_size: width and height of the video, pixels.
@@ -181,6 +184,7 @@ class CatchingEvalConfig:
     home_qpos: list[float] | None = None
     servo_kp: float = 1000.0
     servo_damping_ratio: float = 1.0
+    servo_feedforward: bool = False
     video_throws: int = 2
     video_fps: float = 25.0
     video_size: list[int] = dataclasses.field(default_factory=lambda: [320, 240])
@@ -206,6 +210,11 @@ class CatchingEvalConfig:
             for key, value in ((name, name), (f"{name}: {air}", air)):
                 if value not in _ALL_OBJECTS:
                     raise ConfigError(f"key 'sliding_mass.{key}': {unknown('object', value, _ALL_OBJECTS)}")
+        if self.servo_feedforward and self.catcher.motion.servo_lead != 0.0:
+            raise ConfigError(
+                "servo_feedforward sets catcher.motion.servo_lead from the servo's gains; got both (servo_lead "
+                f"{self.catcher.motion.servo_lead!r}): set one of them"
+            )
         if self.sliding_mass and self.catcher.forecast_source == "true_state":
             raise ConfigError(
                 "catcher.forecast_source 'true_state' forecasts 14-D dynamics from the true flight, which has no "
@@ -213,11 +222,18 @@ class CatchingEvalConfig:
             )
 
     def catcher_for(self, name: str) -> CatcherConfig:
-        """The online loop's config for object ``name``: ``catcher`` with its ``close_lead`` if one is set."""
-        if name not in self.close_lead:
+        """The online loop's config for object ``name``: ``catcher`` with its ``close_lead`` if one is set and
+        the servo's lag as ``motion.servo_lead`` with ``servo_feedforward``."""
+        changes: dict[str, float] = {}
+        if name in self.close_lead:
+            changes["close_lead"] = self.close_lead[name]
+        if self.servo_feedforward:
+            from torchcatch.sim.robot import servo_lag
+
+            changes["servo_lead"] = servo_lag(self.servo_kp, self.servo_damping_ratio)
+        if not changes:
             return self.catcher
-        motion = dataclasses.replace(self.catcher.motion, close_lead=self.close_lead[name])
-        return dataclasses.replace(self.catcher, motion=motion)
+        return dataclasses.replace(self.catcher, motion=dataclasses.replace(self.catcher.motion, **changes))
 
     @property
     def object_list(self) -> list[str]:

@@ -782,6 +782,40 @@ def test_the_desired_palm_never_outruns_max_speed(parts, seds):
         MotionConfig(max_speed=0.0)
 
 
+def test_servo_lead_sends_the_filtered_command_ahead_by_its_velocity_and_changes_nothing_else(parts, seds):
+    from torchcatch.catching.online import Catcher, CatcherConfig, MotionConfig, Target
+    from torchcatch.flight import BallisticModel
+
+    chain, planner, cds = parts
+    p, R = chain.fk(torch.tensor(IIWA_HOME, dtype=torch.float64)[None])
+    lead = 0.0365
+    outs, cmds = {}, {}
+    for value in (0.0, lead):
+        c = Catcher(
+            chain,
+            planner,
+            BallisticModel(),
+            seds,
+            seds,
+            cds,
+            CatcherConfig(motion=MotionConfig(servo_lead=value)),
+        )
+        c.reset(c.home)
+        c.target = Target(p[0] + torch.tensor([0.2, -0.2, 0.1], dtype=torch.float64), R[0], 0.4, None)
+        outs[value], cmds[value] = [], [c.q_cmd.copy()]
+        for k in range(60):
+            outs[value].append(c.control(k * 0.002)[0])
+            cmds[value].append(c.q_cmd.copy())
+    plain, led, q_cmd = np.asarray(outs[0.0]), np.asarray(outs[lead]), np.asarray(cmds[lead])
+    np.testing.assert_array_equal(q_cmd, np.asarray(cmds[0.0]))  # the lead does not feed back
+    np.testing.assert_array_equal(plain, q_cmd[1:])
+    velocity = np.diff(q_cmd, axis=0) / 0.002
+    assert np.abs(velocity).max() > 0.5  # the arm is on its way
+    np.testing.assert_allclose(led, q_cmd[1:] + lead * velocity, rtol=0, atol=1e-12)
+    with pytest.raises(ConfigError, match="key 'servo_lead': expected a time >= 0"):
+        MotionConfig(servo_lead=-0.01)
+
+
 def test_joint_approach_goes_straight_in_joint_space_at_the_speed_fraction_and_ends_on_the_target(
     parts, seds
 ):

@@ -57,6 +57,28 @@ def test_close_lead_per_object_overrides_the_motion_config_of_that_object_only()
         config.from_dict(CatchingEvalConfig, {"close_lead": {"box": "soon"}})
 
 
+def test_servo_feedforward_sets_every_objects_servo_lead_to_the_servos_lag():
+    from eval.catching import CatchingEvalConfig
+    from torchcatch.sim.robot import servo_lag
+
+    cfg = config.from_dict(
+        CatchingEvalConfig, {"servo_kp": 3000.0, "servo_feedforward": True, "close_lead": {"hammer": 0.045}}
+    )
+    for name in ("box", "hammer"):
+        assert cfg.catcher_for(name).motion.servo_lead == pytest.approx(2.0 / 3000.0**0.5)
+    assert servo_lag(3000.0) == pytest.approx(0.03651, abs=1e-5)
+    assert cfg.catcher_for("hammer").motion.close_lead == 0.045  # both changes, the rest kept
+    assert cfg.catcher_for("box").motion.arrival_lead == cfg.catcher.motion.arrival_lead
+    off = config.from_dict(CatchingEvalConfig, {"servo_kp": 3000.0})
+    assert off.catcher_for("box") is off.catcher and off.catcher.motion.servo_lead == 0.0
+    with pytest.raises(
+        ConfigError, match="servo_feedforward sets catcher.motion.servo_lead .* set one of them"
+    ):
+        config.from_dict(
+            CatchingEvalConfig, {"servo_feedforward": True, "catcher": {"motion": {"servo_lead": 0.03}}}
+        )
+
+
 def test_sliding_mass_config_names_bad_objects_and_loads_the_water_as_a_state():
     from eval.catching import CatchingEvalConfig, _load_dynamics
     from torchcatch.flight import ObjectDynamics, SlidingMassModel

@@ -176,3 +176,25 @@ def test_robot_floor_contact_and_saturated_motors(env):
     d.qpos[m.joint("robot0_joint_4").qposadr[0]] = 0.0
     env.forward()
     assert env.robot_floor_contact() is True
+
+
+def test_servo_lag_is_the_servos_lag_behind_a_ramp_and_the_lead_takes_it_out(env):
+    from torchcatch.sim.hand import synergy_to_action
+    from torchcatch.sim.robot import servo_lag
+
+    lag = servo_lag()  # the fixture's servo: the default gains
+    speed, dt = 0.4, env.dt  # rad/s on joints 1 and 4, from home
+    ramp = np.zeros(7)
+    ramp[[0, 3]] = speed
+    errors = {}
+    for lead in (0.0, lag):
+        env.reset()
+        q0 = env.arm_qpos().copy()
+        for k in range(1, 201):  # 0.4 s: the servo's transient (time constant 1 / sqrt(kp) = 32 ms) long gone
+            q_des = q0 + ramp * k * dt
+            env.step(np.concatenate([q_des + lead * ramp, [float(synergy_to_action(0.0))]]))
+        errors[lead] = (q_des - env.arm_qpos())[[0, 3]]
+    np.testing.assert_allclose(errors[0.0], speed * lag, rtol=0.1)  # the arm a lag behind
+    assert np.abs(errors[lag]).max() < 0.05 * speed * lag  # on the ramp with the lead
+    with pytest.raises(ConfigError, match="controller gains must be positive"):
+        servo_lag(0.0)

@@ -139,8 +139,9 @@ class MotionConfig:
         boost_max: largest boost of both DS.
         timing_period: ticks between boost updates; the update integrates the DS forward, so it runs
             at 500 / timing_period Hz and the ticks in between reuse the boost.
-        arrival_lead: the DS aim to arrive this long before t* (s): the joint filter and the
-            robot's position servo lag behind the commanded pose.
+        arrival_lead: the DS aim to arrive this long before t* (s): the joint filter (``2 / filter_omega``
+            behind a ramp) and, without ``servo_lead``, the robot's position servo lag behind the commanded
+            pose.
         close_lead: if set, the fingers are commanded closed from ``t* - close_lead`` on (s), whatever
             CDS infers; None leaves the fingers to CDS alone (the paper).
         preshape: with ``close_lead`` set, the finger command is at most this (0 open .. 1 closed)
@@ -155,6 +156,12 @@ class MotionConfig:
         ik_iters: DLS updates per tick.
         ik: IK options (damping, orientation weight, ...).
         filter_omega: natural frequency of the critically damped joint filter, rad/s.
+        servo_lead: the joint targets sent to the robot lead the filtered command by this many seconds
+            of its velocity, ``q_cmd + servo_lead * q_cmd_dot`` (within the joint limits): velocity
+            feed-forward through a position servo. For robosuite's ``kp (q* - q) - kd q_dot`` it is
+            ``kd / kp = 2 damping_ratio / sqrt(kp)`` (0.0365 s at kp 3000), and the servo then follows a
+            ramp of the command without lag. 0: the command as filtered (the servo lags a ramp by that
+            time).
         approach: ``"ds"`` (the paper): the timed SEDS position and orientation DS move the desired palm
             and the IK follows it a DLS step per tick. ``"joint"``: the IK state goes straight in joint
             space to the target's DLS solution (``joint_iters`` updates from where it is, again when the
@@ -178,6 +185,7 @@ class MotionConfig:
     ik_iters: int = 1
     ik: IKConfig = dataclasses.field(default_factory=IKConfig)
     filter_omega: float = 60.0
+    servo_lead: float = 0.0
     approach: Literal["ds", "joint"] = "ds"
     joint_iters: int = 40
     joint_speed_fraction: float = 0.9
@@ -200,8 +208,10 @@ class MotionConfig:
             self, ("reach_radius", "orientation_radius", "timing_gain", "boost_max", "filter_omega"),
             ("timing_period", "ik_iters", "joint_iters"),
         )  # fmt: skip
-        if not (math.isfinite(self.arrival_lead) and self.arrival_lead >= 0):
-            raise ConfigError(f"key 'arrival_lead': expected a time >= 0 (s), got {self.arrival_lead!r}")
+        for name in ("arrival_lead", "servo_lead"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"key '{name}': expected a time >= 0 (s), got {value!r}")
         if self.close_lead is not None and not (math.isfinite(self.close_lead) and self.close_lead >= 0):
             raise ConfigError(f"key 'close_lead': expected null or a time >= 0 (s), got {self.close_lead!r}")
         for name in ("max_speed", "max_angular_speed"):
@@ -1755,6 +1765,9 @@ class Catcher:
         self.at_joint_limit = bool(
             np.any(self._q <= self.kin.lower + 1e-6) or np.any(self._q >= self.kin.upper - 1e-6)
         )
+        if m.servo_lead > 0.0:  # velocity feed-forward: the servo's lag behind a ramp taken out
+            lead = self.q_cmd + (m.servo_lead / dt) * (self.q_cmd - q_prev)
+            return np.clip(lead, self.kin.lower, self.kin.upper), self.synergy
         return self.q_cmd.copy(), self.synergy
 
     def _joint_approach(self, tgt: Target, tp: np.ndarray, tR: np.ndarray) -> None:

@@ -57,6 +57,7 @@ __all__ = [
     "robot_mjcf",
     "robot_model",
     "robot_names",
+    "servo_lag",
 ]
 
 # robosuite's naming: robot id 0 -> "robot0_", its right-arm gripper id "0_right" -> "gripper0_right_".
@@ -418,6 +419,19 @@ def controller_config(kp: float = 1000.0, damping_ratio: float = 1.0) -> dict[st
             }
         },
     }
+
+
+def servo_lag(kp: float = 1000.0, damping_ratio: float = 1.0) -> float:
+    """How far (s) the joint-position servo of :func:`controller_config` lags behind a ramp of its target.
+
+    With ``tau = M (kp (q* - q) - kd q_dot)`` a target moving at a constant speed ``v`` is followed at
+    the same speed ``kd v / kp`` behind, ``kd / kp = 2 damping_ratio / sqrt(kp)`` seconds (0.0632 s at the
+    default kp, 0.0365 s at 3000). A target sent that much ahead of the desired joints, ``q + lag q_dot``,
+    turns the law into ``kp (q - q_arm) + kd (q_dot - q_dot_arm)``: velocity feed-forward, no lag on a ramp
+    (:class:`torchcatch.catching.online.MotionConfig`'s ``servo_lead``).
+    """
+    controller_config(kp, damping_ratio)  # validates the gains
+    return 2.0 * damping_ratio / math.sqrt(kp)
 
 
 class JointPositionServo:
