@@ -576,6 +576,7 @@ def _metrics(cfg: CatchingEvalConfig, records: list[dict[str, Any]], wall: float
     out["velocity_preset"] = cfg.catcher.limits.velocity_preset
     out["throw_preset"] = {name: throw_for(cfg, name).preset for name in cfg.object_list}
     out["close_lead"] = {name: cfg.catcher_for(name).motion.close_lead for name in cfg.object_list}
+    out["servo_lead"] = cfg.catcher_for(cfg.object_list[0]).motion.servo_lead  # the same for every object
     out["workers"] = cfg.workers
     out["wall_s"] = wall
     out["models"] = {k: v for r in records for k, v in r.get("models", {}).items()}  # every object's files
