@@ -750,24 +750,25 @@ def test_plans_near_the_floor_are_not_followed(parts, seds):
     assert off._within_reach(_eta([0.5, 0.0, 0.20]))
 
 
-def test_the_desired_palm_never_outruns_max_speed(parts, seds):
-    from torchcatch.catching.online import Catcher, CatcherConfig, MotionConfig, Target
+def _catcher_moving(parts, seds, motion):
+    """A catcher with these motion options, reset to its ready posture (its target to be set)."""
+    from torchcatch.catching.online import Catcher, CatcherConfig
     from torchcatch.flight import BallisticModel
 
     chain, planner, cds = parts
+    c = Catcher(chain, planner, BallisticModel(), seds, seds, cds, CatcherConfig(motion=motion))
+    c.reset(c.home)
+    return c
+
+
+def test_the_desired_palm_never_outruns_max_speed(parts, seds):
+    from torchcatch.catching.online import MotionConfig, Target
+
+    chain = parts[0]
     p, R = chain.fk(torch.tensor(IIWA_HOME, dtype=torch.float64)[None])
     speeds = {}
     for cap in (None, 1.5):
-        c = Catcher(
-            chain,
-            planner,
-            BallisticModel(),
-            seds,
-            seds,
-            cds,
-            CatcherConfig(motion=MotionConfig(max_speed=cap)),
-        )
-        c.reset(c.home)
+        c = _catcher_moving(parts, seds, MotionConfig(max_speed=cap))
         c.target = Target(
             p[0] + torch.tensor([0.3, -0.3, 0.0], dtype=torch.float64), R[0], 0.25, None
         )  # 0.42 m in 0.1 s
@@ -783,24 +784,14 @@ def test_the_desired_palm_never_outruns_max_speed(parts, seds):
 
 
 def test_servo_lead_sends_the_filtered_command_ahead_by_its_velocity_and_changes_nothing_else(parts, seds):
-    from torchcatch.catching.online import Catcher, CatcherConfig, MotionConfig, Target
-    from torchcatch.flight import BallisticModel
+    from torchcatch.catching.online import MotionConfig, Target
 
-    chain, planner, cds = parts
+    chain = parts[0]
     p, R = chain.fk(torch.tensor(IIWA_HOME, dtype=torch.float64)[None])
     lead = 0.0365
     outs, cmds = {}, {}
     for value in (0.0, lead):
-        c = Catcher(
-            chain,
-            planner,
-            BallisticModel(),
-            seds,
-            seds,
-            cds,
-            CatcherConfig(motion=MotionConfig(servo_lead=value)),
-        )
-        c.reset(c.home)
+        c = _catcher_moving(parts, seds, MotionConfig(servo_lead=value))
         c.target = Target(p[0] + torch.tensor([0.2, -0.2, 0.1], dtype=torch.float64), R[0], 0.4, None)
         outs[value], cmds[value] = [], [c.q_cmd.copy()]
         for k in range(60):
