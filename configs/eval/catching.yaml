@@ -110,7 +110,7 @@ catcher:
     arrival_lead: 0.05       # s; aim the DS this much before t*: the filter lags a joint ramp by 2/omega = 33 ms
                              # (the servo's own 2/sqrt(kp) = 37 ms is fed forward, servo_feedforward below). Without
                              # the feed-forward 0.10 (at kp 1000, 63 ms of servo lag: 0.15; 0.05 left the palm
-                             # 0.1-0.3 m short). With it, seed 1000: 0.06 170, 0.05 172, 0.04 171 of 211
+                             # 0.1-0.3 m short). With it, seed 1000: 0.06 170, 0.05 171, 0.04 171 of 211
     close_lead: 0.03         # s; fingers commanded closed from t* - 0.03 on (the hand closes in ~76 ms) ...
     preshape: 0.0            # ... and held open before: CDS alone closed them as the desired palm (which
                              # arrives arrival_lead early) neared the target, so objects bounced off closed fingers
@@ -204,7 +204,7 @@ servo_kp: 3000.0             # robosuite joint-position servo stiffness (1/s^2; 
 servo_damping_ratio: 1.0
 servo_feedforward: true      # joint targets sent 2/sqrt(kp) = 37 ms of their velocity ahead (velocity feed-forward:
                              # the servo follows a ramp without lag) and arrival_lead 0.05 instead of 0.10. Seeds
-                             # 1000 / 4000 / 5000: 172 / 168 / 167 against 167 / 164 / 162 (23 throws gained, 9
+                             # 1000 / 4000 / 5000: 171 / 168 / 167 against 167 / 164 / 162 (23 throws gained, 10
                              # lost; late 17 -> 13, bounced 13 -> 9 on seed 1000); motors saturate longer (median
                              # 124 against 28 ticks a throw); acceleration limits that keep them in range: 168
 video_throws: 2
