@@ -14,7 +14,9 @@ each run's throws by their own direction): whether a change moved where objects 
 
 Each run's ``config.yaml`` (written by ``eval.catching``) is compared too: ``config_diff`` lists every
 setting that differs (``{key: [a, b]}``, output and logging options left out), so that a comparison says
-what changed between the runs and not only what the runs were named.
+what changed between the runs and not only what the runs were named. ``catcher.motion.servo_lead`` is the lead
+that ran, from ``metrics.json`` where it records one: ``servo_feedforward`` sets it from the servo's gains and
+leaves the configured 0 in ``config.yaml``.
 
 Writes ``comparison.json`` in ``--out_dir`` (default: RUN_B) and prints it as the last stdout line.
 """
@@ -86,6 +88,11 @@ def config_diff(run_a: str | Path, run_b: str | Path) -> dict[str, list[Any]] | 
     if not all(p.is_file() for p in paths):
         return None
     fa, fb = (_flat(yaml.safe_load(p.read_text()) or {}) for p in paths)
+    for run, flat in ((run_a, fa), (run_b, fb)):  # the lead that ran (servo_feedforward sets it)
+        metrics = Path(run) / "metrics.json"
+        ran = json.loads(metrics.read_text()).get("servo_lead") if metrics.is_file() else None
+        if ran is not None:
+            flat["catcher.motion.servo_lead"] = ran
     keys = sorted(set(fa) | set(fb))
     return {k: [fa.get(k), fb.get(k)] for k in keys if k not in _NOT_COMPARED and fa.get(k) != fb.get(k)}
 
