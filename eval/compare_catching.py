@@ -15,7 +15,7 @@ each run's throws by their own direction): whether a change moved where objects 
 Each run's ``config.yaml`` (written by ``eval.catching``) is compared too: ``config_diff`` lists every
 setting that differs (``{key: [a, b]}``, output and logging options left out), so that a comparison says
 what changed between the runs and not only what the runs were named. ``catcher.motion.servo_lead`` is the lead
-that ran, from ``metrics.json`` where it records one: ``servo_feedforward`` sets it from the servo's gains and
+that ran: ``servo_feedforward`` sets it from the servo's gains (``servo_lag(servo_kp, servo_damping_ratio)``) and
 leaves the configured 0 in ``config.yaml``.
 
 Writes ``comparison.json`` in ``--out_dir`` (default: RUN_B) and prints it as the last stdout line.
@@ -36,6 +36,7 @@ from eval.common import count_by_direction, mcnemar_exact_p, wilson_interval
 from torchcatch.catching.online import CONTACT_DIRECTIONS, contact_direction
 from torchcatch.exceptions import ConfigError, DataError
 from torchcatch.io import read_json, write_json
+from torchcatch.sim.robot import servo_lag
 
 # Settings that do not change which throws are caught.
 _NOT_COMPARED = ("out_dir", "progress_bar", "workers", "video_throws", "video_fps", "video_size", "camera")
@@ -88,11 +89,10 @@ def config_diff(run_a: str | Path, run_b: str | Path) -> dict[str, list[Any]] | 
     if not all(p.is_file() for p in paths):
         return None
     fa, fb = (_flat(yaml.safe_load(p.read_text()) or {}) for p in paths)
-    for run, flat in ((run_a, fa), (run_b, fb)):  # the lead that ran (servo_feedforward sets it)
-        metrics = Path(run) / "metrics.json"
-        ran = json.loads(metrics.read_text()).get("servo_lead") if metrics.is_file() else None
-        if ran is not None:
-            flat["catcher.motion.servo_lead"] = ran
+    for flat in (fa, fb):  # the lead that ran: servo_feedforward sets it from the servo's gains
+        if flat.get("servo_feedforward"):
+            kp, ratio = flat.get("servo_kp", 1000.0), flat.get("servo_damping_ratio", 1.0)
+            flat["catcher.motion.servo_lead"] = servo_lag(kp, ratio)
     keys = sorted(set(fa) | set(fb))
     return {k: [fa.get(k), fb.get(k)] for k in keys if k not in _NOT_COMPARED and fa.get(k) != fb.get(k)}
 

@@ -119,7 +119,7 @@ def test_compare_names_the_settings_that_differ_between_the_runs_configs(tmp_pat
 
 def test_config_diff_compares_the_servo_lead_that_ran_not_the_configured_zero(tmp_path):
     """``servo_feedforward`` sets the lead from the servo's gains and leaves 0 in config.yaml: against a run with
-    the same lead set by hand, only the switch differs."""
+    the same lead set by hand, only the switch differs; against one without a lead, the lead differs too."""
     from eval.catching import CatchingEvalConfig
     from eval.compare_catching import config_diff
     from torchcatch import config
@@ -133,13 +133,10 @@ def test_config_diff_compares_the_servo_lead_that_ran_not_the_configured_zero(tm
         _run(tmp_path / name, 1000, {("bottle", 0): "success"})
         cfg = config.from_dict(CatchingEvalConfig, overrides)
         (tmp_path / name / "config.yaml").write_text(config.dump(cfg))
-        metrics = json.loads((tmp_path / name / "metrics.json").read_text())
-        metrics["servo_lead"] = cfg.catcher_for("bottle").motion.servo_lead  # as eval.catching records it
-        (tmp_path / name / "metrics.json").write_text(json.dumps(metrics))
     assert config_diff(tmp_path / "ff", tmp_path / "hand") == {"servo_feedforward": [True, False]}
-    _run(tmp_path / "old", 1000, {("bottle", 0): "success"})  # metrics.json without servo_lead: the config's
-    (tmp_path / "old" / "config.yaml").write_text(config.dump(config.from_dict(CatchingEvalConfig, {})))
-    diff = config_diff(tmp_path / "ff", tmp_path / "old")
+    _run(tmp_path / "none", 1000, {("bottle", 0): "success"})  # no lead at all
+    (tmp_path / "none" / "config.yaml").write_text(config.dump(config.from_dict(CatchingEvalConfig, {})))
+    diff = config_diff(tmp_path / "ff", tmp_path / "none")
     assert diff["catcher.motion.servo_lead"] == [lead, 0.0] and diff["servo_feedforward"] == [True, False]
 
 
