@@ -460,10 +460,20 @@ def chain_ik(parts):
     return chain, DLSIK(chain, JointLimits(), IKConfig(null_gain=0.1, rest=rest))
 
 
-def test_numpy_kinematics_and_dls_step_are_the_chains_and_the_solvers(chain_ik):
+@pytest.fixture(scope="module", params=[None, 0.05], ids=["limit_damping_none", "limit_damping_0.05"])
+def chain_ik_limit(parts, request):
+    """:func:`chain_ik` with and without ``limit_damping``: the three implementations of the update agree."""
+    from torchcatch.robot import DLSIK, IKConfig, JointLimits
+
+    rest = [0.0, -0.2, 0.0, 1.7, 0.0, 1.5, 0.0]
+    cfg = IKConfig(null_gain=0.1, rest=rest, limit_damping=request.param)
+    return parts[0], DLSIK(parts[0], JointLimits(), cfg)
+
+
+def test_numpy_kinematics_and_dls_step_are_the_chains_and_the_solvers(chain_ik_limit):
     from torchcatch.catching.online import ArmKinematics, _exp_rotation
 
-    chain, ik = chain_ik
+    chain, ik = chain_ik_limit
     kin = ArmKinematics(ik)
     assert kin.compiled  # the compiled kernels agreed with MuJoCo, so they are what is checked here
     rng = np.random.default_rng(0)
@@ -485,10 +495,10 @@ def test_numpy_kinematics_and_dls_step_are_the_chains_and_the_solvers(chain_ik):
         assert np.all(ours >= kin.lower) and np.all(ours <= kin.upper)
 
 
-def test_compiled_dls_step_is_the_numpy_one_over_many_updates(chain_ik):
+def test_compiled_dls_step_is_the_numpy_one_over_many_updates(chain_ik_limit):
     from torchcatch.catching.online import ArmKinematics, _exp_rotation
 
-    kin = ArmKinematics(chain_ik[1])
+    kin = ArmKinematics(chain_ik_limit[1])
     rng = np.random.default_rng(3)
     for _ in range(5):
         q = rng.uniform(kin.lower, kin.upper)
@@ -499,12 +509,43 @@ def test_compiled_dls_step_is_the_numpy_one_over_many_updates(chain_ik):
         np.testing.assert_allclose(ours, kin._dls_step_numpy(q, target_p, target_R, iters=40), atol=1e-9)
 
 
-def test_compiled_first_in_time_is_the_numpy_check(chain_ik):
+def test_limit_damping_stops_the_dls_update_zigzagging_against_a_joint_limit(parts):
+    """A palm pose that needs joint 6 0.14 rad past its limit (a box face seen in the loop): the undamped second
+    pass, joint 6 held, solves the 6-D task with the six other joints near a singularity and reverses them every
+    update by up to the 0.3 rad step cap; with ``limit_damping`` the updates settle next to the pose."""
+    from torchcatch.catching.online import ArmKinematics
+    from torchcatch.robot import DLSIK, IKConfig, JointLimits
+
+    rest = [-0.907, -1.422, -0.905, -1.617, 1.255, 0.959, -0.555]
+    q_past = np.array([-0.9, -1.0, -2.0, -0.6, 0.0, 2.15, -1.95])
+    runs = {}
+    for damping in (None, 0.05):
+        ik = DLSIK(parts[0], JointLimits(), IKConfig(null_gain=0.1, rest=rest, limit_damping=damping))
+        kin = ArmKinematics(ik)
+        p, R, _ = kin.fk_jacobian(q_past)
+        q = np.clip(q_past, kin.lower, kin.upper)
+        steps = []
+        for _ in range(100):  # 100 ticks of the online IK, the target held
+            q_next = kin.dls_step(q, p, R, iters=1)
+            steps.append(q_next - q)
+            q = q_next
+        d = np.array(steps)
+        reversed_ = (np.sign(d[1:]) != np.sign(d[:-1])) & (np.abs(d[1:]) > 0.01) & (np.abs(d[:-1]) > 0.01)
+        runs[damping] = (int(reversed_.any(1).sum()), float(np.abs(d[50:]).max()), q, p, kin)
+    zigzags, late_step, *_ = runs[None]
+    assert zigzags > 90 and late_step > 0.1  # the defect the option removes
+    zigzags, late_step, q, p, kin = runs[0.05]
+    assert zigzags <= 2 and late_step < 1e-4
+    assert q[5] == pytest.approx(kin.upper[5])  # held at the limit, the others as close as they get
+    assert np.linalg.norm(kin.fk_jacobian(q)[0] - p) < 0.02
+
+
+def test_compiled_first_in_time_is_the_numpy_check(chain_ik_limit):
     """The joint-reach check in one compiled call picks the same candidate as the NumPy reference: poses
     near and far (some the DLS does not get to), unnormalized columns, budgets either side of the need."""
     from torchcatch.catching.online import ArmKinematics, _exp_rotation
 
-    kin = ArmKinematics(chain_ik[1])
+    kin = ArmKinematics(chain_ik_limit[1])
     vel = np.radians([112.5, 112.5, 112.5, 112.5, 180.0, 180.0, 180.0])
     rng = np.random.default_rng(5)
     picks = []

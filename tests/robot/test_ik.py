@@ -165,6 +165,7 @@ def test_limits_outside_model_range_refused(chain):
         ({"damping": 2.0}, "damping_min <= damping <= damping_max"),
         ({"rest": [0.0]}, "'rest' needs 7 values"),
         ({"pos_tol": 0.0}, "'pos_tol' must be positive"),
+        ({"limit_damping": 0.0}, "'limit_damping' must be null or positive, got 0.0"),
     ],
 )
 def test_bad_config_refused(kwargs, message):

@@ -168,18 +168,20 @@ def _cho_solve_col(L, b, n):
 @_jit
 def dls_step(
     q, target_p, target_R, iters, q0, axes, anchors, p0, R0,
-    lower, upper, rest, w, damping, null_gain, max_step,
+    lower, upper, rest, w, damping, limit_damping, null_gain, max_step,
 ):  # fmt: skip
     """``iters`` DLS updates of ``q (n,)`` (a copy is returned) toward the palm pose ``(target_p, target_R)``.
 
     The steps of :meth:`torchcatch.catching.online.ArmKinematics.dls_step`: the weighted error
     ``w * [target_p - p; log(target_R R^T)]``, ``dq = Jf^T (Jf Jf^T + damping^2 I)^-1 e`` plus the
     null-space pull ``(I - Jf^T (Jf Jf^T + damping^2 I)^-1 Jf) null_gain (rest - q)``, a second pass
-    without the joints the first pushed past a limit, the step cap ``max_step`` and the limits.
+    (damped by ``limit_damping``) without the joints the first pushed past a limit, the step cap
+    ``max_step`` and the limits.
     """
     n = q.shape[0]
     q = np.minimum(np.maximum(q.copy(), lower), upper)
-    lam2 = damping * damping
+    lam2_first = damping * damping
+    lam2_second = limit_damping * limit_damping
     p = np.empty(3)
     R = np.empty((3, 3))
     J = np.empty((6, n))
@@ -205,6 +207,7 @@ def dls_step(
         for j in range(n):
             free[j] = 1.0
         for _pass in range(2):
+            lam2 = lam2_first if _pass == 0 else lam2_second
             for a in range(6):
                 for j in range(n):
                     Jf[a, j] = w[a] * J[a, j] * free[j]
@@ -291,7 +294,7 @@ def _pose_errors(q, tp, tR, q0, axes, anchors, p0, R0, p, R, J, E, r):
 @_jit
 def first_in_time(
     q, etas, budgets, iters, q0, axes, anchors, p0, R0,
-    lower, upper, rest, w, damping, null_gain, max_step, vel, pos_tol, rot_tol, needs,
+    lower, upper, rest, w, damping, limit_damping, null_gain, max_step, vel, pos_tol, rot_tol, needs,
 ):  # fmt: skip
     """The first ``k`` whose palm pose ``etas[k] = [p; R e1; R e2] (9,)`` the arm gets to from ``q (n,)`` in
     ``budgets[k]`` seconds, or -1 (the online loop's joint-reach check, its candidates in one call).
@@ -315,8 +318,9 @@ def first_in_time(
             tp[a] = etas[k, a]
         _gram_schmidt(etas[k, 3:6], etas[k, 6:9], tR)
         qk = dls_step(
-            q, tp, tR, iters, q0, axes, anchors, p0, R0, lower, upper, rest, w, damping, null_gain, max_step
-        )
+            q, tp, tR, iters, q0, axes, anchors, p0, R0, lower, upper, rest, w, damping, limit_damping, null_gain,
+            max_step,
+        )  # fmt: skip
         e_p, e_r = _pose_errors(qk, tp, tR, q0, axes, anchors, p0, R0, p, R, J, E, r)
         if e_p > pos_tol or e_r > rot_tol:
             needs[k] = np.inf

@@ -907,6 +907,8 @@ class ArmKinematics:
             0.5 * (self.lower + self.upper) if cfg.rest is None else np.asarray(cfg.rest, dtype=np.float64)
         )
         self.w = np.array([1.0, 1.0, 1.0, cfg.rot_weight, cfg.rot_weight, cfg.rot_weight])
+        # the damping of an update's second pass (IKConfig.limit_damping: at least the first pass's)
+        self.limit_damping = max(cfg.damping, cfg.damping if cfg.limit_damping is None else cfg.limit_damping)
         self._jacp = np.zeros((3, m.nv))
         self._jacr = np.zeros((3, m.nv))
         self._poe = self._product_of_exponentials()
@@ -965,7 +967,8 @@ class ArmKinematics:
         return self._nb.dls_step(
             np.ascontiguousarray(q, dtype=np.float64), np.ascontiguousarray(target_p, dtype=np.float64),
             np.ascontiguousarray(target_R, dtype=np.float64), int(iters), *self._poe, self.lower, self.upper,
-            self.rest, self.w, float(cfg.damping), float(cfg.null_gain), float(cfg.max_step),
+            self.rest, self.w, float(cfg.damping), float(self.limit_damping), float(cfg.null_gain),
+            float(cfg.max_step),
         )  # fmt: skip
 
     def first_in_time(
@@ -987,7 +990,8 @@ class ArmKinematics:
         return int(
             self._nb.first_in_time(
                 np.ascontiguousarray(q, dtype=np.float64), etas, budgets, int(iters), *self._poe, self.lower,
-                self.upper, self.rest, self.w, float(cfg.damping), float(null_gain), float(cfg.max_step),
+                self.upper, self.rest, self.w, float(cfg.damping), float(self.limit_damping), float(null_gain),
+                float(cfg.max_step),
                 np.ascontiguousarray(vel, dtype=np.float64), float(pos_tol), float(rot_tol),
                 np.empty(len(etas)) if needs is None else needs,
             )
@@ -1038,15 +1042,14 @@ class ArmKinematics:
         null_gain = cfg.null_gain if null_gain is None else null_gain
         lower, upper = self.lower, self.upper
         q = np.minimum(np.maximum(q, lower), upper)
-        lam2 = cfg.damping**2
         for _ in range(iters):
             p, R, J = self._fk_jacobian_mj(q)
             e = np.concatenate([target_p - p, cfg.rot_weight * _log_rotation(target_R @ R.T)])
             Jw = J * self.w[:, None]
             free = np.ones(7)
-            for _ in range(2):  # second pass without the joints the first pass pushed past a limit
-                Jf = Jw * free[None, :]
-                A = Jf @ Jf.T + lam2 * np.eye(6)
+            for lam in (cfg.damping, self.limit_damping):  # the second pass without the joints the first
+                Jf = Jw * free[None, :]  # pushed past a limit
+                A = Jf @ Jf.T + lam**2 * np.eye(6)
                 sol = _spd_solve(A, np.concatenate([e[:, None], Jf], axis=1))
                 dq = Jf.T @ sol[:, 0]
                 if null_gain > 0:

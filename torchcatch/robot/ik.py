@@ -33,6 +33,10 @@ class IKConfig:
         damping_min: smallest damping the adaptive schedule reaches.
         damping_max: largest damping the adaptive schedule reaches.
         max_step: largest change of any joint per iteration, rad (the step is scaled down to it).
+        limit_damping: damping of an update's second pass, the one without the joints its first pass
+            pushed past a limit (at least the first pass's; ``None``: the same). With a joint held at
+            its limit the six others solve the 6-D task alone, close to a singularity: at the online
+            IK's 0.01, joints 3 and 5 zig-zagged by up to 0.1 rad a tick against joint 6's limit.
         null_gain: gain of the null-space pull toward ``rest``; 0 switches it off.
         rest: rest configuration of the null-space pull, rad; ``None`` means the middle of the limits.
         restarts: extra attempts, each from a random configuration within the limits, for the
@@ -50,6 +54,7 @@ class IKConfig:
     damping_min: float = 1e-4
     damping_max: float = 1.0
     max_step: float = 0.3
+    limit_damping: float | None = None
     null_gain: float = 0.0
     rest: list[float] | None = None
     restarts: int = 8
@@ -68,6 +73,8 @@ class IKConfig:
                 f"ik: need damping_min <= damping <= damping_max, got {self.damping_min}, {self.damping}, "
                 f"{self.damping_max}"
             )
+        if self.limit_damping is not None and not self.limit_damping > 0:
+            raise ConfigError(f"ik: 'limit_damping' must be null or positive, got {self.limit_damping}")
         if self.null_gain < 0:
             raise ConfigError(f"ik: 'null_gain' must be >= 0, got {self.null_gain}")
         if self.rest is not None and len(self.rest) != N_JOINTS:
@@ -177,7 +184,9 @@ class DLSIK:
         Jw = J * w[None, :, None]
         eye6 = torch.eye(6, dtype=J.dtype, device=J.device)
         free = torch.ones_like(q)
-        for _ in range(2):  # second pass without the joints the first pass pushed past a limit
+        for second in (False, True):  # second pass without the joints the first pass pushed past a limit
+            if second and cfg.limit_damping is not None:
+                lam = lam.clamp_min(cfg.limit_damping)
             Jf = Jw * free[:, None, :]
             A = Jf @ Jf.transpose(-1, -2) + (lam**2)[:, None, None] * eye6
             # Jf^+ = Jf^T A^-1; solve once for the error and the Jacobian (null-space projector).
