@@ -127,6 +127,8 @@ catcher:
       damping_min: 1.0e-4
       damping_max: 1.0
       max_step: 0.3
+      limit_damping: 0.05      # the update's second pass, without the joints held at a limit: at 0.01 joints 3 and 5
+                               # zig-zagged by up to 0.1 rad a tick against joint 6's limit (boxes: motors saturated)
       null_gain: 0.1           # null-space pull to the ready posture: without it joints 3 and 5 drift in
       rest: [-0.907, -1.422, -0.905, -1.617, 1.255, 0.959, -0.555]  # opposite directions by up to 2.8 rad (= home_qpos)
       restarts: 8

@@ -110,6 +110,7 @@ def test_shipped_config_loads():
     assert cfg.planner.palm_axis == "+x" and cfg.catcher.limits.velocity_preset == "lwr4"
     assert cfg.catcher.measurement.rate_hz == 240.0 and cfg.catcher.replan.stop_before_contact == 0.09
     assert cfg.sliding_mass == {"water_bottle": "bottle"} and cfg.catcher.sliding_mass_step == 0.01
+    assert cfg.catcher.motion.ik.limit_damping == 0.05 and cfg.catcher.motion.ik.damping == 0.01
 
 
 @pytest.mark.slow
