@@ -773,7 +773,9 @@ def _search(
 try:  # numba comes with robosuite; without it the torch search is used
     import numba as _numba
 
-    _jit = _numba.njit(cache=True, nogil=True, error_model="numpy")
+    # fused multiply-adds (``contract``): 0.95 of the time, the same plans on the benchmark's 200 problems and
+    # every catching record of a 250-throw run the same; with ``reassoc`` as well it took 1.09 of the time
+    _jit = _numba.njit(cache=True, nogil=True, error_model="numpy", fastmath={"contract"})
 except ImportError:  # pragma: no cover - numba is a dependency of robosuite
     _numba = None
     _jit = None
