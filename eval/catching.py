@@ -139,6 +139,9 @@ class CatchingEvalConfig:
             closed), for the objects named; the others keep ``catcher``'s. How early a hand must start
             closing depends on what it closes on (the paper's finger coupling is learned per object from
             human catches): a thin neck needs the fingers further closed when it arrives than a wide box.
+        ekf_init_frames: per-object ``catcher.ekf_init_frames`` (measurements the EKF starts from, and so the
+            first plan's), for the objects named. The hammer's first target, set from 3 frames, sends the arm
+            where later forecasts cannot bring it back from in time; the other objects need the early start.
         sliding_mass: objects whose dynamics are a :class:`~torchcatch.flight.SlidingMassModel` (the water as
             a hidden state), each mapped to the object whose learned model gives the air on the same shell
             (``{water_bottle: bottle}``); the others use ``<dynamics_dir>/<object>.safetensors``.
@@ -175,6 +178,7 @@ class CatchingEvalConfig:
     aim: ThrowAim | None = dataclasses.field(default_factory=ThrowAim)
     catcher: CatcherConfig = dataclasses.field(default_factory=CatcherConfig)
     close_lead: dict[str, float] = dataclasses.field(default_factory=dict)
+    ekf_init_frames: dict[str, int] = dataclasses.field(default_factory=dict)
     sliding_mass: dict[str, str] = dataclasses.field(default_factory=dict)
     planner: PlannerConfig = dataclasses.field(default_factory=lambda: PlannerConfig(palm_axis="+x"))
     classify: ClassifyConfig = dataclasses.field(default_factory=ClassifyConfig)
@@ -206,6 +210,11 @@ class CatchingEvalConfig:
                 raise ConfigError(f"key 'close_lead': {unknown('object', name, _ALL_OBJECTS)}")
             if not (math.isfinite(lead) and lead >= 0):
                 raise ConfigError(f"key 'close_lead.{name}': expected a time >= 0 (s), got {lead!r}")
+        for name, frames in self.ekf_init_frames.items():
+            if name not in _ALL_OBJECTS:
+                raise ConfigError(f"key 'ekf_init_frames': {unknown('object', name, _ALL_OBJECTS)}")
+            if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
+                raise ConfigError(f"key 'ekf_init_frames.{name}': expected an int >= 1, got {frames!r}")
         for name, air in self.sliding_mass.items():
             for key, value in ((name, name), (f"{name}: {air}", air)):
                 if value not in _ALL_OBJECTS:
@@ -222,8 +231,9 @@ class CatchingEvalConfig:
             )
 
     def catcher_for(self, name: str) -> CatcherConfig:
-        """The online loop's config for object ``name``: ``catcher`` with its ``close_lead`` if one is set and
-        the servo's lag as ``motion.servo_lead`` with ``servo_feedforward``."""
+        """The online loop's config for object ``name``: ``catcher`` with its ``close_lead`` and
+        ``ekf_init_frames`` if they are set and the servo's lag as ``motion.servo_lead`` with
+        ``servo_feedforward``."""
         changes: dict[str, float] = {}
         if name in self.close_lead:
             changes["close_lead"] = self.close_lead[name]
@@ -231,9 +241,12 @@ class CatchingEvalConfig:
             from torchcatch.sim.robot import servo_lag
 
             changes["servo_lead"] = servo_lag(self.servo_kp, self.servo_damping_ratio)
+        catcher = self.catcher
+        if name in self.ekf_init_frames:
+            catcher = dataclasses.replace(catcher, ekf_init_frames=self.ekf_init_frames[name])
         if not changes:
-            return self.catcher
-        return dataclasses.replace(self.catcher, motion=dataclasses.replace(self.catcher.motion, **changes))
+            return catcher
+        return dataclasses.replace(catcher, motion=dataclasses.replace(catcher.motion, **changes))
 
     @property
     def object_list(self) -> list[str]:
@@ -576,6 +589,7 @@ def _metrics(cfg: CatchingEvalConfig, records: list[dict[str, Any]], wall: float
     out["velocity_preset"] = cfg.catcher.limits.velocity_preset
     out["throw_preset"] = {name: throw_for(cfg, name).preset for name in cfg.object_list}
     out["close_lead"] = {name: cfg.catcher_for(name).motion.close_lead for name in cfg.object_list}
+    out["ekf_init_frames"] = {name: cfg.catcher_for(name).ekf_init_frames for name in cfg.object_list}
     out["servo_lead"] = cfg.catcher_for(cfg.object_list[0]).motion.servo_lead  # the same for every object
     out["workers"] = cfg.workers
     out["wall_s"] = wall

@@ -57,6 +57,23 @@ def test_close_lead_per_object_overrides_the_motion_config_of_that_object_only()
         config.from_dict(CatchingEvalConfig, {"close_lead": {"box": "soon"}})
 
 
+def test_ekf_init_frames_per_object_overrides_that_objects_catcher_only():
+    from eval.catching import CatchingEvalConfig
+
+    cfg = config.from_dict(
+        CatchingEvalConfig,
+        {"ekf_init_frames": {"hammer": 8}, "close_lead": {"hammer": 0.045}, "servo_feedforward": True},
+    )
+    hammer = cfg.catcher_for("hammer")
+    assert hammer.ekf_init_frames == 8 and hammer.motion.close_lead == 0.045  # both, and the lead fed forward
+    assert hammer.motion.servo_lead == cfg.catcher_for("box").motion.servo_lead > 0.0
+    assert cfg.catcher_for("box").ekf_init_frames == cfg.catcher.ekf_init_frames == 3
+    with pytest.raises(ConfigError, match="key 'ekf_init_frames': unknown object 'hamer'"):
+        config.from_dict(CatchingEvalConfig, {"ekf_init_frames": {"hamer": 8}})
+    with pytest.raises(ConfigError, match=r"key 'ekf_init_frames.hammer': expected an int >= 1, got 0"):
+        config.from_dict(CatchingEvalConfig, {"ekf_init_frames": {"hammer": 0}})
+
+
 def test_servo_feedforward_sets_every_objects_servo_lead_to_the_servos_lag():
     from eval.catching import CatchingEvalConfig
     from torchcatch.sim.robot import servo_lag
