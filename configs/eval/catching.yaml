@@ -186,6 +186,11 @@ stand_ins:
   closing_distance: 0.1
   seds_max_outer: 15
   seds_max_inner: 40
+ekf_init_frames: {hammer: 8} # per object over catcher.ekf_init_frames: the hammer's EKF (and first plan) from 8 frames,
+                             # not 3. Chosen on seed 1000 (hammers 3/5/8/12 frames: 26/27/29/23 of 43); held out, seeds
+                             # 4000/5000/6000: 25/24/28 against 25/22/27 (6 gained, 3 lost). Hammers planned on only
+                             # 1-5 times, their first target never replaced: 13 (8 failed) against 20 (17 failed).
+                             # Every object at 8: 173 against 173 on seed 1000 (hammers +3, the others -3, late 13 -> 19)
 close_lead: {hammer: 0.045} # s, per object over catcher.motion.close_lead: the hammer's fingers from t* - 0.045. Chosen
                              # on seed 1000 (hammers 19 against 16 of 43; 0.045 for every object: 105 against 120 of
                              # 212, boxes 22 against 34, fingers in the way; 0.02 for all 110), checked on seeds
