@@ -461,13 +461,14 @@ def chain_ik(parts):
 
 
 @pytest.fixture(scope="module", params=[None, 0.05], ids=["limit_damping_none", "limit_damping_0.05"])
-def chain_ik_limit(parts, request):
+def chain_ik_limit(chain_ik, request):
     """:func:`chain_ik` with and without ``limit_damping``: the three implementations of the update agree."""
-    from torchcatch.robot import DLSIK, IKConfig, JointLimits
+    import dataclasses
 
-    rest = [0.0, -0.2, 0.0, 1.7, 0.0, 1.5, 0.0]
-    cfg = IKConfig(null_gain=0.1, rest=rest, limit_damping=request.param)
-    return parts[0], DLSIK(parts[0], JointLimits(), cfg)
+    from torchcatch.robot import DLSIK
+
+    chain, ik = chain_ik
+    return chain, DLSIK(chain, ik.limits, dataclasses.replace(ik.config, limit_damping=request.param))
 
 
 def test_numpy_kinematics_and_dls_step_are_the_chains_and_the_solvers(chain_ik_limit):
