@@ -52,14 +52,16 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
-from eval.common import count_by_direction, emit_metrics, median, wilson_interval
+from eval.common import count_by_kind, emit_metrics, median, wilson_interval
 from torchcatch import config
 from torchcatch.catching.online import (
     CONTACT_DIRECTIONS,
     FAILURE_CLASSES,
+    FIRST_TOUCHES,
     CatcherConfig,
     ClassifyConfig,
     contact_direction,
+    first_touch,
 )
 from torchcatch.catching.planner import PlannerConfig
 from torchcatch.exceptions import ConfigError, ModelFileError, unknown
@@ -550,13 +552,22 @@ def _metrics(cfg: CatchingEvalConfig, records: list[dict[str, Any]], wall: float
     out["targets_sampled"] = sum(r.get("targets_sampled", 0) for r in records)
     # Which way the counted throws met the hand (their velocity in the palm frame the tick before the first
     # contact): an object sliding toward the open finger tips leaves the hand more often than one coming head-on.
-    out["contact_direction"] = count_by_direction(
+    out["contact_direction"] = count_by_kind(
         (
             (contact_direction(r["contact_velocity_palm"]), r["outcome"])
             for r in records
             if r.get("contact_velocity_palm") is not None and r["outcome"] != "unreachable"
         ),
         CONTACT_DIRECTIONS,
+    )
+    # Which part of the hand the counted throws touched first (the open thumb sticks out 45 deg toward the wrist).
+    out["first_touch"] = count_by_kind(
+        (
+            (first_touch(r["first_contact_parts"]), r["outcome"])
+            for r in records
+            if r.get("first_contact_parts") and r["outcome"] != "unreachable"
+        ),
+        FIRST_TOUCHES,
     )
     out["aim"] = None if cfg.aim is None else config.to_dict(cfg.aim)
     out["home_qpos"] = cfg.home_qpos

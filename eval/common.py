@@ -65,14 +65,13 @@ def mcnemar_exact_p(only_a: int, only_b: int) -> float:
     return min(1.0, 2.0 * tail)
 
 
-def count_by_direction(
-    pairs: Iterable[tuple[str, str]], directions: Iterable[str]
-) -> dict[str, dict[str, int]]:
-    """``{direction: {"throws", "success", "bounced"}}`` of ``(direction, outcome)`` pairs of catching throws,
-    every one of ``directions`` present (the directions of ``torchcatch.catching.online.CONTACT_DIRECTIONS``)."""
-    met = {d: {"throws": 0, "success": 0, "bounced": 0} for d in directions}
-    for direction, outcome in pairs:
-        m = met[direction]
+def count_by_kind(pairs: Iterable[tuple[str, str]], kinds: Iterable[str]) -> dict[str, dict[str, int]]:
+    """``{kind: {"throws", "success", "bounced"}}`` of ``(kind, outcome)`` pairs of catching throws, every one of
+    ``kinds`` present: which way they met the hand (``torchcatch.catching.online.CONTACT_DIRECTIONS``) or what
+    they touched first (``FIRST_TOUCHES``)."""
+    met = {k: {"throws": 0, "success": 0, "bounced": 0} for k in kinds}
+    for kind, outcome in pairs:
+        m = met[kind]
         m["throws"] += 1
         m["success"] += outcome == "success"
         m["bounced"] += outcome == "bounced"

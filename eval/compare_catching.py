@@ -10,7 +10,9 @@ change did nothing). A difference of a few throws in 150 is usually within it; t
 
 Where the runs record which way each throw met the hand (``contact_velocity_palm``), ``contact_direction`` counts
 the throws counted in both by direction, in each run (``{"a": {direction: {throws, success, bounced}}, "b": ...}``;
-each run's throws by their own direction): whether a change moved where objects meet the hand.
+each run's throws by their own direction): whether a change moved where objects meet the hand. Where they record
+which part of the hand each throw touched first (``first_contact_parts``), ``first_touch`` counts them the same way
+(palm, finger, thumb, or several at once).
 
 Each run's ``config.yaml`` (written by ``eval.catching``) is compared too: ``config_diff`` lists every
 setting that differs (``{key: [a, b]}``, output and logging options left out), so that a comparison says
@@ -32,11 +34,13 @@ from typing import Any
 
 import yaml
 
-from eval.common import count_by_direction, mcnemar_exact_p, wilson_interval
-from torchcatch.catching.online import CONTACT_DIRECTIONS, contact_direction
+from eval.common import count_by_kind, mcnemar_exact_p, wilson_interval
+from torchcatch.catching.online import CONTACT_DIRECTIONS, FIRST_TOUCHES, contact_direction, first_touch
 from torchcatch.exceptions import ConfigError, DataError
 from torchcatch.io import read_json, write_json
 from torchcatch.sim.robot import servo_lag
+
+_ByThrow = dict[tuple[str, int], str]  # {(object, index): an outcome, a direction or a first touch}
 
 # Settings that do not change which throws are caught.
 _NOT_COMPARED = ("out_dir", "progress_bar", "workers", "video_throws", "video_fps", "video_size", "camera")
@@ -44,10 +48,12 @@ _NOT_COMPARED = ("out_dir", "progress_bar", "workers", "video_throws", "video_fp
 
 def load_run(
     run: str | Path,
-) -> tuple[dict[str, Any], dict[tuple[str, int], str], dict[tuple[str, int], str]]:
-    """``(metrics, {(object, index): outcome}, {(object, index): direction})`` of an ``eval.catching`` output
-    folder. The directions (:func:`~torchcatch.catching.online.contact_direction`) are those of the throws whose
-    records hold ``contact_velocity_palm`` (runs before it was recorded: none).
+) -> tuple[dict[str, Any], _ByThrow, _ByThrow, _ByThrow]:
+    """``(metrics, {(object, index): outcome}, {(object, index): direction}, {(object, index): first touch})`` of an
+    ``eval.catching`` output folder. The directions (:func:`~torchcatch.catching.online.contact_direction`) are
+    those of the throws whose records hold ``contact_velocity_palm``, the first touches
+    (:func:`~torchcatch.catching.online.first_touch`) those of the ones that hold ``first_contact_parts`` (runs
+    before they were recorded: none).
 
     Raises:
         DataError: no ``metrics.json`` or ``throws.jsonl`` there, or a record without object, index or outcome.
@@ -58,8 +64,9 @@ def load_run(
     if missing:
         raise DataError(f"{run}: not an eval.catching run (missing {', '.join(missing)})")
     metrics = read_json(files[0])
-    outcomes: dict[tuple[str, int], str] = {}
-    directions: dict[tuple[str, int], str] = {}
+    outcomes: _ByThrow = {}
+    directions: _ByThrow = {}
+    touches: _ByThrow = {}
     for n, line in enumerate(files[1].read_text().splitlines(), 1):
         if not line.strip():
             continue
@@ -70,7 +77,9 @@ def load_run(
         outcomes[key] = rec["outcome"]
         if rec.get("contact_velocity_palm") is not None:
             directions[key] = contact_direction(rec["contact_velocity_palm"])
-    return metrics, outcomes, directions
+        if rec.get("first_contact_parts"):
+            touches[key] = first_touch(rec["first_contact_parts"])
+    return metrics, outcomes, directions, touches
 
 
 def _flat(d: Any, prefix: str = "") -> dict[str, Any]:
@@ -122,8 +131,8 @@ def compare(run_a: str | Path, run_b: str | Path) -> dict[str, Any]:
         DataError: a run folder without its outputs.
         ConfigError: the runs threw different throws (another seed, or no throw in common).
     """
-    ma, a, da = load_run(run_a)
-    mb, b, db = load_run(run_b)
+    ma, a, da, ta = load_run(run_a)
+    mb, b, db, tb = load_run(run_b)
     if ma.get("seed") != mb.get("seed"):
         raise ConfigError(
             f"the runs threw different throws: seed {ma.get('seed')!r} ({run_a}) and {mb.get('seed')!r} "
@@ -147,10 +156,18 @@ def compare(run_a: str | Path, run_b: str | Path) -> dict[str, Any]:
         "transitions": dict(transitions.most_common()),
         "contact_direction": (
             {
-                "a": count_by_direction(((da[k], a[k]) for k in both if k in da), CONTACT_DIRECTIONS),
-                "b": count_by_direction(((db[k], b[k]) for k in both if k in db), CONTACT_DIRECTIONS),
+                "a": count_by_kind(((da[k], a[k]) for k in both if k in da), CONTACT_DIRECTIONS),
+                "b": count_by_kind(((db[k], b[k]) for k in both if k in db), CONTACT_DIRECTIONS),
             }
             if da or db
+            else None
+        ),
+        "first_touch": (
+            {
+                "a": count_by_kind(((ta[k], a[k]) for k in both if k in ta), FIRST_TOUCHES),
+                "b": count_by_kind(((tb[k], b[k]) for k in both if k in tb), FIRST_TOUCHES),
+            }
+            if ta or tb
             else None
         ),
         "config_diff": config_diff(run_a, run_b),
@@ -180,13 +197,15 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         changed = ", ".join(f"{k}: {va!r} -> {vb!r}" for k, (va, vb) in diff.items())
         print(f"config: {changed or 'the same'}", file=sys.stderr)
     print(_table(c), file=sys.stderr)
-    if c["contact_direction"] is not None:
-        ca, cb = c["contact_direction"]["a"], c["contact_direction"]["b"]
-        met = ", ".join(
-            f"{d} {ca[d]['throws']}/{ca[d]['bounced']} -> {cb[d]['throws']}/{cb[d]['bounced']}"
-            for d in CONTACT_DIRECTIONS
-        )
-        print(f"met the hand (throws/bounced, A -> B): {met}", file=sys.stderr)
+    for key, kinds, what in (("contact_direction", CONTACT_DIRECTIONS, "met the hand"),
+                             ("first_touch", FIRST_TOUCHES, "touched first")):  # fmt: skip
+        if c[key] is not None:
+            ca, cb = c[key]["a"], c[key]["b"]
+            met = ", ".join(
+                f"{d} {ca[d]['throws']}/{ca[d]['bounced']} -> {cb[d]['throws']}/{cb[d]['bounced']}"
+                for d in kinds
+            )
+            print(f"{what} (throws/bounced, A -> B): {met}", file=sys.stderr)
     out = Path(args.out_dir if args.out_dir is not None else args.run_b)
     write_json(out / "comparison.json", c)  # not metrics.json: RUN_B's own metrics stay as they are
     print(json.dumps(c), flush=True)

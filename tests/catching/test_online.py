@@ -17,11 +17,12 @@ from torchcatch.catching.online import (
     _quat_matrices,
     classify,
     contact_direction,
+    first_touch,
     plannable_slices,
 )
 from torchcatch.data.recording import RecordingConfig
 from torchcatch.ds import TimingController
-from torchcatch.exceptions import ConfigError, ShapeError
+from torchcatch.exceptions import ConfigError, DataError, ShapeError
 from torchcatch.geometry import quat_to_matrix
 from torchcatch.robot import IIWA_HOME
 
@@ -239,6 +240,15 @@ def test_classify_by_cause(args, expected):
 def test_contact_direction_in_the_palm_frame(v, expected):
     assert contact_direction(v) == expected
     assert contact_direction(2.0 * np.asarray(v)) == expected  # the direction, not the speed
+
+
+def test_first_touch_is_the_one_part_touched_or_several():
+    assert first_touch(["thumb"]) == "thumb"
+    assert first_touch(["finger", "finger"]) == "finger"
+    assert first_touch(["palm", "thumb"]) == "several"
+    for bad in ([], ["wrist"], ["finger", "thumbs"]):
+        with pytest.raises(DataError, match="first contact parts must be a non-empty list of"):
+            first_touch(bad)
 
 
 def test_contact_direction_rejects_a_bad_velocity():

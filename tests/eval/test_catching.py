@@ -169,6 +169,7 @@ def test_one_throw_of_one_object(tmp_path):
     assert saved["tick_ms_median"] > 0
     assert "stand-in" in saved["models"]["dynamics/hammer"]
     assert set(saved["contact_direction"]) == {"toward_tips", "toward_wrist", "across", "head_on"}
+    assert set(saved["first_touch"]) == {"palm", "finger", "thumb", "several"}
     assert any((tmp_path / "out" / "tb").iterdir())
 
 
@@ -229,12 +230,19 @@ def test_metrics_say_which_forecast_source_and_count_by_class(source):
     records[0]["contact_velocity_palm"] = [-3.0, 0.2, 2.5]  # the caught bottle slid toward the finger tips
     records[1]["contact_velocity_palm"] = [-3.0, 0.0, 0.1]  # excluded: not counted
     records[5]["contact_velocity_palm"] = [-2.0, 3.0, -0.5]  # the bounced box came across the palm
+    records[0]["first_contact_parts"] = ["finger", "thumb"]
+    records[1]["first_contact_parts"] = ["thumb"]  # excluded: not counted
+    records[5]["first_contact_parts"] = ["thumb"]  # the bounced box met the open thumb first
     m = _metrics(cfg, records, wall=1.0)
     assert m["forecast_source"] == source
     met = m["contact_direction"]
     assert met["toward_tips"] == {"throws": 1, "success": 1, "bounced": 0}
     assert met["across"] == {"throws": 1, "success": 0, "bounced": 1}
     assert met["head_on"]["throws"] == met["toward_wrist"]["throws"] == 0
+    touched = m["first_touch"]
+    assert touched["several"] == {"throws": 1, "success": 1, "bounced": 0}
+    assert touched["thumb"] == {"throws": 1, "success": 0, "bounced": 1}
+    assert touched["palm"]["throws"] == touched["finger"]["throws"] == 0
     assert ("diagnostic" in m) == (source == "truth")  # a truth run says it is not the result
     assert m["success_rate"] == {"bottle": 0.5, "box": 2 / 3}  # unreachable throws are excluded
     assert m["success_rate_overall"] == 3 / 5 and m["excluded_unreachable"] == 1

@@ -37,12 +37,20 @@ def test_mcnemar_exact_p_is_the_two_sided_binomial_test_of_the_discordant_pairs(
         mcnemar_exact_p(-1, 2)
 
 
-def _run(path, seed, outcomes, velocities=None):
+def _run(path, seed, outcomes, velocities=None, parts=None):
     path.mkdir()
     (path / "metrics.json").write_text(json.dumps({"seed": seed, "success_rate_overall": 0.5}))
-    v = velocities or {}
+    v, touched = velocities or {}, parts or {}
     lines = [
-        json.dumps({"object": o, "index": i, "outcome": out, "contact_velocity_palm": v.get((o, i))})
+        json.dumps(
+            {
+                "object": o,
+                "index": i,
+                "outcome": out,
+                "contact_velocity_palm": v.get((o, i)),
+                "first_contact_parts": touched.get((o, i)),
+            }
+        )  # fmt: skip
         for (o, i), out in outcomes.items()
     ]
     (path / "throws.jsonl").write_text("\n".join(lines) + "\n")
@@ -68,6 +76,7 @@ def test_compare_pairs_the_throws_counted_in_both_and_names_what_changed(tmp_pat
     assert c["excluded_a_only"] == 1 and c["excluded_b_only"] == 1
     assert c["transitions"]["bounced -> success"] == 1 and "success -> success" not in c["transitions"]
     assert c["contact_direction"] is None  # neither run recorded which way the throws met the hand
+    assert c["first_touch"] is None  # nor what they touched first
     before = (tmp_path / "b" / "metrics.json").read_text()
     main([str(tmp_path / "a"), str(tmp_path / "b")])
     assert json.loads((tmp_path / "b" / "comparison.json").read_text())["overall"] == json.loads(
@@ -156,3 +165,27 @@ def test_compare_counts_which_way_the_throws_counted_in_both_met_the_hand(tmp_pa
     assert met["b"]["toward_tips"] == {"throws": 0, "success": 0, "bounced": 0}
     assert met["b"]["toward_wrist"] == {"throws": 2, "success": 1, "bounced": 1}
     assert met["a"]["head_on"] == met["b"]["head_on"] == {"throws": 1, "success": 1, "bounced": 0}
+
+
+def test_compare_counts_what_the_throws_counted_in_both_touched_first(tmp_path, capsys):
+    from eval.compare_catching import compare, main
+
+    a = {("box", 0): "bounced", ("box", 1): "success", ("box", 2): "unreachable", ("box", 3): "late"}
+    b = {("box", 0): "success", ("box", 1): "success", ("box", 2): "success", ("box", 3): "late"}
+    pa = {("box", 0): ["thumb"], ("box", 1): ["finger", "palm"], ("box", 2): ["thumb"]}  # box 3: no contact
+    pb = {("box", 0): ["finger"], ("box", 1): ["finger", "palm"], ("box", 2): ["thumb"]}
+    _run(tmp_path / "a", 3, a, parts=pa)
+    _run(tmp_path / "b", 3, b, parts=pb)
+    touched = compare(tmp_path / "a", tmp_path / "b")["first_touch"]
+    # box 2 is excluded in A, so left out of both; each run's throws by what they touched first
+    assert touched["a"]["thumb"] == {"throws": 1, "success": 0, "bounced": 1}
+    assert touched["b"]["thumb"]["throws"] == 0 and touched["b"]["finger"] == {
+        "throws": 1,
+        "success": 1,
+        "bounced": 0,
+    }
+    assert touched["a"]["several"] == touched["b"]["several"] == {"throws": 1, "success": 1, "bounced": 0}
+    main([str(tmp_path / "a"), str(tmp_path / "b")])
+    assert "touched first (throws/bounced, A -> B): palm 0/0 -> 0/0, finger 0/0 -> 1/0, thumb 1/1 -> 0/0" in (
+        capsys.readouterr().err
+    )

@@ -108,6 +108,7 @@ def test_object_resting_in_the_closed_hand_is_held_and_on_the_floor_is_not(env):
         env.step(_hold_action(env, 1.0))
     env.forward()
     assert env.contacts().hand and not env.contacts().floor
+    assert "finger" in env.hand_parts_touching()  # held by the closed fingers
     assert env._check_success() and env.reward() == 1.0
     assert env.finger_state() > 0.5
 
@@ -120,7 +121,26 @@ def test_object_resting_in_the_closed_hand_is_held_and_on_the_floor_is_not(env):
     env.forward()
     contacts = env.contacts()
     assert contacts.floor and not contacts.hand
+    assert env.hand_parts_touching() == ()
     assert not env._check_success() and env.reward() == 0.0
+
+
+def test_every_colliding_hand_geom_belongs_to_the_part_its_name_says(env):
+    from torchcatch.sim.catching_env import HAND_PARTS
+
+    m = env.sim.model._model
+    parts = {}
+    for g in env._hand_geoms:
+        if m.geom_contype[g] == 0 and m.geom_conaffinity[g] == 0:
+            continue  # visual only: never in a contact
+        name = m.geom(int(g)).name.removeprefix("gripper0_right_")
+        expected = (
+            "thumb" if name.startswith("thumb") else "finger" if name[:2] in ("f1", "f2", "f3") else "palm"
+        )
+        parts[name] = HAND_PARTS[env._hand_part[g]]
+        assert parts[name] == expected, name
+    assert parts["palm_collision"] == "palm" and parts["f3_distal_collision"] == "finger"
+    assert parts["thumb_distal_collision"] == "thumb" and set(parts.values()) == set(HAND_PARTS)
 
 
 def test_limit_flags_see_a_joint_at_its_range(env):

@@ -87,6 +87,7 @@ __all__ = [
     "ThrowResult",
     "classify",
     "contact_direction",
+    "first_touch",
     "point_velocity",
     "run_throw",
 ]
@@ -99,6 +100,9 @@ FORECAST_SOURCES = ("model", "truth", "true_state")
 
 # Which way a thrown object met the hand (contact_direction), by its velocity in the palm frame.
 CONTACT_DIRECTIONS = ("toward_tips", "toward_wrist", "across", "head_on")
+
+# Which part of the hand a thrown object touched first (first_touch): one of CatchingEnv's HAND_PARTS, or several.
+FIRST_TOUCHES = ("palm", "finger", "thumb", "several")
 
 # Which velocity the palm constraint opposes (CatcherConfig.palm_velocity).
 PALM_VELOCITIES = ("object", "grasp_point")
@@ -1879,6 +1883,8 @@ class ThrowResult:
             finger tips) at the tick before the first hand contact: which way it met the hand
             (:func:`contact_direction`). None without a contact, or one without a target or more than
             0.15 s before t*.
+        first_contact_parts: the parts of the hand (``palm``, ``finger``, ``thumb``) the object touched at its
+            first hand contact (:func:`first_touch` names it); None without a contact.
         joint_limit: an arm joint reached its hard range on the approach; torque_limit: a motor
             saturated for ``torque_steps`` ticks on the approach; velocity_limit: a joint ran at its
             velocity limit for ``velocity_steps`` ticks on the approach (the approach: before t* and
@@ -1924,6 +1930,7 @@ class ThrowResult:
     palm_error_at_contact: float | None = None
     palm_angle_at_contact_deg: float | None = None
     contact_velocity_palm: list[float] | None = None
+    first_contact_parts: list[str] | None = None
     velocity_limit: bool = False
     torque_saturated_ticks: int = 0
     torque_saturated_ticks_impact: int = 0
@@ -1966,6 +1973,18 @@ def contact_direction(v_palm: Sequence[float] | np.ndarray) -> str:
     if abs(v[2]) > _CONTACT_SIDEWAYS * s:
         return "toward_tips" if v[2] > 0.0 else "toward_wrist"
     return "across" if abs(v[1]) > _CONTACT_SIDEWAYS * s else "head_on"
+
+
+def first_touch(parts: Sequence[str]) -> str:
+    """Which part of the hand an object touched first (:data:`FIRST_TOUCHES`), from the parts it touched at its
+    first hand contact (:attr:`ThrowResult.first_contact_parts`): that part, or ``several`` at once."""
+    parts = list(parts)
+    bad = [p for p in parts if p not in FIRST_TOUCHES[:-1]]
+    if not parts or bad:
+        raise DataError(
+            f"first contact parts must be a non-empty list of {FIRST_TOUCHES[:-1]}, got {parts!r}"
+        )
+    return parts[0] if len(set(parts)) == 1 else "several"
 
 
 def classify(
@@ -2068,6 +2087,7 @@ def run_throw(
     first_target: Target | None = None
     first_dist = first_lead = None
     pre_contact_v = contact_v = None  # the object's velocity in the palm frame, the tick before a contact
+    first_parts = None  # the hand parts it touched first
     checked_catch = False
     frames: list[np.ndarray] = []
     steps = 0
@@ -2096,6 +2116,7 @@ def run_throw(
         if contacts.hand and hand_time is None:
             hand_time = t
             contact_v = None if pre_contact_v is None else [float(x) for x in pre_contact_v]
+            first_parts = list(env.hand_parts_touching())
             if tgt is not None and t < tgt.t:  # the catch is decided here, before t*
                 contact_err, contact_ang = palm_error(tgt)
         if contacts.floor and floor_time is None:
@@ -2165,6 +2186,7 @@ def run_throw(
         palm_error_at_contact=contact_err,
         palm_angle_at_contact_deg=contact_ang,
         contact_velocity_palm=contact_v,
+        first_contact_parts=first_parts,
         velocity_limit=velocity_limit,
         torque_saturated_ticks=sat_ticks,
         torque_saturated_ticks_impact=sat_ticks_impact,

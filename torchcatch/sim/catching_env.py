@@ -62,7 +62,7 @@ from torchcatch.sim.robot import (
 )
 from torchcatch.sim.throws import Flight, ThrowConfig, ThrowInit, sample_throw, simulate_throw
 
-__all__ = ["CatchingEnv", "Contacts", "LimitFlags", "INTEGRATORS"]
+__all__ = ["CatchingEnv", "Contacts", "LimitFlags", "INTEGRATORS", "HAND_PARTS"]
 
 INTEGRATORS = ("RK4", "implicitfast", "Euler")
 
@@ -73,6 +73,10 @@ _OBSERVABLES = ("object_pos", "object_quat", "palm_pos", "palm_quat", "hand_cont
 
 # Geom classes for the contact readout.
 _OTHER, _OBJECT, _HAND, _ARM, _FLOOR = range(5)
+
+# The parts of the hand an object can touch (CatchingEnv.hand_parts_touching): the palm plate (and the wrist
+# adapter), the three fingers, the thumb.
+HAND_PARTS = ("palm", "finger", "thumb")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -268,6 +272,11 @@ class CatchingEnv(ManipulationEnv):
         self._arm_geoms = np.flatnonzero(np.isin(m.geom_bodyid, arm_bodies))
         self._floor_geoms = np.array([m.geom("floor").id])
         self._geom_class = np.zeros(m.ngeom, dtype=np.int8)
+        self._hand_part = np.zeros(m.ngeom, dtype=np.int8)  # index into HAND_PARTS, for the hand's geoms
+        for g in self._hand_geoms:
+            name = (m.geom(int(g)).name or "").removeprefix(HAND_PREFIX)
+            finger = name[:1] == "f" and name[1:2].isdigit()  # f1_proximal_collision, ...
+            self._hand_part[g] = 2 if name.startswith("thumb") else 1 if finger else 0
         for cls, geoms in ((_OBJECT, self._object_geoms), (_HAND, self._hand_geoms), (_ARM, self._arm_geoms),
                            (_FLOOR, self._floor_geoms)):  # fmt: skip
             self._geom_class[geoms] = cls
@@ -450,6 +459,19 @@ class CatchingEnv(ManipulationEnv):
         return Contacts(
             bool((other == _HAND).any()), bool((other == _FLOOR).any()), bool((other == _ARM).any())
         )
+
+    def hand_parts_touching(self) -> tuple[str, ...]:
+        """The parts of the hand (of :data:`HAND_PARTS`, in that order) the object touches right now, from
+        the last forward pass; ``()`` when it touches none."""
+        d = self._mj_data
+        n = d.ncon
+        if n == 0:
+            return ()
+        g1, g2 = d.contact.geom1[:n], d.contact.geom2[:n]
+        c1, c2 = self._geom_class[g1], self._geom_class[g2]
+        hand = np.concatenate([g2[(c1 == _OBJECT) & (c2 == _HAND)], g1[(c2 == _OBJECT) & (c1 == _HAND)]])
+        touched = set(self._hand_part[hand].tolist())
+        return tuple(part for i, part in enumerate(HAND_PARTS) if i in touched)
 
     def limit_flags(self) -> LimitFlags:
         """Whether an arm joint is at its hard range or a motor at its torque limit right now."""
