@@ -560,7 +560,7 @@ def _metrics(cfg: CatchingEvalConfig, records: list[dict[str, Any]], wall: float
         ),
         CONTACT_DIRECTIONS,
     )
-    # Which part of the hand the counted throws touched first (the open thumb sticks out 45 deg toward the wrist).
+    # Which part of the hand the counted throws touched first (palm, finger, thumb, or several at once).
     out["first_touch"] = count_by_kind(
         (
             (first_touch(r["first_contact_parts"]), r["outcome"])

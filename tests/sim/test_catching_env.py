@@ -126,7 +126,10 @@ def test_object_resting_in_the_closed_hand_is_held_and_on_the_floor_is_not(env):
 
 
 def test_every_colliding_hand_geom_belongs_to_the_part_its_name_says(env):
+    from torchcatch.catching.online import FIRST_TOUCHES
     from torchcatch.sim.catching_env import HAND_PARTS
+
+    assert FIRST_TOUCHES == (*HAND_PARTS, "several")  # first_touch names these parts
 
     m = env.sim.model._model
     parts = {}
