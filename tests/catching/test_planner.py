@@ -359,6 +359,39 @@ def test_compiled_plan_result_makes_its_slice_tensors_once_and_pickles() -> None
     torch.testing.assert_close(copy.slice_start, plan.slice_start, atol=0, rtol=0)
 
 
+def test_skipped_slices_densities_are_evaluated_when_first_read() -> None:
+    # The compiled search leaves the hand pose's densities at the slices it skipped by their bounds for later;
+    # read, they are what the planner's own pose checks give there, and a pickled plan carries them.
+    import pickle
+
+    rng = np.random.default_rng(3)
+    grasp, reach = handle_mixture(6, rng), reach_mixture(8, rng)
+    thr = (log_threshold(grasp, rng, 1000), log_threshold(reach, rng, 1000))
+    planner = _planner(grasp, reach, thr, dtype="float64", backend="numba")
+    n_skipped = 0
+    for _ in range(10):
+        pr = throw(40, rng)
+        plan = _plan(planner, pr)
+        skipped = plan.slice_kept.numpy() == 0
+        assert np.isnan(plan._out[skipped, 18]).all() and not np.isnan(plan._out[~skipped, 18]).any()
+        sent = pickle.loads(pickle.dumps(plan))  # pickling evaluates them first
+        lg, lr = plan.slice_grasp_log_prob.numpy(), plan.slice_reach_log_prob.numpy()
+        assert np.isfinite(lg).all() and np.isfinite(lr).all()
+        for k in np.flatnonzero(skipped):
+            eta = plan.slice_eta[k].numpy()
+            R, p = torch.as_tensor(pr["R"][k : k + 1]), torch.as_tensor(pr["p"][k : k + 1])
+            g, r = planner._log_probs(torch.as_tensor(eta)[None], R, p)  # the torch densities
+            assert lg[k] == pytest.approx(float(g[0]), abs=1e-9) and lr[k] == pytest.approx(
+                float(r[0]), abs=1e-9
+            )
+            assert bool(plan.slice_feasible[k]) == planner.pose_feasible(
+                eta, pr["p"][k], pr["R"][k], pr["v"][k]
+            )
+        torch.testing.assert_close(sent.slice_log_likelihood, plan.slice_log_likelihood, atol=0, rtol=0)
+        n_skipped += int(skipped.sum())
+    assert n_skipped > 50
+
+
 def test_skipped_slices_change_no_choice() -> None:
     # The slice bound is an upper bound: skipping slices never changes the chosen slice or pose,
     # feasible problems or not, and skipped slices are infeasible and below the chosen likelihood.

@@ -78,6 +78,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal, NamedTuple
 
@@ -223,14 +224,34 @@ class PlanResult:
 class _TablePlanResult(PlanResult):
     """A :class:`PlanResult` of the compiled search: the per-slice tensors are views of its (T, 23) table
     (columns as :func:`_nb_search` writes them), made on first use. Most callers read the choice
-    only; ten tensors made at every plan took ~25 us of a ~0.6 ms call."""
+    only; ten tensors made at every plan took ~25 us of a ~0.6 ms call. The densities, palm cosines and
+    feasibility of the slices the search skipped by their bounds are evaluated (``fill``) when one of those
+    fields is first read: ~5% of a plan, for figures the choice does not depend on."""
 
-    def __init__(self, table: np.ndarray, flags: np.ndarray, t: float, index: int, feasible: bool) -> None:
-        self._table, self._flags = table, flags  # flags: the float64 table's kept and feasible columns
-        joint = table[:, 18] + table[:, 19]
-        self._joint = joint
-        self.eta = torch.from_numpy(table[index, :9])
-        self.t, self.log_likelihood, self.index, self.feasible = t, float(joint[index]), index, feasible
+    def __init__(
+        self,
+        out: np.ndarray,
+        dtype: torch.dtype,
+        fill: Callable[[], None],
+        t: float,
+        index: int,
+        feasible: bool,
+    ) -> None:
+        self._out, self._dtype, self._fill = out, dtype, fill  # out: the float64 table, filled in place
+        self._table = out if dtype == torch.float64 else out.astype(np.float32)
+        self.eta = torch.from_numpy(self._table[index, :9])
+        self.t, self.index, self.feasible = t, index, feasible
+        self.log_likelihood = float(self._table[index, 18] + self._table[index, 19])
+
+    @functools.cached_property
+    def _filled(self) -> np.ndarray:
+        """The table with every slice's densities (the skipped ones evaluated now)."""
+        self._fill()
+        return self._out if self._dtype == torch.float64 else self._out.astype(np.float32)
+
+    def __getstate__(self) -> dict[str, Any]:
+        self._filled  # noqa: B018  (a pickled plan carries every figure, not the search's arrays)
+        return {**self.__dict__, "_fill": None}
 
     @functools.cached_property
     def slice_eta(self) -> Tensor:  # type: ignore[override]
@@ -242,27 +263,28 @@ class _TablePlanResult(PlanResult):
 
     @functools.cached_property
     def slice_log_likelihood(self) -> Tensor:  # type: ignore[override]
-        return torch.from_numpy(self._joint)
+        return torch.from_numpy(self._filled[:, 18] + self._filled[:, 19])
 
     @functools.cached_property
     def slice_grasp_log_prob(self) -> Tensor:  # type: ignore[override]
-        return torch.from_numpy(self._table[:, 18])
+        return torch.from_numpy(self._filled[:, 18])
 
     @functools.cached_property
     def slice_reach_log_prob(self) -> Tensor:  # type: ignore[override]
-        return torch.from_numpy(self._table[:, 19])
+        return torch.from_numpy(self._filled[:, 19])
 
     @functools.cached_property
     def slice_palm_cos(self) -> Tensor:  # type: ignore[override]
-        return torch.from_numpy(self._table[:, 20])
+        return torch.from_numpy(self._filled[:, 20])
 
     @functools.cached_property
     def slice_feasible(self) -> Tensor:  # type: ignore[override]
-        return torch.from_numpy(self._flags[:, 1] > 0.5)
+        self._filled  # noqa: B018  (the skipped slices' verdicts)
+        return torch.from_numpy(self._out[:, 22] > 0.5)
 
     @functools.cached_property
     def slice_kept(self) -> Tensor:  # type: ignore[override]
-        return torch.from_numpy(self._flags[:, 0].astype(np.int64))
+        return torch.from_numpy(self._out[:, 21].astype(np.int64))
 
 
 class OrientationResult(NamedTuple):
@@ -1246,7 +1268,11 @@ def _nb_search(
     ``stride`` > 1 only every stride-th slice (and the last) is searched first, then the neighbours of
     their choice within stride - 1; the others are skipped.
 
-    Writes ``out`` (T, 23): eta, start, log_g, log_r, palm_cos, kept, feasible per slice. Returns
+    Writes ``out`` (T, 23): eta, start, log_g, log_r, palm_cos, kept, feasible per slice; for a slice skipped
+    by its bound, log_g, log_r and palm_cos are NaN and feasible 0 until :func:`_nb_fill_skipped` evaluates the
+    hand pose there. Such a slice cannot change the choice: its bound, and so the joint density of any pose
+    there, is below the best joint found (it is not the infeasible fallback) and below the best feasible one
+    or the thresholds' sum (it is not chosen, and not feasible unless a searched slice is). Returns
     ``(valid, index, any_feasible)``: ``valid`` is False (nothing computed) when the inputs fail
     the checks of :func:`_nb_valid`; ``index`` is the chosen slice.
 
@@ -1630,6 +1656,12 @@ def _nb_search(
             out[t, i] = e[i]
             if skip:
                 out[t, 9 + i] = e[i]
+        if skip and vi <= forced_from:
+            # Skipped by its bound: it can be neither chosen nor the only feasible slice (see the docstring),
+            # so its densities at the hand pose are left for _nb_fill_skipped, when they are read.
+            out[t, 18] = out[t, 19] = out[t, 20] = np.nan
+            out[t, 22] = 0.0
+            continue
         _nb_to_object(e, Rt, pt, x_obj)
         lgt = _nb_logsumexp(lg, _nb_log_dens_lead(x_obj, mu_g, P_g, c_g, lg, gsc, lead_g)[0])
         if skip and not hand_moved and hand_lrt == hand_lrt:
@@ -1650,6 +1682,26 @@ def _nb_search(
                 best_feasible = max(best_feasible, joint)
     index, any_feasible = _nb_choose(out, queued, best_only)
     return True, index, any_feasible
+
+
+def _nb_fill_skipped(out, R, p, v, mu_g, P_g, c_g, mu_r, P_r, c_r, thr_g, thr_r, col, sign, palm_d, shell):
+    """The densities, palm cosine and feasibility of the slices :func:`_nb_search` skipped by their bounds
+    (``out[t, 18]`` NaN), at the hand pose it wrote there, as the search computes them for its other slices."""
+    u = np.zeros(3)
+    for t in range(out.shape[0]):
+        if out[t, 18] == out[t, 18]:
+            continue
+        e = out[t, :9].copy()
+        lgt, lrt = _nb_pose_log_probs(e, R[t], p[t], mu_g, P_g, c_g, mu_r, P_r, c_r)
+        s2 = v[t, 0] ** 2 + v[t, 1] ** 2 + v[t, 2] ** 2
+        moving = s2 > _TINY_SPEED**2
+        if moving:
+            s = -1.0 / math.sqrt(s2)
+            for a in range(3):
+                u[a] = v[t, a] * s
+        palm, in_shell = _nb_palm_and_shell(e, u, moving, col, sign, shell)
+        out[t, 18], out[t, 19], out[t, 20] = lgt, lrt, palm
+        out[t, 22] = 1.0 if lgt >= thr_g and lrt >= thr_r and palm >= palm_d and in_shell else 0.0
 
 
 def _nb_pose_log_probs(e, Rt, pt, mu_g, P_g, c_g, mu_r, P_r, c_r):
@@ -1755,6 +1807,7 @@ if _jit is not None:
     _nb_pose_log_probs = _jit(_nb_pose_log_probs)
     _nb_palm_and_shell = _jit(_nb_palm_and_shell)
     _nb_pose_feasible = _jit(_nb_pose_feasible)
+    _nb_fill_skipped = _jit(_nb_fill_skipped)
     _nb_search = _jit(_nb_search)
 
 
@@ -1995,8 +2048,18 @@ class CatchPlanner:
             self._inputs(*inputs)  # raises the error that names the bad input
             raise DataError("obj_R must be rotation matrices and all inputs finite")
         # The result from NumPy views of one cast table: a few microseconds, against ~100 for torch indexing.
-        table = out if self.dtype == torch.float64 else out.astype(np.float32)
-        return _TablePlanResult(table, out[:, 21:23], float(arrays[0][index]), int(index), bool(any_feasible))
+        nb = self._nb
+
+        def fill() -> None:
+            _nb_fill_skipped(
+                out, arrays[2], arrays[1], arrays[3], nb[0], nb[1], nb[2], nb[6], nb[7], nb[8],
+                float(self.grasp_log_threshold), float(self.reach_log_threshold), self._palm_col,
+                float(self._palm_sign), float(cfg.palm_d), self._shell_arr,
+            )  # fmt: skip
+
+        return _TablePlanResult(
+            out, self.dtype, fill, float(arrays[0][index]), int(index), bool(any_feasible)
+        )
 
     def _search_options(self) -> dict[str, Any]:
         cfg = self.cfg
