@@ -1687,21 +1687,15 @@ def _nb_search(
 def _nb_fill_skipped(out, R, p, v, mu_g, P_g, c_g, mu_r, P_r, c_r, thr_g, thr_r, col, sign, palm_d, shell):
     """The densities, palm cosine and feasibility of the slices :func:`_nb_search` skipped by their bounds
     (``out[t, 18]`` NaN), at the hand pose it wrote there, as the search computes them for its other slices."""
-    u = np.zeros(3)
     for t in range(out.shape[0]):
         if out[t, 18] == out[t, 18]:
             continue
-        e = out[t, :9].copy()
-        lgt, lrt = _nb_pose_log_probs(e, R[t], p[t], mu_g, P_g, c_g, mu_r, P_r, c_r)
-        s2 = v[t, 0] ** 2 + v[t, 1] ** 2 + v[t, 2] ** 2
-        moving = s2 > _TINY_SPEED**2
-        if moving:
-            s = -1.0 / math.sqrt(s2)
-            for a in range(3):
-                u[a] = v[t, a] * s
-        palm, in_shell = _nb_palm_and_shell(e, u, moving, col, sign, shell)
+        lgt, lrt, palm, feasible = _nb_pose_figures(
+            out[t, :9].copy(), R[t], p[t], v[t], mu_g, P_g, c_g, mu_r, P_r, c_r, thr_g, thr_r, col, sign, palm_d,
+            shell,
+        )  # fmt: skip
         out[t, 18], out[t, 19], out[t, 20] = lgt, lrt, palm
-        out[t, 22] = 1.0 if lgt >= thr_g and lrt >= thr_r and palm >= palm_d and in_shell else 0.0
+        out[t, 22] = 1.0 if feasible else 0.0
 
 
 def _nb_pose_log_probs(e, Rt, pt, mu_g, P_g, c_g, mu_r, P_r, c_r):
@@ -1748,9 +1742,9 @@ def _nb_palm_and_shell(e, u, moving, col, sign, shell):
     return palm, in_shell
 
 
-def _nb_pose_feasible(e, Rt, pt, v, mu_g, P_g, c_g, mu_r, P_r, c_r, thr_g, thr_r, col, sign, palm_d, shell):
-    """The search's feasibility verdict on one pose ``e (9,)`` at one slice (object rotation ``Rt``, position
-    ``pt``, velocity ``v``): both thresholds, the palm cone and the shell."""
+def _nb_pose_figures(e, Rt, pt, v, mu_g, P_g, c_g, mu_r, P_r, c_r, thr_g, thr_r, col, sign, palm_d, shell):
+    """``(log p_grasp, log p_reach, palm_cos, feasible)`` of one pose ``e (9,)`` at one slice (object rotation
+    ``Rt``, position ``pt``, velocity ``v``), by the search's rules: both thresholds, the palm cone, the shell."""
     lg, lr = _nb_pose_log_probs(e, Rt, pt, mu_g, P_g, c_g, mu_r, P_r, c_r)
     u = np.zeros(3)
     s2 = v[0] ** 2 + v[1] ** 2 + v[2] ** 2
@@ -1760,7 +1754,14 @@ def _nb_pose_feasible(e, Rt, pt, v, mu_g, P_g, c_g, mu_r, P_r, c_r, thr_g, thr_r
         for a in range(3):
             u[a] = v[a] * s
     palm, in_shell = _nb_palm_and_shell(e, u, moving, col, sign, shell)
-    return lg >= thr_g and lr >= thr_r and palm >= palm_d and in_shell
+    return lg, lr, palm, lg >= thr_g and lr >= thr_r and palm >= palm_d and in_shell
+
+
+def _nb_pose_feasible(e, Rt, pt, v, mu_g, P_g, c_g, mu_r, P_r, c_r, thr_g, thr_r, col, sign, palm_d, shell):
+    """The search's feasibility verdict on one pose (:func:`_nb_pose_figures`)."""
+    return _nb_pose_figures(
+        e, Rt, pt, v, mu_g, P_g, c_g, mu_r, P_r, c_r, thr_g, thr_r, col, sign, palm_d, shell
+    )[3]
 
 
 def _nb_choose(out, mask, best_only):
@@ -1806,6 +1807,7 @@ if _jit is not None:
     _nb_choose = _jit(_nb_choose)
     _nb_pose_log_probs = _jit(_nb_pose_log_probs)
     _nb_palm_and_shell = _jit(_nb_palm_and_shell)
+    _nb_pose_figures = _jit(_nb_pose_figures)
     _nb_pose_feasible = _jit(_nb_pose_feasible)
     _nb_fill_skipped = _jit(_nb_fill_skipped)
     _nb_search = _jit(_nb_search)
