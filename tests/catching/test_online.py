@@ -1230,3 +1230,63 @@ def test_follow_object_moves_the_target_with_the_object_and_keeps_the_grasp(part
     before = catcher.target
     assert not catcher._follow_object(times, far, 0.0)
     assert catcher.target is before
+
+
+def test_loop_trace_records_each_decision_and_tick_and_changes_nothing(parts, seds):
+    """With a LoopTrace the loop records what it decided at each measurement (the target after it, the object
+    pose at t* it was set on and this measurement's forecast of it) and the commanded palm's offset from the
+    target at each tick; the joint commands are those of the loop without it, and reset starts a new trace."""
+    from torchcatch.catching.online import DECISIONS, FOLLOW_OUTCOMES, Catcher, JointReachConfig, LoopTrace
+    from torchcatch.flight import BallisticModel
+    from torchcatch.sim.throws import simulate_throw
+
+    chain, planner, cds = parts
+    flight = simulate_throw("hammer", np.array([-2.0, 0.0, 0.9]), np.array([4.5, 0.0, 2.5]), np.zeros(3),
+                            density=0.0, viscosity=0.0, max_time=0.8)  # fmt: skip
+    cfg = CatcherConfig(forecast_source="truth", forecast_dt=0.01, forecast_horizon=0.8,
+                        joint_reach=JointReachConfig(first_target_excess=1.0))  # fmt: skip
+    steps, runs = 300, {}
+    for traced in (False, True):
+        c = Catcher(chain, planner, BallisticModel(), seds, seds, cds, cfg, seed=0)
+        c.trace = LoopTrace() if traced else None
+        c.reset(c.home, seed=0)
+        c.set_true_flight(flight)
+        qs, with_target = [], 0
+        for i in range(steps):
+            t = i * cfg.control_dt
+            k = int(round(t / flight.timestep))
+            qs.append(c.tick(t, flight.pos[k], flight.quat[k]).q.copy())
+            with_target += c.target is not None
+        runs[traced] = (c, np.asarray(qs), with_target)
+    np.testing.assert_array_equal(runs[False][1], runs[True][1])
+    c, _, with_target = runs[True]
+    decisions = c.trace.decisions
+    kinds = {d["kind"] for d in decisions}
+    assert (
+        {"set", "no_slices", "frozen"} <= kinds <= set(DECISIONS)
+    )  # a target, then no slice in time, then frozen
+    assert all(a["t"] < b["t"] for a, b in zip(decisions, decisions[1:], strict=False))
+    sets = [d for d in decisions if d["kind"] == "set"]
+    assert sets and all("excess" in d for d in sets)
+    assert all(d["follow"] in FOLLOW_OUTCOMES for d in decisions if "follow" in d)
+    last = [d for d in decisions if d["kind"] in ("set", "followed")][-1]
+    assert last["t_star"] == c.target.t
+    np.testing.assert_array_equal(last["palm_p"], c.target.p.numpy())
+    # Told the true flight, the forecast object pose at t* (the target's and each measurement's) is the flight's.
+    n_newest = 0
+    for d in decisions[decisions.index(sets[0]) :]:
+        k = int(round(d["t_star"] / flight.timestep))
+        np.testing.assert_allclose(d["object_p"], flight.pos[k], atol=1e-9)
+        np.testing.assert_allclose(d["object_R"], _quat_matrices(flight.quat[k : k + 1])[0], atol=1e-9)
+        if d["newest_p"] is not None:
+            n_newest += 1
+            assert abs(d["newest_t"] - d["t_star"]) <= 0.5 * cfg.forecast_dt + 1e-9
+            np.testing.assert_allclose(
+                d["newest_p"], flight.pos[int(round(d["newest_t"] / flight.timestep))], atol=1e-9
+            )
+    assert n_newest > 0
+    assert len(c.trace.ticks) == with_target
+    t, dist, angle = np.asarray(c.trace.ticks).T
+    assert np.all(np.diff(t) > 0) and np.all(dist >= 0) and np.all((angle >= 0) & (angle <= 180))
+    c.reset(c.home)
+    assert c.trace.decisions == [] and c.trace.ticks == []

@@ -658,6 +658,47 @@ class Target:
     object_R: np.ndarray | None = None
 
 
+# What the loop did at a measurement, in :class:`LoopTrace` ``decisions``: a plan's slice became the target,
+# the target moved with the object (follow_object), a feasible plan had no slice the arm gets to in time, the
+# plan had no feasible slice, no forecast slice was in range, or replanning stopped (0.09 s before t*).
+DECISIONS = ("set", "followed", "not_in_time", "infeasible", "no_slices", "frozen")
+# Why ``follow_object`` moved the target or not: no target (or no object pose), t* past the forecast, the forecast
+# barely moved, the moved palm out of the arm's reach, the moved pose not feasible (the planner's test: both
+# thresholds, the palm cone, the wrist shell), the joints not there in time, or moved.
+FOLLOW_OUTCOMES = (
+    "no_target",
+    "past_forecast",
+    "unchanged",
+    "out_of_reach",
+    "infeasible",
+    "not_in_time",
+    "moved",
+)
+
+
+@dataclasses.dataclass
+class LoopTrace:
+    """A record of one throw's online loop, for tracing why it was caught or missed (``eval.trace_throw``).
+
+    Off unless set: ``catcher.trace = LoopTrace()`` before a throw; :meth:`Catcher.reset` then starts an
+    empty one for each throw.
+
+    Attributes:
+        decisions: one dict per measurement from the first plan on: ``t``, ``kind`` (one of
+            :data:`DECISIONS`) and, with a target after it, the target's ``t_star``, ``palm_p (3,)``,
+            ``palm_R (3, 3)``, the forecast object pose at t* it was set on (``object_p``, ``object_R``, None
+            if not known) and this measurement's forecast of it (``newest_p``, ``newest_R`` at its slice nearest
+            t*, ``newest_t``, within half a slice; None if t* is past the forecast); ``excess`` with ``set``: how
+            late the arm is for it by the joint check (s); ``follow`` where ``follow_object`` ran: why it moved
+            the target or not (one of :data:`FOLLOW_OUTCOMES`).
+        ticks: ``(t, distance m, angle deg)`` of the commanded joints' palm from the target, each control
+            tick with a target.
+    """
+
+    decisions: list[dict[str, Any]] = dataclasses.field(default_factory=list)
+    ticks: list[tuple[float, float, float]] = dataclasses.field(default_factory=list)
+
+
 class _Choice(NamedTuple):
     """A catching pose the loop may take as its target: time t*, pose ``eta (9,)``, its index ``k`` in the
     planned slices, and by how much the arm's joint time exceeds the time left (s; <= 0: in time)."""
@@ -1197,6 +1238,7 @@ class Catcher:
         t = np.arange(0.0, cfg.forecast_horizon + 1e-9, 0.02)
         self._window_grid = (t, 0.5 * GRAVITY * t**2)
         self.timings: dict[str, list[float]] = {}
+        self.trace: LoopTrace | None = None  # set a LoopTrace to record each throw's decisions
         self.reset(self.home)
 
     # ------------------------------------------------------------------ episode state
@@ -1218,6 +1260,7 @@ class Catcher:
         self._init_z: list[np.ndarray] = []
         self.target: Target | None = None
         self._allowance: tuple[tuple[float, float] | None, float] = (None, 0.0)  # _target_allowance's cache
+        self._follow_outcome: str | None = None  # why the last follow_object call moved the target or not
         self.last_plan: PlanResult | None = None
         self.frozen = False
         self.ever_feasible = False
@@ -1248,6 +1291,8 @@ class Catcher:
         self.timings = {
             k: [] for k in ("plan_ms", "ekf_ms", "forecast_ms", "planner_ms", "joint_check_ms", "tick_ms")
         }
+        if self.trace is not None:
+            self.trace = LoopTrace()
 
     # ------------------------------------------------------------------ one 500 Hz tick
     def tick(self, t: float, obj_p: np.ndarray, obj_q: np.ndarray) -> TickOutput:
@@ -1302,6 +1347,7 @@ class Catcher:
             and not should_replan(self.target.t - t, self.cfg.replan)
         ):
             self.frozen = True
+            self._record(t, "frozen")
         if self.frozen:
             return False
         if truth:
@@ -1340,6 +1386,7 @@ class Catcher:
         self.timings["forecast_ms"].append((t_fc - t_ekf) * 1e3)
         if idx.size == 0:
             self.n_empty_forecasts += 1
+            self._record(t, "no_slices", forecast=(times, zeta))
             self.timings["plan_ms"].append((t_fc - t_start) * 1e3)
             return False
         # eta = [p; R e1; R e2] in NumPy (pose9_from_pR's checks and torch ops took ~30 us); the planner
@@ -1376,13 +1423,49 @@ class Catcher:
             self._set_target(chosen, plan, pos[idx], slice_R)
         elif feasible:
             self.n_not_in_time += 1
+        followed, self._follow_outcome = False, None
         if chosen is None and self.cfg.follow_object:  # the plan did not replace the target
-            self._follow_object(times, zeta, float(t))
+            followed = self._follow_object(times, zeta, float(t))
         t_end = time.perf_counter()
+        if self.trace is not None:
+            if chosen is not None:
+                self._record(t, "set", chosen.excess, (times, zeta))
+            else:
+                kind = "followed" if followed else "not_in_time" if feasible else "infeasible"
+                self._record(t, kind, forecast=(times, zeta))
         self.timings["planner_ms"].append((t_plan - t_fc) * 1e3)
         self.timings["joint_check_ms"].append((t_end - t_plan) * 1e3)
         self.timings["plan_ms"].append((t_end - t_start) * 1e3)
         return True
+
+    def _record(
+        self, t: float, kind: str, excess: float | None = None,
+        forecast: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> None:  # fmt: skip
+        """Append a decision at ``t`` to :attr:`trace` (if it is on), with the target as it is after it and the
+        object's pose at its t* in this measurement's ``forecast`` (``times (T,)``, ``zeta (T, 14)``)."""
+        if self.trace is None:
+            return
+        d: dict[str, Any] = {"t": float(t), "kind": kind}
+        tgt = self.target
+        if tgt is not None:
+            d.update(
+                t_star=float(tgt.t), palm_p=tgt.p.numpy().copy(), palm_R=tgt.R.numpy().copy(),
+                object_p=None if tgt.object_p is None else np.array(tgt.object_p),
+                object_R=None if tgt.object_R is None else np.array(tgt.object_R), newest_t=None, newest_p=None,
+                newest_R=None,
+            )  # fmt: skip
+            if forecast is not None:
+                times, zeta = forecast
+                k = int(np.argmin(np.abs(times - tgt.t)))
+                if abs(times[k] - tgt.t) <= 0.5 * self.cfg.forecast_dt + 1e-9:
+                    d["newest_t"], d["newest_p"] = float(times[k]), zeta[k, :3].copy()
+                    d["newest_R"] = _quat_matrices(zeta[k : k + 1, 3:7])[0]
+        if excess is not None:
+            d["excess"] = float(excess)
+        if kind in ("followed", "not_in_time", "infeasible") and self._follow_outcome is not None:
+            d["follow"] = self._follow_outcome
+        self.trace.decisions.append(d)
 
     def _set_target(self, choice: _Choice, plan: PlanResult, obj_p: np.ndarray, obj_R: np.ndarray) -> None:
         """Make ``choice`` the target; ``obj_p (T, 3)``, ``obj_R (T, 3, 3)``: the planned slices' object poses."""
@@ -1393,36 +1476,45 @@ class Catcher:
         )  # fmt: skip
 
     def _follow_object(self, times: np.ndarray, zeta: np.ndarray, t: float) -> bool:
-        """``follow_object``: move the target with the object's new forecast pose at t*; whether it moved."""
+        """``follow_object``: move the target with the object's new forecast pose at t*; whether it moved.
+
+        Why it did or did not is left in ``_follow_outcome`` (one of :data:`FOLLOW_OUTCOMES`, for the trace).
+        """
         tgt = self.target
         if tgt is None or tgt.object_p is None:
+            self._follow_outcome = "no_target"
             return False
         k = int(np.argmin(np.abs(times - tgt.t)))
         if abs(times[k] - tgt.t) > 0.5 * self.cfg.forecast_dt + 1e-9:
+            self._follow_outcome = "past_forecast"
             return False
         R_obj = _quat_matrices(zeta[k : k + 1, 3:7])[0]
         D = R_obj @ tgt.object_R.T  # the object's change of pose at t*, applied to the palm
         shift = zeta[k, :3] - tgt.object_p
         if float(shift @ shift) < _FOLLOW_MIN_SHIFT**2 and float(np.trace(D)) > _FOLLOW_MIN_TRACE:
+            self._follow_outcome = "unchanged"
             return False  # the forecast barely moved: no correction worth an IK
         p = D @ (tgt.p.numpy() - tgt.object_p) + zeta[k, :3]
         R = D @ tgt.R.numpy()
         eta = np.concatenate((p, R[:, 0], R[:, 1]))
         t_star = float(times[k])
-        ok = (
-            self._within_reach(eta)
-            and self.planner.pose_feasible(  # a few microseconds (in arrays: ~40 in tensors), before the IK
-                eta, zeta[k, :3], R_obj, self._palm_velocity(zeta[k : k + 1], R_obj[None])[0]
-            )
-            and self._in_time(eta, t_star, t, late=self.cfg.follow_late, slack=True)
-        )  # fmt: skip
-        if ok:
+        if not self._within_reach(eta):
+            self._follow_outcome = "out_of_reach"
+        elif not self.planner.pose_feasible(  # a few microseconds (in arrays: ~40 in tensors), before the IK
+            eta, zeta[k, :3], R_obj, self._palm_velocity(zeta[k : k + 1], R_obj[None])[0]
+        ):  # fmt: skip
+            self._follow_outcome = "infeasible"
+        elif not self._in_time(eta, t_star, t, late=self.cfg.follow_late, slack=True):
+            self._follow_outcome = "not_in_time"
+        else:
+            self._follow_outcome = "moved"
             self.target = Target(
                 p=torch.from_numpy(p), R=torch.from_numpy(R), t=t_star, plan=tgt.plan,
                 object_p=zeta[k, :3].copy(), object_R=R_obj,
             )  # fmt: skip
             self.n_followed += 1
-        return ok
+            return True
+        return False
 
     def _palm_velocity(self, zeta: np.ndarray, R: np.ndarray) -> np.ndarray:
         """``(T, 3)`` the velocity eq. 12 opposes (``palm_velocity``) on states ``zeta (T, 14)`` with rotations ``R``."""
@@ -1772,6 +1864,13 @@ class Catcher:
         self.at_joint_limit = bool(
             np.any(self._q <= self.kin.lower + 1e-6) or np.any(self._q >= self.kin.upper - 1e-6)
         )
+        if self.trace is not None and tgt is not None:
+            p_cmd, R_cmd, _ = self.kin.fk_jacobian(self.q_cmd)
+            _, tp, tR = self._tgt_np
+            cos = min(max((float(np.trace(tR.T @ R_cmd)) - 1.0) / 2.0, -1.0), 1.0)
+            self.trace.ticks.append(
+                (float(t), float(np.linalg.norm(p_cmd - tp)), math.degrees(math.acos(cos)))
+            )
         if m.servo_lead > 0.0:  # velocity feed-forward: the servo's lag behind a ramp taken out
             lead = self.q_cmd + (m.servo_lead / dt) * (self.q_cmd - q_prev)
             return np.clip(lead, self.kin.lower, self.kin.upper), self.synergy
