@@ -32,6 +32,7 @@ import torch
 from eval.catching import CatchingEvalConfig, ThrowRunner
 from eval.common import emit_metrics
 from torchcatch import config
+from torchcatch.catching.online import DECISIONS, FOLLOW_OUTCOMES, LoopTrace
 from torchcatch.exceptions import ConfigError
 from torchcatch.geometry.rotations import quat_slerp, quat_to_matrix, rotation_angle_between
 from torchcatch.io import atomic_path, write_json
@@ -109,8 +110,8 @@ def summarize(record: dict[str, Any], decisions: list[dict[str, Any]], errors: l
         "catch_time": record["catch_time"],
         "hand_contact_time": record["hand_contact_time"],
         "palm_error_at_catch": record["palm_error_at_catch"],
-        "decisions": {k: kinds.get(k, 0) for k in _decision_kinds()},
-        "follow_outcomes": {k: follows.get(k, 0) for k in _follow_outcomes()},
+        "decisions": {k: kinds.get(k, 0) for k in DECISIONS},
+        "follow_outcomes": {k: follows.get(k, 0) for k in FOLLOW_OUTCOMES},
         "targets_set": len(sets),
         "first_set_t": decisions[sets[0]]["t"] if sets else None,
         "last_change_t": decisions[last]["t"] if last is not None else None,
@@ -124,18 +125,6 @@ def summarize(record: dict[str, Any], decisions: list[dict[str, Any]], errors: l
         if i is not None and errors[i] is not None:
             out[f"{key}_forecast_error_cm"], out[f"{key}_forecast_error_deg"] = errors[i]
     return out
-
-
-def _decision_kinds() -> tuple[str, ...]:
-    from torchcatch.catching.online import DECISIONS
-
-    return DECISIONS
-
-
-def _follow_outcomes() -> tuple[str, ...]:
-    from torchcatch.catching.online import FOLLOW_OUTCOMES
-
-    return FOLLOW_OUTCOMES
 
 
 def plot(
@@ -168,11 +157,10 @@ def plot(
         ax.legend(loc="upper right", fontsize=7)
     ax.set_ylabel("forecast error at t*")
     ax = axes[2]
-    kinds = _decision_kinds()
-    for j, kind in enumerate(kinds):
+    for j, kind in enumerate(DECISIONS):
         t = [d["t"] for d in decisions if d["kind"] == kind]
         ax.plot(t, np.full(len(t), j), "|", markersize=10, label=kind)
-    ax.set_yticks(range(len(kinds)), kinds)
+    ax.set_yticks(range(len(DECISIONS)), DECISIONS)
     ax.set_xlabel("time since release [s]")
     for a in axes:
         a.grid(alpha=0.3)
@@ -191,8 +179,6 @@ def plot(
 
 def run(cfg: TraceThrowConfig) -> dict[str, Any]:
     """Trace the throw; returns the summary (also written to ``cfg.out_dir/metrics.json``)."""
-    from torchcatch.catching.online import LoopTrace
-
     torch.set_num_threads(1)
     runner = ThrowRunner(cfg)
     env, catcher = runner.parts(cfg.object)
