@@ -14,7 +14,9 @@ holds each target against the throw's true flight (the free flight without the r
 
 The summary says what the throw's outcome was decided by: how many targets were set and when the last one
 was (its lead before t*), how far off the forecast it was set on was, how many later plans were feasible but
-not in time, and why ``follow_object`` did not move the target (``follow_outcomes``).
+not in time, why ``follow_object`` did not move the target (``follow_outcomes``) and, for the corrections the
+planner's test refused, which of its rules they broke (``follow_infeasible_by``: grasp or reach threshold, palm
+cone, wrist shell).
 """
 
 from __future__ import annotations
@@ -100,6 +102,7 @@ def summarize(record: dict[str, Any], decisions: list[dict[str, Any]], errors: l
     forecast error (cm, deg)."""
     kinds = Counter(d["kind"] for d in decisions)
     follows = Counter(d["follow"] for d in decisions if "follow" in d)
+    broken = Counter(rule for d in decisions for rule in d.get("follow_failed", ()))
     sets = [i for i, d in enumerate(decisions) if d["kind"] == "set"]
     changes = [i for i, d in enumerate(decisions) if d["kind"] in ("set", "followed")]
     last = changes[-1] if changes else None
@@ -112,6 +115,8 @@ def summarize(record: dict[str, Any], decisions: list[dict[str, Any]], errors: l
         "palm_error_at_catch": record["palm_error_at_catch"],
         "decisions": {k: kinds.get(k, 0) for k in DECISIONS},
         "follow_outcomes": {k: follows.get(k, 0) for k in FOLLOW_OUTCOMES},
+        # of the corrections refused as infeasible, how many broke each of the planner's rules
+        "follow_infeasible_by": {k: broken.get(k, 0) for k in ("grasp", "reach", "palm", "shell")},
         "targets_set": len(sets),
         "first_set_t": decisions[sets[0]]["t"] if sets else None,
         "last_change_t": decisions[last]["t"] if last is not None else None,
@@ -199,6 +204,7 @@ def run(cfg: TraceThrowConfig) -> dict[str, Any]:
             "t_star": d.get("t_star"),
             "excess": d.get("excess"),
             "follow": d.get("follow"),
+            "follow_failed": list(d["follow_failed"]) if "follow_failed" in d else None,
             "forecast_error_cm": None if e is None else e[0],
             "forecast_error_deg": None if e is None else e[1],
             "newest_error_cm": None if n is None else n[0],
@@ -223,7 +229,8 @@ def run(cfg: TraceThrowConfig) -> dict[str, Any]:
             if summary["last_target_forecast_error_cm"] is not None
             else ""
         )
-        + f"; decisions {summary['decisions']}; follow_object {summary['follow_outcomes']}; {out / 'trace.png'}",
+        + f"; decisions {summary['decisions']}; follow_object {summary['follow_outcomes']}, the infeasible ones by "
+        f"rule {summary['follow_infeasible_by']}; {out / 'trace.png'}",
         file=sys.stderr,
     )
     emit_metrics(out, summary)

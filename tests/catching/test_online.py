@@ -1213,6 +1213,7 @@ def test_follow_object_moves_the_target_with_the_object_and_keeps_the_grasp(part
     )
     assert catcher._in_time(e, float(ts[k]), 0.0)
     assert catcher._follow_object(times, moved, 0.0)
+    assert catcher._follow_outcome == "moved"
     tgt = catcher.target
     j = int(np.argmin(np.abs(times - float(ts[k]))))
     R_new = quat_to_matrix(torch.from_numpy(moved[j, 3:7])).numpy()
@@ -1230,6 +1231,10 @@ def test_follow_object_moves_the_target_with_the_object_and_keeps_the_grasp(part
     before = catcher.target
     assert not catcher._follow_object(times, far, 0.0)
     assert catcher.target is before
+    assert catcher._follow_outcome == "out_of_reach"  # the reason the trace records
+    set_target()
+    assert not catcher._follow_object(times, zeta, 0.0)  # the forecast did not move
+    assert catcher._follow_outcome == "unchanged"
 
 
 def test_loop_trace_records_each_decision_and_tick_and_changes_nothing(parts, seds):
@@ -1269,6 +1274,7 @@ def test_loop_trace_records_each_decision_and_tick_and_changes_nothing(parts, se
     sets = [d for d in decisions if d["kind"] == "set"]
     assert sets and all("excess" in d for d in sets)
     assert all(d["follow"] in FOLLOW_OUTCOMES for d in decisions if "follow" in d)
+    assert all(("follow_failed" in d) == (d.get("follow") == "infeasible") for d in decisions)
     last = [d for d in decisions if d["kind"] in ("set", "followed")][-1]
     assert last["t_star"] == c.target.t
     np.testing.assert_array_equal(last["palm_p"], c.target.p.numpy())

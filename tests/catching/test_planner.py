@@ -691,7 +691,12 @@ def test_feasible_plans_keep_the_wrist_in_the_shipped_reach_models_shell(backend
         for k in range(len(t)):
             verdict = exact.pose_feasible(a.slice_eta[k], p[k], R[k], v[k])
             assert verdict == bool(a.slice_feasible[k])
-            n_shell += not bool(reach.shell.contains(a.slice_eta[k]))
+            inside = bool(reach.shell.contains(a.slice_eta[k]))
+            fig = exact.pose_figures(a.slice_eta[k], p[k], R[k], v[k])
+            assert (
+                fig.in_shell == inside and ("shell" in fig.failed) == (not inside) and fig.feasible == verdict
+            )
+            n_shell += not inside
     assert n_shell >= 1  # some verdicts were the shell's
 
 
@@ -754,10 +759,24 @@ def test_pose_feasible_is_the_search_feasibility_of_a_slice() -> None:
             verdict = fast.pose_feasible(eta, p, R, v)
             assert verdict == ref.pose_feasible(eta, p, R, v) == bool(plan.slice_feasible[t])
             verdicts.append(verdict)
+            # pose_figures: the same verdict, the search's figures for the slice, and the rules it breaks
+            for planner in (fast, ref):
+                fig = planner.pose_figures(eta, p, R, v)
+                assert fig.feasible == verdict and (fig.failed == ()) == verdict
+                assert fig.log_grasp == pytest.approx(float(plan.slice_grasp_log_prob[t]), abs=1e-6)
+                assert fig.log_reach == pytest.approx(float(plan.slice_reach_log_prob[t]), abs=1e-6)
+                assert fig.palm_cos == pytest.approx(float(plan.slice_palm_cos[t]), abs=1e-9)
+                assert ("grasp" in fig.failed) == (fig.log_grasp < planner.grasp_log_threshold)
+                assert ("reach" in fig.failed) == (fig.log_reach < planner.reach_log_threshold)
+                assert ("palm" in fig.failed) == (fig.palm_cos < planner.cfg.palm_d)
             if verdict:  # the object moving along the palm normal (away from the palm): outside the cone
                 c1, c2 = eta[3:6], eta[6:9]
                 n = (c1, c2, torch.linalg.cross(c1, c2))[fast._palm_col] * fast._palm_sign
                 assert not fast.pose_feasible(eta, p, R, n * v.norm())
+                assert fast.pose_figures(eta, p, R, n * v.norm()).failed == ("palm",)
+                away = eta.clone()
+                away[:3] += 5.0  # 5 m off in each axis: out of the grasp and the reach
+                assert {"grasp", "reach"} <= set(fast.pose_figures(away, p, R, v).failed)
     assert sum(verdicts) >= 5 and len(verdicts) - sum(verdicts) >= 5
 
 

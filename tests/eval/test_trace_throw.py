@@ -57,7 +57,13 @@ def test_summary_counts_the_decisions_and_dates_the_last_target_change():
     decisions = [
         {"t": 0.01, "kind": "infeasible"},
         {"t": 0.02, "kind": "set", "t_star": 0.5, "excess": 0.05},
-        {"t": 0.03, "kind": "not_in_time", "t_star": 0.5, "follow": "infeasible"},
+        {
+            "t": 0.03,
+            "kind": "not_in_time",
+            "t_star": 0.5,
+            "follow": "infeasible",
+            "follow_failed": ("palm", "grasp"),
+        },
         {"t": 0.04, "kind": "followed", "t_star": 0.52, "follow": "moved"},
         {"t": 0.43, "kind": "frozen", "t_star": 0.52},
     ]
@@ -69,6 +75,7 @@ def test_summary_counts_the_decisions_and_dates_the_last_target_change():
     assert s["decisions"]["set"] == 1 and s["decisions"]["followed"] == 1 and s["decisions"]["no_slices"] == 0
     assert s["follow_outcomes"]["infeasible"] == 1 and s["follow_outcomes"]["moved"] == 1
     assert sum(s["follow_outcomes"].values()) == 2
+    assert s["follow_infeasible_by"] == {"grasp": 1, "reach": 0, "palm": 1, "shell": 0}
     assert s["targets_set"] == 1 and s["first_set_t"] == 0.02
     assert s["last_change_t"] == 0.04 and s["last_change_lead_s"] == pytest.approx(0.48)
     assert (s["first_target_forecast_error_cm"], s["first_target_forecast_error_deg"]) == (12.0, 40.0)

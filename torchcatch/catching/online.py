@@ -690,7 +690,8 @@ class LoopTrace:
             if not known) and this measurement's forecast of it (``newest_p``, ``newest_R`` at its slice nearest
             t*, ``newest_t``, within half a slice; None if t* is past the forecast); ``excess`` with ``set``: how
             late the arm is for it by the joint check (s); ``follow`` where ``follow_object`` ran: why it moved
-            the target or not (one of :data:`FOLLOW_OUTCOMES`).
+            the target or not (one of :data:`FOLLOW_OUTCOMES`), and with ``infeasible`` the planner's rules the
+            moved pose broke (``follow_failed``, :attr:`~torchcatch.catching.planner.PoseFigures.failed`).
         ticks: ``(t, distance m, angle deg)`` of the commanded joints' palm from the target, each control
             tick with a target.
     """
@@ -1261,6 +1262,7 @@ class Catcher:
         self.target: Target | None = None
         self._allowance: tuple[tuple[float, float] | None, float] = (None, 0.0)  # _target_allowance's cache
         self._follow_outcome: str | None = None  # why the last follow_object call moved the target or not
+        self._follow_failed: tuple[str, ...] = ()  # with a trace: the planner's rules its moved pose broke
         self.last_plan: PlanResult | None = None
         self.frozen = False
         self.ever_feasible = False
@@ -1465,6 +1467,8 @@ class Catcher:
             d["excess"] = float(excess)
         if kind in ("followed", "not_in_time", "infeasible") and self._follow_outcome is not None:
             d["follow"] = self._follow_outcome
+            if self._follow_outcome == "infeasible":
+                d["follow_failed"] = self._follow_failed
         self.trace.decisions.append(d)
 
     def _set_target(self, choice: _Choice, plan: PlanResult, obj_p: np.ndarray, obj_R: np.ndarray) -> None:
@@ -1504,6 +1508,10 @@ class Catcher:
             eta, zeta[k, :3], R_obj, self._palm_velocity(zeta[k : k + 1], R_obj[None])[0]
         ):  # fmt: skip
             self._follow_outcome = "infeasible"
+            if self.trace is not None:  # which of the planner's rules the moved pose breaks
+                self._follow_failed = self.planner.pose_figures(
+                    eta, zeta[k, :3], R_obj, self._palm_velocity(zeta[k : k + 1], R_obj[None])[0]
+                ).failed
         elif not self._in_time(eta, t_star, t, late=self.cfg.follow_late, slack=True):
             self._follow_outcome = "not_in_time"
         else:

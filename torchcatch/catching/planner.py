@@ -294,6 +294,20 @@ class OrientationResult(NamedTuple):
     log_likelihood: Tensor
 
 
+class PoseFigures(NamedTuple):
+    """One catching pose at one slice by the search's rules (:meth:`CatchPlanner.pose_figures`): its grasp and
+    reach log-densities, its palm cosine (eq. 12), whether it lies in the wrist shell (True without one) and the
+    verdict. ``failed`` names the rules it breaks: ``grasp``, ``reach`` (the thresholds), ``palm`` (the cone),
+    ``shell``."""
+
+    log_grasp: float
+    log_reach: float
+    palm_cos: float
+    in_shell: bool
+    feasible: bool
+    failed: tuple[str, ...]
+
+
 class Reachability(NamedTuple):
     """Marginal log-density of positions in the reachable space and whether it clears the threshold."""
 
@@ -2120,9 +2134,52 @@ class CatchPlanner:
         lr = torch.logsumexp(_component_log_probs(self._r, eta), dim=-1)
         return lg, lr
 
+    def pose_figures(self, eta: Tensor, obj_p: Tensor, obj_R: Tensor, obj_v: Tensor) -> PoseFigures:
+        """:meth:`pose_feasible` with its figures: which of the search's rules the pose meets (:class:`PoseFigures`).
+
+        Args: as :meth:`pose_feasible`.
+        """
+        eta_t = torch.as_tensor(eta, dtype=torch.float64).reshape(1, 9)
+        obj_p_t = torch.as_tensor(obj_p, dtype=torch.float64).reshape(1, 3)
+        obj_R_t = torch.as_tensor(obj_R, dtype=torch.float64).reshape(1, 3, 3)
+        if self._nb is not None:  # the compiled figures, as the search computes them
+            nb = self._nb
+            lg, lr, palm, ok = _nb_pose_figures(
+                *(as_float64(x).reshape(sh) for x, sh in ((eta, 9), (obj_R, (3, 3)), (obj_p, 3), (obj_v, 3))),
+                nb[0], nb[1], nb[2], nb[6], nb[7], nb[8], float(self.grasp_log_threshold),
+                float(self.reach_log_threshold), self._palm_col, float(self._palm_sign), float(self.cfg.palm_d),
+                self._shell_arr,
+            )  # fmt: skip
+        else:
+            dt = self.dtype  # as the torch search evaluates them, in its dtype
+            lg_t, lr_t = self._log_probs(eta_t.to(dt), obj_R_t.to(dt), obj_p_t.to(dt))
+            v = torch.as_tensor(obj_v, dtype=torch.float64).reshape(1, 3)
+            palm_t = _palm_cos(
+                eta_t,
+                _incoming(v),
+                v.norm(dim=-1, keepdim=True) > _TINY_SPEED,
+                self._palm_col,
+                self._palm_sign,
+            )
+            lg, lr, palm = float(lg_t[0]), float(lr_t[0]), float(palm_t[0])
+            ok = bool(self._feasible(eta_t, lg_t, lr_t, palm_t)[0])
+        in_shell = self.shell is None or bool(self.shell.contains(eta_t)[0])
+        failed = tuple(
+            name
+            for name, bad in (
+                ("grasp", not lg >= self.grasp_log_threshold),
+                ("reach", not lr >= self.reach_log_threshold),
+                ("palm", not palm >= self.cfg.palm_d),
+                ("shell", not in_shell),
+            )
+            if bad
+        )
+        return PoseFigures(float(lg), float(lr), float(palm), in_shell, bool(ok), failed)
+
     def pose_feasible(self, eta: Tensor, obj_p: Tensor, obj_R: Tensor, obj_v: Tensor) -> bool:
         """Whether one catching pose is feasible at one slice, by the search's rules: both thresholds,
-        the palm cone of eq. 12 and (with one) the reach model's wrist shell.
+        the palm cone of eq. 12 and (with one) the reach model's wrist shell (:meth:`pose_figures` says which
+        fail).
 
         Args:
             eta: (9,) pose [p; R[:, 0]; R[:, 1]] with orthonormal columns.
@@ -2139,16 +2196,7 @@ class CatchPlanner:
                     self._shell_arr,
                 )
             )  # fmt: skip
-        eta = torch.as_tensor(eta, dtype=torch.float64).reshape(1, 9)
-        obj_p = torch.as_tensor(obj_p, dtype=torch.float64).reshape(1, 3)
-        obj_R = torch.as_tensor(obj_R, dtype=torch.float64).reshape(1, 3, 3)
-        dt = self.dtype  # as the torch search evaluates them, in its dtype
-        lg, lr = self._log_probs(eta.to(dt), obj_R.to(dt), obj_p.to(dt))
-        v = torch.as_tensor(obj_v, dtype=torch.float64).reshape(1, 3)
-        palm_cos = _palm_cos(
-            eta, _incoming(v), v.norm(dim=-1, keepdim=True) > _TINY_SPEED, self._palm_col, self._palm_sign
-        )
-        return bool(self._feasible(eta, lg, lr, palm_cos)[0])
+        return self.pose_figures(eta, obj_p, obj_R, obj_v).feasible
 
     # ------------------------------------------------------------------ sampled catching poses
     def grasp_samples(self, n: int, seed: int = 0) -> np.ndarray:
