@@ -35,6 +35,7 @@ from eval.catching import CatchingEvalConfig, ThrowRunner
 from eval.common import emit_metrics
 from torchcatch import config
 from torchcatch.catching.online import DECISIONS, FOLLOW_OUTCOMES, LoopTrace
+from torchcatch.catching.planner import POSE_RULES
 from torchcatch.exceptions import ConfigError
 from torchcatch.geometry.rotations import quat_slerp, quat_to_matrix, rotation_angle_between
 from torchcatch.io import atomic_path, write_json
@@ -116,7 +117,7 @@ def summarize(record: dict[str, Any], decisions: list[dict[str, Any]], errors: l
         "decisions": {k: kinds.get(k, 0) for k in DECISIONS},
         "follow_outcomes": {k: follows.get(k, 0) for k in FOLLOW_OUTCOMES},
         # of the corrections refused as infeasible, how many broke each of the planner's rules
-        "follow_infeasible_by": {k: broken.get(k, 0) for k in ("grasp", "reach", "palm", "shell")},
+        "follow_infeasible_by": {k: broken.get(k, 0) for k in POSE_RULES},
         "targets_set": len(sets),
         "first_set_t": decisions[sets[0]]["t"] if sets else None,
         "last_change_t": decisions[last]["t"] if last is not None else None,

@@ -1,6 +1,7 @@
 """Catching: the catch planner (paper, section II-B3) and the replanning policy of the online loop."""
 
 from torchcatch.catching.planner import (
+    POSE_RULES,
     CatchPlanner,
     OrientationResult,
     PlannerConfig,
@@ -22,6 +23,7 @@ __all__ = [
     "PlanResult",
     "OrientationResult",
     "PoseFigures",
+    "POSE_RULES",
     "Reachability",
     "RawMixture",
     "transform_pose_mixture",

@@ -294,11 +294,16 @@ class OrientationResult(NamedTuple):
     log_likelihood: Tensor
 
 
+# The search's feasibility rules, as PoseFigures.failed names them: the grasp and reach thresholds, the palm cone
+# of eq. 12, the reach model's wrist shell.
+POSE_RULES = ("grasp", "reach", "palm", "shell")
+
+
 class PoseFigures(NamedTuple):
     """One catching pose at one slice by the search's rules (:meth:`CatchPlanner.pose_figures`): its grasp and
     reach log-densities, its palm cosine (eq. 12), whether it lies in the wrist shell (True without one) and the
-    verdict. ``failed`` names the rules it breaks: ``grasp``, ``reach`` (the thresholds), ``palm`` (the cone),
-    ``shell``."""
+    verdict. ``failed`` names the rules it breaks, of :data:`POSE_RULES`: ``grasp``, ``reach`` (the thresholds),
+    ``palm`` (the cone), ``shell``."""
 
     log_grasp: float
     log_reach: float
@@ -1704,7 +1709,7 @@ def _nb_fill_skipped(out, R, p, v, mu_g, P_g, c_g, mu_r, P_r, c_r, thr_g, thr_r,
     for t in range(out.shape[0]):
         if out[t, 18] == out[t, 18]:
             continue
-        lgt, lrt, palm, feasible = _nb_pose_figures(
+        lgt, lrt, palm, _, feasible = _nb_pose_figures(
             out[t, :9].copy(), R[t], p[t], v[t], mu_g, P_g, c_g, mu_r, P_r, c_r, thr_g, thr_r, col, sign, palm_d,
             shell,
         )  # fmt: skip
@@ -1757,8 +1762,9 @@ def _nb_palm_and_shell(e, u, moving, col, sign, shell):
 
 
 def _nb_pose_figures(e, Rt, pt, v, mu_g, P_g, c_g, mu_r, P_r, c_r, thr_g, thr_r, col, sign, palm_d, shell):
-    """``(log p_grasp, log p_reach, palm_cos, feasible)`` of one pose ``e (9,)`` at one slice (object rotation
-    ``Rt``, position ``pt``, velocity ``v``), by the search's rules: both thresholds, the palm cone, the shell."""
+    """``(log p_grasp, log p_reach, palm_cos, in_shell, feasible)`` of one pose ``e (9,)`` at one slice (object
+    rotation ``Rt``, position ``pt``, velocity ``v``), by the search's rules: both thresholds, the palm cone, the
+    shell."""
     lg, lr = _nb_pose_log_probs(e, Rt, pt, mu_g, P_g, c_g, mu_r, P_r, c_r)
     u = np.zeros(3)
     s2 = v[0] ** 2 + v[1] ** 2 + v[2] ** 2
@@ -1768,14 +1774,14 @@ def _nb_pose_figures(e, Rt, pt, v, mu_g, P_g, c_g, mu_r, P_r, c_r, thr_g, thr_r,
         for a in range(3):
             u[a] = v[a] * s
     palm, in_shell = _nb_palm_and_shell(e, u, moving, col, sign, shell)
-    return lg, lr, palm, lg >= thr_g and lr >= thr_r and palm >= palm_d and in_shell
+    return lg, lr, palm, in_shell, lg >= thr_g and lr >= thr_r and palm >= palm_d and in_shell
 
 
 def _nb_pose_feasible(e, Rt, pt, v, mu_g, P_g, c_g, mu_r, P_r, c_r, thr_g, thr_r, col, sign, palm_d, shell):
     """The search's feasibility verdict on one pose (:func:`_nb_pose_figures`)."""
     return _nb_pose_figures(
         e, Rt, pt, v, mu_g, P_g, c_g, mu_r, P_r, c_r, thr_g, thr_r, col, sign, palm_d, shell
-    )[3]
+    )[4]
 
 
 def _nb_choose(out, mask, best_only):
@@ -2139,18 +2145,18 @@ class CatchPlanner:
 
         Args: as :meth:`pose_feasible`.
         """
-        eta_t = torch.as_tensor(eta, dtype=torch.float64).reshape(1, 9)
-        obj_p_t = torch.as_tensor(obj_p, dtype=torch.float64).reshape(1, 3)
-        obj_R_t = torch.as_tensor(obj_R, dtype=torch.float64).reshape(1, 3, 3)
         if self._nb is not None:  # the compiled figures, as the search computes them
             nb = self._nb
-            lg, lr, palm, ok = _nb_pose_figures(
+            lg, lr, palm, in_shell, ok = _nb_pose_figures(
                 *(as_float64(x).reshape(sh) for x, sh in ((eta, 9), (obj_R, (3, 3)), (obj_p, 3), (obj_v, 3))),
                 nb[0], nb[1], nb[2], nb[6], nb[7], nb[8], float(self.grasp_log_threshold),
                 float(self.reach_log_threshold), self._palm_col, float(self._palm_sign), float(self.cfg.palm_d),
                 self._shell_arr,
             )  # fmt: skip
         else:
+            eta_t = torch.as_tensor(eta, dtype=torch.float64).reshape(1, 9)
+            obj_p_t = torch.as_tensor(obj_p, dtype=torch.float64).reshape(1, 3)
+            obj_R_t = torch.as_tensor(obj_R, dtype=torch.float64).reshape(1, 3, 3)
             dt = self.dtype  # as the torch search evaluates them, in its dtype
             lg_t, lr_t = self._log_probs(eta_t.to(dt), obj_R_t.to(dt), obj_p_t.to(dt))
             v = torch.as_tensor(obj_v, dtype=torch.float64).reshape(1, 3)
@@ -2162,18 +2168,15 @@ class CatchPlanner:
                 self._palm_sign,
             )
             lg, lr, palm = float(lg_t[0]), float(lr_t[0]), float(palm_t[0])
+            in_shell = self.shell is None or bool(self.shell.contains(eta_t)[0])
             ok = bool(self._feasible(eta_t, lg_t, lr_t, palm_t)[0])
-        in_shell = self.shell is None or bool(self.shell.contains(eta_t)[0])
-        failed = tuple(
-            name
-            for name, bad in (
-                ("grasp", not lg >= self.grasp_log_threshold),
-                ("reach", not lr >= self.reach_log_threshold),
-                ("palm", not palm >= self.cfg.palm_d),
-                ("shell", not in_shell),
-            )
-            if bad
+        broken = (
+            not lg >= self.grasp_log_threshold,
+            not lr >= self.reach_log_threshold,
+            not palm >= self.cfg.palm_d,
+            not in_shell,
         )
+        failed = tuple(rule for rule, bad in zip(POSE_RULES, broken, strict=True) if bad)
         return PoseFigures(float(lg), float(lr), float(palm), in_shell, bool(ok), failed)
 
     def pose_feasible(self, eta: Tensor, obj_p: Tensor, obj_R: Tensor, obj_v: Tensor) -> bool:
