@@ -863,6 +863,12 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     )
 
 
+def _angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
+    """The angle (deg) of the rotation ``Ra^T Rb`` between two rotation matrices ``(3, 3)``."""
+    cos = (float(np.trace(Ra.T @ Rb)) - 1.0) / 2.0
+    return math.degrees(math.acos(min(max(cos, -1.0), 1.0)))
+
+
 def _log_rotations(R: np.ndarray) -> np.ndarray:
     """Scaled axis-angle ``(N, 3)`` of rotation matrices ``R (N, 3, 3)``, vectorized in NumPy (for ranking;
     :func:`_log_rotation` is the accurate one: here the axis of a half turn comes from ``R + I``)."""
@@ -1457,12 +1463,11 @@ class Catcher:
                 object_R=None if tgt.object_R is None else np.array(tgt.object_R), newest_t=None, newest_p=None,
                 newest_R=None,
             )  # fmt: skip
-            if forecast is not None:
+            k = None if forecast is None else self._slice_at(forecast[0], tgt.t)
+            if k is not None:
                 times, zeta = forecast
-                k = int(np.argmin(np.abs(times - tgt.t)))
-                if abs(times[k] - tgt.t) <= 0.5 * self.cfg.forecast_dt + 1e-9:
-                    d["newest_t"], d["newest_p"] = float(times[k]), zeta[k, :3].copy()
-                    d["newest_R"] = _quat_matrices(zeta[k : k + 1, 3:7])[0]
+                d["newest_t"], d["newest_p"] = float(times[k]), zeta[k, :3].copy()
+                d["newest_R"] = _quat_matrices(zeta[k : k + 1, 3:7])[0]
         if excess is not None:
             d["excess"] = float(excess)
         if kind in ("followed", "not_in_time", "infeasible") and self._follow_outcome is not None:
@@ -1479,6 +1484,11 @@ class Catcher:
             plan=plan, object_p=obj_p[choice.k].copy(), object_R=obj_R[choice.k],
         )  # fmt: skip
 
+    def _slice_at(self, times: np.ndarray, t_star: float) -> int | None:
+        """The forecast slice of ``times (T,)`` nearest ``t_star``, if within half a slice of it; else None."""
+        k = int(np.argmin(np.abs(times - t_star)))
+        return k if abs(times[k] - t_star) <= 0.5 * self.cfg.forecast_dt + 1e-9 else None
+
     def _follow_object(self, times: np.ndarray, zeta: np.ndarray, t: float) -> bool:
         """``follow_object``: move the target with the object's new forecast pose at t*; whether it moved.
 
@@ -1488,8 +1498,8 @@ class Catcher:
         if tgt is None or tgt.object_p is None:
             self._follow_outcome = "no_target"
             return False
-        k = int(np.argmin(np.abs(times - tgt.t)))
-        if abs(times[k] - tgt.t) > 0.5 * self.cfg.forecast_dt + 1e-9:
+        k = self._slice_at(times, tgt.t)
+        if k is None:
             self._follow_outcome = "past_forecast"
             return False
         R_obj = _quat_matrices(zeta[k : k + 1, 3:7])[0]
@@ -1502,16 +1512,15 @@ class Catcher:
         R = D @ tgt.R.numpy()
         eta = np.concatenate((p, R[:, 0], R[:, 1]))
         t_star = float(times[k])
+        v_obj = self._palm_velocity(zeta[k : k + 1], R_obj[None])[0]
         if not self._within_reach(eta):
             self._follow_outcome = "out_of_reach"
-        elif not self.planner.pose_feasible(  # a few microseconds (in arrays: ~40 in tensors), before the IK
-            eta, zeta[k, :3], R_obj, self._palm_velocity(zeta[k : k + 1], R_obj[None])[0]
-        ):  # fmt: skip
+        elif not self.planner.pose_feasible(
+            eta, zeta[k, :3], R_obj, v_obj
+        ):  # a few us (arrays), before the IK
             self._follow_outcome = "infeasible"
             if self.trace is not None:  # which of the planner's rules the moved pose breaks
-                self._follow_failed = self.planner.pose_figures(
-                    eta, zeta[k, :3], R_obj, self._palm_velocity(zeta[k : k + 1], R_obj[None])[0]
-                ).failed
+                self._follow_failed = self.planner.pose_figures(eta, zeta[k, :3], R_obj, v_obj).failed
         elif not self._in_time(eta, t_star, t, late=self.cfg.follow_late, slack=True):
             self._follow_outcome = "not_in_time"
         else:
@@ -1875,10 +1884,7 @@ class Catcher:
         if self.trace is not None and tgt is not None:
             p_cmd, R_cmd, _ = self.kin.fk_jacobian(self.q_cmd)
             _, tp, tR = self._tgt_np
-            cos = min(max((float(np.trace(tR.T @ R_cmd)) - 1.0) / 2.0, -1.0), 1.0)
-            self.trace.ticks.append(
-                (float(t), float(np.linalg.norm(p_cmd - tp)), math.degrees(math.acos(cos)))
-            )
+            self.trace.ticks.append((float(t), float(np.linalg.norm(p_cmd - tp)), _angle_deg(tR, R_cmd)))
         if m.servo_lead > 0.0:  # velocity feed-forward: the servo's lag behind a ramp taken out
             lead = self.q_cmd + (m.servo_lead / dt) * (self.q_cmd - q_prev)
             return np.clip(lead, self.kin.lower, self.kin.upper), self.synergy
@@ -2202,8 +2208,7 @@ def run_throw(
     def palm_error(tgt: Target) -> tuple[float, float]:
         env.forward()
         p, R = env.palm_pose()
-        cos = (np.trace(tgt.R.numpy().T @ R) - 1.0) / 2.0
-        return float(np.linalg.norm(p - tgt.p.numpy())), math.degrees(math.acos(min(max(cos, -1.0), 1.0)))
+        return float(np.linalg.norm(p - tgt.p.numpy())), _angle_deg(tgt.R.numpy(), R)
 
     while True:
         t = env.time
