@@ -780,6 +780,43 @@ def test_pose_feasible_is_the_search_feasibility_of_a_slice() -> None:
     assert sum(verdicts) >= 5 and len(verdicts) - sum(verdicts) >= 5
 
 
+def test_pose_feasible_tests_another_palm_cone_when_told() -> None:
+    # A feasible pose met at 72.5 deg off its palm normal (cosine 0.3): outside the planner's cone (0.5), inside
+    # one of cosine 0.2, on both backends; the other rules stay.
+    rng = np.random.default_rng(12)
+    grasp, reach = handle_mixture(6, rng), reach_mixture(8, rng)
+    thr = (log_threshold(grasp, rng, 1000), log_threshold(reach, rng, 1000))
+    fast = _planner(grasp, reach, thr, dtype="float64", prune_slices=False)
+    ref = _planner(grasp, reach, thr, dtype="float64", backend="torch")
+    checked = 0
+    for _ in range(4):
+        pr = throw(20, rng)
+        plan = _plan(fast, pr)
+        for t in np.flatnonzero(plan.slice_feasible.numpy()):
+            eta = plan.slice_eta[t]
+            p, R, v = (torch.as_tensor(pr[k][t]) for k in ("p", "R", "v"))
+            c1, c2 = eta[3:6], eta[6:9]
+            n = (c1, c2, torch.linalg.cross(c1, c2))[fast._palm_col] * fast._palm_sign
+            w = torch.linalg.cross(n, torch.tensor([0.0, 0.0, 1.0], dtype=n.dtype))
+            w = w / w.norm()
+            v_side = -(0.3 * n + math.sqrt(1.0 - 0.09) * w) * v.norm()  # incoming at cosine 0.3 to the palm
+            for planner in (fast, ref):
+                assert planner.pose_figures(eta, p, R, v_side).palm_cos == pytest.approx(0.3, abs=1e-9)
+                assert not planner.pose_feasible(eta, p, R, v_side)
+                assert planner.pose_figures(eta, p, R, v_side).failed == ("palm",)
+                assert planner.pose_feasible(eta, p, R, v_side, palm_d=0.2)
+                assert planner.pose_figures(eta, p, R, v_side, palm_d=0.2).failed == ()
+                assert not planner.pose_feasible(eta, p, R, v_side, palm_d=0.4)
+                away = eta.clone()
+                away[:3] += 5.0  # the thresholds still hold with the wider cone
+                assert set(planner.pose_figures(away, p, R, v_side, palm_d=-1.0).failed) >= {"grasp", "reach"}
+            checked += 1
+    assert checked >= 5
+    for bad in (1.5, -2.0, float("nan")):
+        with pytest.raises(DataError, match="palm_d must be a cosine in \\[-1, 1\\]"):
+            fast.pose_feasible(eta, p, R, v, palm_d=bad)
+
+
 def test_grasp_samples_are_orthonormal_graspable_and_seeded() -> None:
     rng = np.random.default_rng(21)
     grasp, reach = handle_mixture(5, rng), reach_mixture(6, rng)

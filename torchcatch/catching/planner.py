@@ -2140,17 +2140,20 @@ class CatchPlanner:
         lr = torch.logsumexp(_component_log_probs(self._r, eta), dim=-1)
         return lg, lr
 
-    def pose_figures(self, eta: Tensor, obj_p: Tensor, obj_R: Tensor, obj_v: Tensor) -> PoseFigures:
+    def pose_figures(
+        self, eta: Tensor, obj_p: Tensor, obj_R: Tensor, obj_v: Tensor, palm_d: float | None = None
+    ) -> PoseFigures:
         """:meth:`pose_feasible` with its figures: which of the search's rules the pose meets (:class:`PoseFigures`).
 
         Args: as :meth:`pose_feasible`.
         """
+        palm_d = self._palm_d(palm_d)
         if self._nb is not None:  # the compiled figures, as the search computes them
             nb = self._nb
             lg, lr, palm, in_shell, ok = _nb_pose_figures(
                 *(as_float64(x).reshape(sh) for x, sh in ((eta, 9), (obj_R, (3, 3)), (obj_p, 3), (obj_v, 3))),
                 nb[0], nb[1], nb[2], nb[6], nb[7], nb[8], float(self.grasp_log_threshold),
-                float(self.reach_log_threshold), self._palm_col, float(self._palm_sign), float(self.cfg.palm_d),
+                float(self.reach_log_threshold), self._palm_col, float(self._palm_sign), float(palm_d),
                 self._shell_arr,
             )  # fmt: skip
         else:
@@ -2169,17 +2172,19 @@ class CatchPlanner:
             )
             lg, lr, palm = float(lg_t[0]), float(lr_t[0]), float(palm_t[0])
             in_shell = self.shell is None or bool(self.shell.contains(eta_t)[0])
-            ok = bool(self._feasible(eta_t, lg_t, lr_t, palm_t)[0])
+            ok = bool(self._feasible(eta_t, lg_t, lr_t, palm_t, palm_d)[0])
         broken = (
             not lg >= self.grasp_log_threshold,
             not lr >= self.reach_log_threshold,
-            not palm >= self.cfg.palm_d,
+            not palm >= palm_d,
             not in_shell,
         )
         failed = tuple(rule for rule, bad in zip(POSE_RULES, broken, strict=True) if bad)
         return PoseFigures(float(lg), float(lr), float(palm), in_shell, bool(ok), failed)
 
-    def pose_feasible(self, eta: Tensor, obj_p: Tensor, obj_R: Tensor, obj_v: Tensor) -> bool:
+    def pose_feasible(
+        self, eta: Tensor, obj_p: Tensor, obj_R: Tensor, obj_v: Tensor, palm_d: float | None = None
+    ) -> bool:
         """Whether one catching pose is feasible at one slice, by the search's rules: both thresholds,
         the palm cone of eq. 12 and (with one) the reach model's wrist shell (:meth:`pose_figures` says which
         fail).
@@ -2188,18 +2193,28 @@ class CatchPlanner:
             eta: (9,) pose [p; R[:, 0]; R[:, 1]] with orthonormal columns.
             obj_p: (3,) object position.  obj_R: (3, 3) object rotation.  obj_v: (3,) object velocity.
             (Tensors or arrays.)
+            palm_d: the palm cone's cosine to test instead of the planner's ``palm_d`` (None: the planner's).
         """
+        palm_d = self._palm_d(palm_d)
         if self._nb is not None:  # compiled: a few microseconds against ~0.7 ms in torch
             nb = self._nb
             return bool(
                 _nb_pose_feasible(
                     *(as_float64(x).reshape(sh) for x, sh in ((eta, 9), (obj_R, (3, 3)), (obj_p, 3), (obj_v, 3))),
                     nb[0], nb[1], nb[2], nb[6], nb[7], nb[8], float(self.grasp_log_threshold),
-                    float(self.reach_log_threshold), self._palm_col, float(self._palm_sign), float(self.cfg.palm_d),
+                    float(self.reach_log_threshold), self._palm_col, float(self._palm_sign), float(palm_d),
                     self._shell_arr,
                 )
             )  # fmt: skip
-        return self.pose_figures(eta, obj_p, obj_R, obj_v).feasible
+        return self.pose_figures(eta, obj_p, obj_R, obj_v, palm_d).feasible
+
+    def _palm_d(self, palm_d: float | None) -> float:
+        """The palm cone's cosine a pose test uses: ``palm_d``, or the planner's if None."""
+        if palm_d is None:
+            return float(self.cfg.palm_d)
+        if not -1.0 <= palm_d <= 1.0:
+            raise DataError(f"palm_d must be a cosine in [-1, 1], got {palm_d!r}")
+        return float(palm_d)
 
     # ------------------------------------------------------------------ sampled catching poses
     def grasp_samples(self, n: int, seed: int = 0) -> np.ndarray:
@@ -2281,13 +2296,16 @@ class CatchPlanner:
         x = torch.from_numpy(np.ascontiguousarray(etas, dtype=np.float64))
         return torch.logsumexp(_component_log_probs(self._reach64, x), dim=-1).numpy()
 
-    def _feasible(self, eta: Tensor, log_g: Tensor, log_r: Tensor, palm_cos: Tensor) -> Tensor:
+    def _feasible(
+        self, eta: Tensor, log_g: Tensor, log_r: Tensor, palm_cos: Tensor, palm_d: float | None = None
+    ) -> Tensor:
         """``(N,)`` the search's feasibility rule for poses ``eta (N, 9)`` with their densities and palm
-        cosines: both thresholds, the palm cone of eq. 12 and (with one) the reach model's wrist shell."""
+        cosines: both thresholds, the palm cone of eq. 12 (cosine ``palm_d``, None: the planner's) and
+        (with one) the reach model's wrist shell."""
         feasible = (
             (log_g >= self.grasp_log_threshold)
             & (log_r >= self.reach_log_threshold)
-            & (palm_cos >= self.cfg.palm_d)
+            & (palm_cos >= (self.cfg.palm_d if palm_d is None else palm_d))
         )
         if self.shell is not None:
             feasible = feasible & self.shell.contains(eta.to(torch.float64))
