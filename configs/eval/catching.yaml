@@ -97,6 +97,10 @@ catcher:
   follow_late: 0.0             # s; > 0: such a correction may be this late by the joint check (the arm gets part of the way
                                # instead of staying on a target set 0.3-0.5 s before t*). 0.1: seed 1000 68 vs 65 of 148,
                                # seed 2000 49 vs 47 of 101, seed 3000 57 vs 59 of 121: no gain where it was not chosen
+  follow_palm_d: 0.0           # such a correction's palm cone (eq. 12's d; null: the planner's 0.5): the grasp kept, its palm
+                               # at most square to the flight. The corrected forecast turns the object by tens of degrees and
+                               # the kept grasp's palm leaves the planner's cone. Seeds 1000 / 4000 / 5000 / 6000: 179 / 172 /
+                               # 170 / 161 vs 176 / 168 / 170 / 160 (14 gained, 6 lost); 0.2 on 1000 / 4000 / 5000: 178 / 170 / 170
   palm_velocity: object      # eq. 12 opposes the frame's v (the paper). grasp_point (v + w x R r_g, the mean grasp's
                              # point) caught 63 vs 58, 47 vs 47 and 48 vs 52 on the throws counted either way of
                              # seeds 1000, 2000 and 3000: no gain over three seeds, +0.04 ms a plan

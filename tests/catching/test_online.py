@@ -1237,6 +1237,71 @@ def test_follow_object_moves_the_target_with_the_object_and_keeps_the_grasp(part
     assert catcher._follow_outcome == "unchanged"
 
 
+def test_follow_palm_d_lets_a_correction_leave_the_planners_palm_cone(parts, seds):
+    """A correction whose moved grasp breaks only the planner's palm cone (the forecast turned the object, its
+    flight unchanged) is refused by default and taken with ``follow_palm_d`` below its palm cosine."""
+    from torchcatch.catching.online import Catcher, CatcherConfig, Target, _quat_matrices, true_flight_slices
+    from torchcatch.flight import BallisticModel
+    from torchcatch.geometry import axis_angle_to_matrix, gram_schmidt, matrix_to_quat
+    from torchcatch.sim.throws import simulate_throw
+
+    chain, planner, cds = parts
+    planner = planner.with_search_options(palm_d=0.5)  # the paper's cone (the fixture's is all but open)
+    flight = simulate_throw("hammer", np.array([-2.0, 0.0, 0.9]), np.array([4.5, 0.0, 2.5]), np.zeros(3),
+                            density=0.0, viscosity=0.0, max_time=0.8)  # fmt: skip
+    cfg = CatcherConfig(follow_object=True)
+    ts, ps, Rs, vs = true_flight_slices(cfg, flight)
+    catcher = Catcher(chain, planner, BallisticModel(), seds, seds, cds, cfg)
+    catcher.reset(catcher.home)
+    p_arm, R_arm, _ = catcher.kin.fk_jacobian(catcher.home)
+    plan = planner.plan(ts, ps, Rs, vs, torch.from_numpy(np.concatenate((p_arm, R_arm[:, 0], R_arm[:, 1]))))
+    k = int(plan.index)
+    assert plan.feasible
+    eta = plan.eta.to(torch.float64)
+    R_t = gram_schmidt(eta[3:6], eta[6:9])
+    times = np.asarray(flight.t)
+    keep = np.isin(times, ts.numpy())
+    zeta = np.concatenate(
+        [np.asarray(x) for x in (flight.pos, flight.quat, flight.vel, flight.quat_dot)], axis=-1
+    )
+    zeta, times = zeta[keep], times[keep]
+    Rq = _quat_matrices(zeta[:, 3:7])
+    # the forecast turns the object about its own position; its flight (and so eq. 12's velocity) stays
+    found = None
+    for deg in range(10, 90, 5):
+        for axis in np.eye(3):
+            D = axis_angle_to_matrix(torch.from_numpy(axis * math.radians(deg))).numpy()
+            p_new = D @ (eta[:3].numpy() - ps[k].numpy()) + ps[k].numpy()
+            e_new = np.concatenate((p_new, (D @ R_t.numpy())[:, 0], (D @ R_t.numpy())[:, 1]))
+            fig = planner.pose_figures(e_new, ps[k], D @ Rs[k].numpy(), vs[k])
+            if fig.failed == ("palm",) and fig.palm_cos > 0.1:
+                found = D, fig
+                break
+        if found:
+            break
+    assert found is not None, "no turn of the object leaves only the palm cone broken"
+    D, fig = found
+    turned = zeta.copy()
+    turned[:, 3:7] = matrix_to_quat(torch.from_numpy(D @ Rq)).numpy()
+    q_at = catcher.kin.dls_step(catcher.home, eta[:3].numpy(), R_t.numpy(), iters=300)
+    for follow_palm_d, moved in ((None, False), (fig.palm_cos + 0.05, False), (fig.palm_cos - 0.05, True)):
+        c = Catcher(chain, planner, BallisticModel(), seds, seds, cds,
+                    CatcherConfig(follow_object=True, follow_palm_d=follow_palm_d))  # fmt: skip
+        c.reset(c.home)
+        c.q_cmd = q_at.copy()  # the arm at the target: the turn is in time (0.4 s and more left)
+        c.target = Target(p=eta[:3].clone(), R=R_t.clone(), t=float(ts[k]), plan=plan,
+                          object_p=ps[k].numpy().copy(), object_R=Rs[k].numpy().copy())  # fmt: skip
+        assert c._follow_object(times, turned, 0.0) == moved, (follow_palm_d, c._follow_outcome)
+        assert c._follow_outcome == ("moved" if moved else "infeasible")
+        if moved:  # the grasp kept, turned with the object
+            np.testing.assert_allclose(c.target.R.numpy(), D @ R_t.numpy(), atol=1e-9)
+    for bad in (1.5, -1.01, float("nan")):
+        with pytest.raises(
+            ConfigError, match="key 'follow_palm_d': expected null or a cosine in \\[-1, 1\\]"
+        ):
+            CatcherConfig(follow_palm_d=bad)
+
+
 def test_loop_trace_records_each_decision_and_tick_and_changes_nothing(parts, seds):
     """With a LoopTrace the loop records what it decided at each measurement (the target after it, the object
     pose at t* it was set on and this measurement's forecast of it) and the commanded palm's offset from the

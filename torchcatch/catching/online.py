@@ -343,6 +343,11 @@ class CatcherConfig:
             be taken: the arm then gets only part of the way by t*, which still moves the palm toward the
             object's newest forecast instead of leaving it on a stale one. 0: only corrections in time.
             The IK must still converge to the corrected pose (``joint_reach``'s tolerances).
+        follow_palm_d: the palm cone (eq. 12's cosine d) a ``follow_object`` correction must meet, in
+            place of the planner's ``palm_d`` (None: the planner's). The other rules stay. A correction
+            keeps the grasp the arm is already heading to; once the forecast has turned the object by
+            tens of degrees, that grasp's palm leaves the planner's cone, and the target stays on the
+            stale forecast. 0: the palm at most square to the incoming direction.
         palm_velocity: the velocity the palm must oppose (eq. 12) on every slice the loop plans on or
             checks. ``"object"``: the object frame's linear velocity (the paper). ``"grasp_point"``: the
             velocity ``v + omega x R r_g`` of the object's point at the graspable space's mean palm
@@ -383,6 +388,7 @@ class CatcherConfig:
     joint_reach: JointReachConfig | None = dataclasses.field(default_factory=JointReachConfig)
     follow_object: bool = False
     follow_late: float = 0.0
+    follow_palm_d: float | None = None
     palm_velocity: Literal["object", "grasp_point"] = "object"
     motion: MotionConfig = dataclasses.field(default_factory=MotionConfig)
     control_dt: float = 0.002
@@ -404,6 +410,10 @@ class CatcherConfig:
             raise ConfigError(f"key 'ekf_init_frames': expected an int >= 1, got {self.ekf_init_frames!r}")
         if not (self.follow_late >= 0):  # inf allowed: any correction the IK converges to
             raise ConfigError(f"key 'follow_late': expected a time >= 0 (s), got {self.follow_late!r}")
+        if self.follow_palm_d is not None and not (-1.0 <= self.follow_palm_d <= 1.0):
+            raise ConfigError(
+                f"key 'follow_palm_d': expected null or a cosine in [-1, 1], got {self.follow_palm_d!r}"
+            )
         for name in ("forecast_dt", "forecast_horizon", "max_slice_distance", "control_dt"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
@@ -1516,11 +1526,13 @@ class Catcher:
         if not self._within_reach(eta):
             self._follow_outcome = "out_of_reach"
         elif not self.planner.pose_feasible(
-            eta, zeta[k, :3], R_obj, v_obj
+            eta, zeta[k, :3], R_obj, v_obj, palm_d=self.cfg.follow_palm_d
         ):  # a few us (arrays), before the IK
             self._follow_outcome = "infeasible"
             if self.trace is not None:  # which of the planner's rules the moved pose breaks
-                self._follow_failed = self.planner.pose_figures(eta, zeta[k, :3], R_obj, v_obj).failed
+                self._follow_failed = self.planner.pose_figures(
+                    eta, zeta[k, :3], R_obj, v_obj, palm_d=self.cfg.follow_palm_d
+                ).failed
         elif not self._in_time(eta, t_star, t, late=self.cfg.follow_late, slack=True):
             self._follow_outcome = "not_in_time"
         else:
