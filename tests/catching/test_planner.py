@@ -742,13 +742,18 @@ def test_slice_stride_needs_the_numba_backend() -> None:
         _planner(grasp, reach, thr, backend="torch").with_search_options(slice_stride=3)
 
 
-def test_pose_feasible_is_the_search_feasibility_of_a_slice() -> None:
-    # The search's per-slice verdict on its own poses, recomputed for one pose at a time, on both backends.
-    rng = np.random.default_rng(12)
+def _pose_test_planners(rng: np.random.Generator) -> tuple[CatchPlanner, CatchPlanner]:
+    """The compiled planner (every slice searched) and the torch one, on the same small random mixtures."""
     grasp, reach = handle_mixture(6, rng), reach_mixture(8, rng)
     thr = (log_threshold(grasp, rng, 1000), log_threshold(reach, rng, 1000))
     fast = _planner(grasp, reach, thr, dtype="float64", prune_slices=False)
-    ref = _planner(grasp, reach, thr, dtype="float64", backend="torch")
+    return fast, _planner(grasp, reach, thr, dtype="float64", backend="torch")
+
+
+def test_pose_feasible_is_the_search_feasibility_of_a_slice() -> None:
+    # The search's per-slice verdict on its own poses, recomputed for one pose at a time, on both backends.
+    rng = np.random.default_rng(12)
+    fast, ref = _pose_test_planners(rng)
     verdicts = []
     for _ in range(6):
         pr = throw(20, rng)
@@ -784,10 +789,7 @@ def test_pose_feasible_tests_another_palm_cone_when_told() -> None:
     # A feasible pose met at 72.5 deg off its palm normal (cosine 0.3): outside the planner's cone (0.5), inside
     # one of cosine 0.2, on both backends; the other rules stay.
     rng = np.random.default_rng(12)
-    grasp, reach = handle_mixture(6, rng), reach_mixture(8, rng)
-    thr = (log_threshold(grasp, rng, 1000), log_threshold(reach, rng, 1000))
-    fast = _planner(grasp, reach, thr, dtype="float64", prune_slices=False)
-    ref = _planner(grasp, reach, thr, dtype="float64", backend="torch")
+    fast, ref = _pose_test_planners(rng)
     checked = 0
     for _ in range(4):
         pr = throw(20, rng)
