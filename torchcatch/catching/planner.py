@@ -2150,7 +2150,7 @@ class CatchPlanner:
         palm_d = self._palm_d(palm_d)
         if self._nb is not None:  # the compiled figures, as the search computes them
             nb = self._nb
-            lg, lr, palm, in_shell, ok = _nb_pose_figures(
+            lg, lr, palm, in_shell, _ = _nb_pose_figures(
                 *(as_float64(x).reshape(sh) for x, sh in ((eta, 9), (obj_R, (3, 3)), (obj_p, 3), (obj_v, 3))),
                 nb[0], nb[1], nb[2], nb[6], nb[7], nb[8], float(self.grasp_log_threshold),
                 float(self.reach_log_threshold), self._palm_col, float(self._palm_sign), float(palm_d),
@@ -2172,7 +2172,6 @@ class CatchPlanner:
             )
             lg, lr, palm = float(lg_t[0]), float(lr_t[0]), float(palm_t[0])
             in_shell = self.shell is None or bool(self.shell.contains(eta_t)[0])
-            ok = bool(self._feasible(eta_t, lg_t, lr_t, palm_t, palm_d)[0])
         broken = (
             not lg >= self.grasp_log_threshold,
             not lr >= self.reach_log_threshold,
@@ -2180,7 +2179,7 @@ class CatchPlanner:
             not in_shell,
         )
         failed = tuple(rule for rule, bad in zip(POSE_RULES, broken, strict=True) if bad)
-        return PoseFigures(float(lg), float(lr), float(palm), in_shell, bool(ok), failed)
+        return PoseFigures(float(lg), float(lr), float(palm), in_shell, not failed, failed)
 
     def pose_feasible(
         self, eta: Tensor, obj_p: Tensor, obj_R: Tensor, obj_v: Tensor, palm_d: float | None = None
@@ -2296,16 +2295,13 @@ class CatchPlanner:
         x = torch.from_numpy(np.ascontiguousarray(etas, dtype=np.float64))
         return torch.logsumexp(_component_log_probs(self._reach64, x), dim=-1).numpy()
 
-    def _feasible(
-        self, eta: Tensor, log_g: Tensor, log_r: Tensor, palm_cos: Tensor, palm_d: float | None = None
-    ) -> Tensor:
+    def _feasible(self, eta: Tensor, log_g: Tensor, log_r: Tensor, palm_cos: Tensor) -> Tensor:
         """``(N,)`` the search's feasibility rule for poses ``eta (N, 9)`` with their densities and palm
-        cosines: both thresholds, the palm cone of eq. 12 (cosine ``palm_d``, None: the planner's) and
-        (with one) the reach model's wrist shell."""
+        cosines: both thresholds, the palm cone of eq. 12 and (with one) the reach model's wrist shell."""
         feasible = (
             (log_g >= self.grasp_log_threshold)
             & (log_r >= self.reach_log_threshold)
-            & (palm_cos >= (self.cfg.palm_d if palm_d is None else palm_d))
+            & (palm_cos >= self.cfg.palm_d)
         )
         if self.shell is not None:
             feasible = feasible & self.shell.contains(eta.to(torch.float64))
