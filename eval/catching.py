@@ -55,6 +55,7 @@ from torch.utils.data import DataLoader, Dataset
 from eval.common import count_by_kind, emit_metrics, median, wilson_interval
 from torchcatch import config
 from torchcatch.catching.online import (
+    APPROACHES,
     CONTACT_DIRECTIONS,
     FAILURE_CLASSES,
     FIRST_TOUCHES,
@@ -144,6 +145,9 @@ class CatchingEvalConfig:
         ekf_init_frames: per-object ``catcher.ekf_init_frames`` (measurements the EKF starts from, and so the
             first plan's), for the objects named. The hammer's first target, set from 3 frames, sends the arm
             where later forecasts cannot bring it back from in time; the other objects need the early start.
+        approach: per-object ``catcher.motion.approach`` (``"ds"``: the paper's timed SEDS DS; ``"joint"``:
+            straight in joint space to the target's IK solution, the path the joint-reach check times), for
+            the objects named.
         sliding_mass: objects whose dynamics are a :class:`~torchcatch.flight.SlidingMassModel` (the water as
             a hidden state), each mapped to the object whose learned model gives the air on the same shell
             (``{water_bottle: bottle}``); the others use ``<dynamics_dir>/<object>.safetensors``.
@@ -181,6 +185,7 @@ class CatchingEvalConfig:
     catcher: CatcherConfig = dataclasses.field(default_factory=CatcherConfig)
     close_lead: dict[str, float] = dataclasses.field(default_factory=dict)
     ekf_init_frames: dict[str, int] = dataclasses.field(default_factory=dict)
+    approach: dict[str, str] = dataclasses.field(default_factory=dict)
     sliding_mass: dict[str, str] = dataclasses.field(default_factory=dict)
     planner: PlannerConfig = dataclasses.field(default_factory=lambda: PlannerConfig(palm_axis="+x"))
     classify: ClassifyConfig = dataclasses.field(default_factory=ClassifyConfig)
@@ -217,6 +222,11 @@ class CatchingEvalConfig:
                 raise ConfigError(f"key 'ekf_init_frames': {unknown('object', name, _ALL_OBJECTS)}")
             if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
                 raise ConfigError(f"key 'ekf_init_frames.{name}': expected an int >= 1, got {frames!r}")
+        for name, way in self.approach.items():
+            if name not in _ALL_OBJECTS:
+                raise ConfigError(f"key 'approach': {unknown('object', name, _ALL_OBJECTS)}")
+            if way not in APPROACHES:
+                raise ConfigError(f"key 'approach.{name}': {unknown('approach', way, APPROACHES)}")
         for name, air in self.sliding_mass.items():
             for key, value in ((name, name), (f"{name}: {air}", air)):
                 if value not in _ALL_OBJECTS:
@@ -233,12 +243,14 @@ class CatchingEvalConfig:
             )
 
     def catcher_for(self, name: str) -> CatcherConfig:
-        """The online loop's config for object ``name``: ``catcher`` with its ``close_lead`` and
+        """The online loop's config for object ``name``: ``catcher`` with its ``close_lead``, ``approach`` and
         ``ekf_init_frames`` if they are set and the servo's lag as ``motion.servo_lead`` with
         ``servo_feedforward``."""
-        changes: dict[str, float] = {}
+        changes: dict[str, Any] = {}
         if name in self.close_lead:
             changes["close_lead"] = self.close_lead[name]
+        if name in self.approach:
+            changes["approach"] = self.approach[name]
         if self.servo_feedforward:
             from torchcatch.sim.robot import servo_lag
 
@@ -601,6 +613,7 @@ def _metrics(cfg: CatchingEvalConfig, records: list[dict[str, Any]], wall: float
     out["throw_preset"] = {name: throw_for(cfg, name).preset for name in cfg.object_list}
     out["close_lead"] = {name: cfg.catcher_for(name).motion.close_lead for name in cfg.object_list}
     out["ekf_init_frames"] = {name: cfg.catcher_for(name).ekf_init_frames for name in cfg.object_list}
+    out["approach"] = {name: cfg.catcher_for(name).motion.approach for name in cfg.object_list}
     out["servo_lead"] = cfg.catcher_for(cfg.object_list[0]).motion.servo_lead  # the same for every object
     out["workers"] = cfg.workers
     out["wall_s"] = wall

@@ -74,6 +74,25 @@ def test_ekf_init_frames_per_object_overrides_that_objects_catcher_only():
         config.from_dict(CatchingEvalConfig, {"ekf_init_frames": {"hammer": 0}})
 
 
+def test_approach_per_object_overrides_that_objects_motion_only():
+    from eval.catching import CatchingEvalConfig
+
+    cfg = config.from_dict(
+        CatchingEvalConfig, {"approach": {"box": "joint"}, "close_lead": {"box": 0.02, "hammer": 0.045}}
+    )
+    box = cfg.catcher_for("box")
+    assert box.motion.approach == "joint" and box.motion.close_lead == 0.02  # both overrides, one motion
+    assert box.motion.joint_speed_fraction == cfg.catcher.motion.joint_speed_fraction  # the rest kept
+    assert cfg.catcher_for("hammer").motion.approach == cfg.catcher.motion.approach == "ds"
+    assert cfg.catcher_for("bottle") is cfg.catcher
+    with pytest.raises(ConfigError, match="key 'approach': unknown object 'bx'"):
+        config.from_dict(CatchingEvalConfig, {"approach": {"bx": "joint"}})
+    with pytest.raises(
+        ConfigError, match="key 'approach.box': unknown approach 'straight'; known: ds, joint"
+    ):
+        config.from_dict(CatchingEvalConfig, {"approach": {"box": "straight"}})
+
+
 def test_servo_feedforward_sets_every_objects_servo_lead_to_the_servos_lag():
     from eval.catching import CatchingEvalConfig
     from torchcatch.sim.robot import servo_lag
