@@ -199,6 +199,13 @@ close_lead: {hammer: 0.045} # s, per object over catcher.motion.close_lead: the 
                              # on seed 1000 (hammers 19 against 16 of 43; 0.045 for every object: 105 against 120 of
                              # 212, boxes 22 against 34, fingers in the way; 0.02 for all 110), checked on seeds
                              # 2000 (17 against 14 of 31) and 3000 (19 against 15 of 32): 11 gained, 1 lost
+approach: {box: joint}       # per object over catcher.motion.approach: the box's arm goes straight in joint space to
+                             # the target's IK solution (the path the joint check times) instead of following the
+                             # timed DS, whose Cartesian path ran the box's arm at its velocity limits short of the
+                             # target (limits 3-6 a seed). Boxes alone, seeds 1000/4000/5000/6000/2000/3000: 41/43/
+                             # 39/33/38/38 against 40/37/36/31/34/37 (20 gained, 3 lost). Every object (seeds 1000,
+                             # 4000): 171 and 174 against 178 and 173 (hammers and rackets bounce: success ->
+                             # bounced 11)
 # The water bottle's dynamics: the water as a hidden state (torchcatch.flight.SlidingMassModel, 20-D EKF), the air
 # from the empty bottle's learned model (the same shell). Seed 1000: 32 against 20 of 39 water bottles caught with
 # its own 14-D SVRs (the true flight: 34); {}: every object its own <dynamics_dir>/<object>.safetensors.
