@@ -44,6 +44,7 @@ import os
 import sys
 import time
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, Literal
 
@@ -212,19 +213,13 @@ class CatchingEvalConfig:
             raise ConfigError(f"'throws' and 'workers' must be >= 1, got {self.throws} and {self.workers}")
         if self.video_throws < 0 or len(self.video_size) != 2:
             raise ConfigError("'video_throws' must be >= 0 and 'video_size' two integers (width, height)")
-        for name, lead in self.close_lead.items():
-            if name not in _ALL_OBJECTS:
-                raise ConfigError(f"key 'close_lead': {unknown('object', name, _ALL_OBJECTS)}")
+        for name, lead in _per_object("close_lead", self.close_lead):
             if not (math.isfinite(lead) and lead >= 0):
                 raise ConfigError(f"key 'close_lead.{name}': expected a time >= 0 (s), got {lead!r}")
-        for name, frames in self.ekf_init_frames.items():
-            if name not in _ALL_OBJECTS:
-                raise ConfigError(f"key 'ekf_init_frames': {unknown('object', name, _ALL_OBJECTS)}")
+        for name, frames in _per_object("ekf_init_frames", self.ekf_init_frames):
             if isinstance(frames, bool) or not isinstance(frames, int) or frames < 1:
                 raise ConfigError(f"key 'ekf_init_frames.{name}': expected an int >= 1, got {frames!r}")
-        for name, way in self.approach.items():
-            if name not in _ALL_OBJECTS:
-                raise ConfigError(f"key 'approach': {unknown('object', name, _ALL_OBJECTS)}")
+        for name, way in _per_object("approach", self.approach):
             if way not in APPROACHES:
                 raise ConfigError(f"key 'approach.{name}': {unknown('approach', way, APPROACHES)}")
         for name, air in self.sliding_mass.items():
@@ -265,6 +260,14 @@ class CatchingEvalConfig:
     @property
     def object_list(self) -> list[str]:
         return [self.object] if self.object is not None else list(self.objects)
+
+
+def _per_object(key: str, values: dict[str, Any]) -> Iterator[tuple[str, Any]]:
+    """The ``(object, value)`` pairs of the per-object setting ``key``; an unknown object raises ``ConfigError``."""
+    for name, value in values.items():
+        if name not in _ALL_OBJECTS:
+            raise ConfigError(f"key '{key}': {unknown('object', name, _ALL_OBJECTS)}")
+        yield name, value
 
 
 def _resolve(path: Path) -> Path:
