@@ -436,12 +436,12 @@ class ThrowRunner:
             self._built[key] = (env, catcher)
         return self._built[key]
 
-    def run(self, name: str, index: int, render_every: int = 0) -> tuple[dict[str, Any], Any]:
-        """Run throw ``index`` of object ``name``; returns its record and the :class:`ThrowResult`."""
-        from torchcatch.catching.online import run_throw
+    def throw_init(self, name: str, index: int) -> tuple[Any, int]:
+        """Throw ``index`` of object ``name``: its :class:`~torchcatch.sim.throws.ThrowInit` (drawn from the
+        object's ranges, aimed) and the seed of its measurement noise, both from ``SeedSequence([seed, j,
+        index])``."""
         from torchcatch.sim.throws import aim_throw, sample_throw
 
-        env, catcher = self.parts(name, render=render_every > 0)
         j = _ALL_OBJECTS.index(name)
         ss = np.random.SeedSequence([self.cfg.seed, j, index])
         throw_seed, noise_seed, aim_seed = (int(s.generate_state(1)[0]) for s in ss.spawn(3))
@@ -449,6 +449,14 @@ class ThrowRunner:
         init = sample_throw(name, throw, np.random.default_rng(throw_seed))
         if self.cfg.aim is not None:
             init = aim_throw(name, init, self.cfg.aim, np.random.default_rng(aim_seed), throw)
+        return init, noise_seed
+
+    def run(self, name: str, index: int, render_every: int = 0) -> tuple[dict[str, Any], Any]:
+        """Run throw ``index`` of object ``name``; returns its record and the :class:`ThrowResult`."""
+        from torchcatch.catching.online import run_throw
+
+        env, catcher = self.parts(name, render=render_every > 0)
+        init, noise_seed = self.throw_init(name, index)
         t0 = time.perf_counter()
         res = run_throw(
             env, catcher, init, self.cfg.classify, seed=noise_seed, render_every=render_every,
