@@ -1,0 +1,391 @@
+"""How many throws the arm could catch at all, at its joint speed limits: ``python -m eval.catch_ceiling
+--config configs/eval/catching.yaml [--object hammer] [--seed 4000] [--out_dir runs/X]``.
+
+For each throw of ``eval.catching`` (the same config, seed and draw), the question is whether *any* catch exists
+that the arm could get to in time, whatever the loop does. The arm waits in the ready posture ``q0`` until the
+loop's first plan can be made: ``ekf_init_frames`` measurements after the object first comes within the
+mocap's ``visibility_range_m`` (the object's own, as the loop's). A joint can then move at most
+``v_max * (t - t_start - lead)`` by time ``t``: at each slice of the throw's true flight (every ``forecast_dt``,
+the slices the loop plans on) the configurations the arm can be in form a box around ``q0`` (within the joint
+limits). Gradient ascent in that box (``starts`` random starts per slice, Adam on a sigmoid parametrization,
+the forward kinematics of pytorch-kinematics) looks for a configuration whose palm pose is a catch: the planner's
+feasibility rule (grasp and reach thresholds, the palm cone of eq. 12, the wrist shell) at that slice, within
+``max_palm_reach`` and above ``min_catch_height``. A pose it finds is checked again by the planner's own rule
+(:meth:`~torchcatch.catching.CatchPlanner.pose_feasible`).
+
+The figure is optimistic: the velocity box ignores acceleration and torque limits, the flight is known exactly
+from the first plan on, and the hand may arrive at ``t*`` exactly (``lead`` 0; the loop aims 0.05 s early).
+A throw with no catch in time cannot be caught by any loop on this arm from this posture, so per object
+``ceiling = in_time / counted`` bounds the success rate that ``eval.catching`` can reach (``counted``: the throws
+it does not exclude as unreachable, :meth:`~torchcatch.catching.online.Catcher.catchable`). The search is a
+sampled one: more ``starts`` or ``steps`` can only find more (``metrics.json`` says what was used).
+``speed_scales`` repeats the search with the velocity limits scaled (1.5: a 1.5 times faster arm).
+
+Writes in ``out_dir/ceiling`` (next to a catching run's results if ``out_dir`` holds one):
+
+* ``metrics.json`` (also the last stdout line): per object and overall, ``counted``, ``in_time`` and
+  ``ceiling`` for each speed scale; with a catching run of the same seed in ``out_dir`` (its ``throws.jsonl``),
+  ``outcome_by_in_time``: how many throws of each outcome had a catch in time;
+* ``throws.jsonl``: per throw, whether it was counted, the start time and, per speed scale, whether a catch was
+  found in time and its slice time, the slowest joint's need and the time left for it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import yaml
+from tqdm import tqdm
+
+from eval.catching import CatchingEvalConfig, ThrowRunner
+from eval.common import emit_metrics
+from torchcatch import config
+from torchcatch.catching.online import true_flight_slices
+from torchcatch.exceptions import ConfigError
+from torchcatch.io import atomic_path, write_text
+
+_AXES = "xyz"
+# margins in the same units as the log-densities: 0.05 of cosine, 5 cm of height or reach, one nat
+_COS_SCALE = 20.0
+_LENGTH_SCALE = 20.0
+_SOFTMIN_TEMPERATURE = 0.5
+
+
+@dataclasses.dataclass
+class CatchCeilingConfig(CatchingEvalConfig):
+    """:class:`~eval.catching.CatchingEvalConfig` (the same file: the throws, models and loop settings) and the
+    search's options.
+
+    Attributes:
+        starts: random starts per slice in its joint box.
+        steps: Adam steps of the ascent.
+        lr: Adam's step size (on the box's sigmoid parameters).
+        check_every: steps between checks of the poses found (the search of a throw stops at the first catch).
+        lead: s the palm must be there before the slice's time (the loop's ``motion.arrival_lead`` is 0.05).
+        speed_scales: factors of the joint velocity limits to search with (1.0: the config's limits).
+        search_seed: seeds the random starts.
+    """
+
+    starts: int = 64
+    steps: int = 120
+    lr: float = 0.15
+    check_every: int = 20
+    lead: float = 0.0
+    speed_scales: list[float] = dataclasses.field(default_factory=lambda: [1.0])
+    search_seed: int = 0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for key in ("starts", "steps", "check_every"):
+            value = getattr(self, key)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ConfigError(f"key '{key}': expected an int >= 1, got {value!r}")
+        if not (math.isfinite(self.lr) and self.lr > 0):
+            raise ConfigError(f"key 'lr': expected a step size > 0, got {self.lr!r}")
+        if not (math.isfinite(self.lead) and self.lead >= 0):
+            raise ConfigError(f"key 'lead': expected a time >= 0 (s), got {self.lead!r}")
+        if not self.speed_scales or not all(math.isfinite(s) and s > 0 for s in self.speed_scales):
+            raise ConfigError(
+                f"key 'speed_scales': expected a non-empty list of factors > 0, got {self.speed_scales!r}"
+            )
+
+
+@dataclasses.dataclass
+class InTime:
+    """The search's answer for one throw at one speed: ``found`` a catch in time, at slice time ``t_star``, whose
+    slowest joint needs ``need`` s of the ``budget`` s left (both None if none was found)."""
+
+    found: bool
+    t_star: float | None = None
+    need: float | None = None
+    budget: float | None = None
+
+
+def first_plan_time(flight: Any, catcher_cfg: Any) -> float | None:
+    """When the loop can first plan: ``ekf_init_frames`` mocap frames (at ``rate_hz``) after the object first comes
+    within ``visibility_range_m`` of ``robot_base``; None if it never does."""
+    m = catcher_cfg.measurement
+    d = np.linalg.norm(np.asarray(flight.pos) - np.asarray(m.robot_base), axis=1)
+    seen = np.flatnonzero(d <= m.visibility_range_m)
+    if seen.size == 0:
+        return None
+    return float(flight.t[seen[0]]) + (catcher_cfg.ekf_init_frames - 1) / m.rate_hz
+
+
+class CeilingSearch:
+    """The in-time catch search of one object (see the module docstring).
+
+    Args:
+        chain: the arm's :class:`~torchcatch.robot.RobotChain` (palm frame).
+        planner: the object's :class:`~torchcatch.catching.CatchPlanner` (its mixtures, thresholds, palm cone, shell).
+        catcher_cfg: the object's :class:`~torchcatch.catching.online.CatcherConfig` (limits, reach, heights).
+        q0: ``(7,)`` the ready posture.
+    """
+
+    def __init__(self, chain: Any, planner: Any, catcher_cfg: Any, q0: np.ndarray) -> None:
+        self.chain, self.planner, self.cfg = chain, planner, catcher_cfg
+        dt = torch.float64
+        self.q0 = torch.as_tensor(np.asarray(q0, dtype=np.float64))
+        self.lower = torch.tensor(catcher_cfg.limits.lower, dtype=dt)
+        self.upper = torch.tensor(catcher_cfg.limits.upper, dtype=dt)
+        self.vmax = torch.tensor(catcher_cfg.limits.velocity_rad_s, dtype=dt)
+        axis = planner.cfg.palm_axis
+        self.palm_col, self.palm_sign = _AXES.index(axis[-1]), (-1.0 if axis.startswith("-") else 1.0)
+        self.palm_d = float(planner.cfg.palm_d)
+        self.th_g, self.th_r = float(planner.grasp_log_threshold), float(planner.reach_log_threshold)
+        self._g = _mixture(planner.grasp)
+        self._r = _mixture(planner.reach)
+        self.center = torch.tensor(catcher_cfg.reach_center, dtype=dt)
+        self.max_reach = math.inf if catcher_cfg.max_palm_reach is None else float(catcher_cfg.max_palm_reach)
+        self.min_z = (
+            -math.inf if catcher_cfg.min_catch_height is None else float(catcher_cfg.min_catch_height)
+        )
+        sh = planner.shell
+        self.shell = None if sh is None else (torch.tensor(sh.offset, dtype=dt), torch.tensor(sh.center, dtype=dt),
+                                              float(sh.r_min), float(sh.r_max))  # fmt: skip
+
+    def margins(
+        self, q: torch.Tensor, p_obj: torch.Tensor, R_obj: torch.Tensor, v: torch.Tensor
+    ) -> torch.Tensor:
+        """``(S, N, M)`` the feasibility rule's margins (each >= 0 where it holds, in nats) of the palm poses of
+        configurations ``q (S, N, 7)`` at slices of object poses ``p_obj (S, 3)``, ``R_obj (S, 3, 3)`` and
+        velocities ``v (S, 3)``."""
+        S, N, _ = q.shape
+        p, R = self.chain.fk(q.reshape(S * N, 7))
+        p, R = p.reshape(S, N, 3), R.reshape(S, N, 3, 3)
+        # the pose in the object frame (eq. 5 inverted): R_obj^T (p - p_obj), R_obj^T R e1, R_obj^T R e2
+        Rt = R_obj.mT[:, None]
+        p_o = (Rt @ (p - p_obj[:, None]).unsqueeze(-1)).squeeze(-1)
+        R_o = Rt @ R
+        eta_o = torch.cat([p_o, R_o[..., 0], R_o[..., 1]], dim=-1)
+        eta = torch.cat([p, R[..., 0], R[..., 1]], dim=-1)
+        out = [_log_prob(self._g, eta_o) - self.th_g, _log_prob(self._r, eta) - self.th_r]
+        normal = self.palm_sign * R[..., self.palm_col]
+        speed = v.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+        cos = -(normal * (v / speed)[:, None]).sum(-1)
+        out.append(_COS_SCALE * (cos - self.palm_d))
+        out.append(_LENGTH_SCALE * (p[..., 2] - self.min_z))
+        if math.isfinite(self.max_reach):
+            out.append(_LENGTH_SCALE * (self.max_reach - (p - self.center).norm(dim=-1)))
+        if self.shell is not None:
+            off, center, r_min, r_max = self.shell
+            w = (p + (R @ off) - center).norm(dim=-1)
+            out += [_LENGTH_SCALE * (w - r_min), _LENGTH_SCALE * (r_max - w)]
+        return torch.stack(out, dim=-1)
+
+    def search(
+        self, slices: tuple[torch.Tensor, ...], t_start: float, lead: float, speed_scale: float,
+        starts: int, steps: int, lr: float, check_every: int, gen: torch.Generator,
+    ) -> InTime:  # fmt: skip
+        """Whether a catch exists in time on the slices ``(t, p, R, v)`` of :func:`true_flight_slices` for an arm
+        that leaves ``q0`` at ``t_start`` (see the module docstring)."""
+        t, p_obj, R_obj, v = (x.to(torch.float64) for x in slices)
+        budget = t - t_start - lead
+        keep = budget >= 0.0
+        if not bool(keep.any()):
+            return InTime(False)
+        t, p_obj, R_obj, v, budget = t[keep], p_obj[keep], R_obj[keep], v[keep], budget[keep]
+        S = t.shape[0]
+        reach = (self.vmax * speed_scale)[None] * budget[:, None]  # (S, 7)
+        lo = torch.maximum(self.lower, self.q0 - reach)[:, None]
+        hi = torch.minimum(self.upper, self.q0 + reach)[:, None]
+        width = (hi - lo).clamp_min(1e-12)
+        # starts uniform in each box, the first one at q0 itself
+        u0 = torch.rand(S, starts, 7, generator=gen, dtype=torch.float64) * 0.96 + 0.02
+        u0[:, 0] = ((self.q0 - lo[:, 0]) / width[:, 0]).clamp(0.02, 0.98)
+        z = torch.logit(u0).requires_grad_(True)
+        opt = torch.optim.Adam([z], lr=lr)
+        for step in range(1, steps + 1):
+            q = lo + width * torch.sigmoid(z)
+            m = self.margins(q, p_obj, R_obj, v)
+            soft = -_SOFTMIN_TEMPERATURE * torch.logsumexp(-m / _SOFTMIN_TEMPERATURE, dim=-1)
+            if step % check_every == 0 or step == steps or step == 1:
+                hit = self._confirmed(q.detach(), m.detach().min(dim=-1).values, t, p_obj, R_obj, v, budget,
+                                      speed_scale)  # fmt: skip
+                if hit is not None:
+                    return hit
+            opt.zero_grad()
+            (-soft.clamp_max(1.0)).sum().backward()  # a pose with every margin >= 1 needs no more
+            opt.step()
+        return InTime(False)
+
+    def _confirmed(
+        self, q: torch.Tensor, worst: torch.Tensor, t: torch.Tensor, p_obj: torch.Tensor, R_obj: torch.Tensor,
+        v: torch.Tensor, budget: torch.Tensor, speed_scale: float,
+    ) -> InTime | None:  # fmt: skip
+        """The earliest slice's configuration whose every margin holds and which the planner's own rule accepts."""
+        ok = worst >= 0.0
+        if not bool(ok.any()):
+            return None
+        for s, n in sorted(map(tuple, torch.nonzero(ok).tolist())):
+            eta = self.chain.fk_pose9(q[s, n][None])[0]
+            if self.planner.pose_feasible(eta, p_obj[s], R_obj[s], v[s]):
+                need = float(((q[s, n] - self.q0).abs() / (self.vmax * speed_scale)).max())
+                return InTime(True, float(t[s]), need, float(budget[s]))
+        return None
+
+
+def _mixture(mix: Any) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(log weights (K,), Gaussians)`` of a :class:`~torchcatch.catching.planner.RawMixture`, in float64."""
+    w = mix.weights.to(torch.float64)
+    dist = torch.distributions.MultivariateNormal(
+        mix.means.to(torch.float64), covariance_matrix=mix.covariances.to(torch.float64)
+    )
+    return torch.log(w), dist
+
+
+def _log_prob(mix: tuple[torch.Tensor, Any], x: torch.Tensor) -> torch.Tensor:
+    """``log sum_k w_k N(x | mu_k, Sigma_k)`` for ``x (..., D)`` (the planner's densities, weights as they are)."""
+    log_w, dist = mix
+    return torch.logsumexp(log_w + dist.log_prob(x.unsqueeze(-2)), dim=-1)
+
+
+def _run_records(out_dir: Path, seed: int) -> dict[tuple[str, int], str] | None:
+    """The outcomes of the catching run in ``out_dir`` (its ``throws.jsonl``), if it is one of ``seed``."""
+    path, cfg_path = out_dir / "throws.jsonl", out_dir / "config.yaml"
+    if not (path.is_file() and cfg_path.is_file()):
+        return None
+    run_seed = yaml.safe_load(cfg_path.read_text()).get("seed")
+    if run_seed != seed:
+        raise ConfigError(
+            f"the catching run in {out_dir} is of seed {run_seed}, this search of seed {seed}: pass --seed {run_seed} "
+            "or another --out_dir"
+        )
+    rows = (json.loads(line) for line in path.read_text().splitlines() if line.strip())
+    return {(r["object"], int(r["index"])): r["outcome"] for r in rows}
+
+
+def _scale_key(scale: float) -> str:
+    return f"{scale:g}"
+
+
+def run(cfg: CatchCeilingConfig) -> dict[str, Any]:
+    """Search every throw of ``cfg``; write ``cfg.out_dir/ceiling`` and return the metrics."""
+    t0 = time.perf_counter()
+    outcomes = _run_records(Path(cfg.out_dir), cfg.seed)
+    out = Path(cfg.out_dir) / "ceiling"
+    out.mkdir(parents=True, exist_ok=True)
+    runner = ThrowRunner(cfg)
+    chain = runner.parts(cfg.object_list[0])[1].ik.chain
+    gen = torch.Generator().manual_seed(cfg.search_seed)
+    rows: list[dict[str, Any]] = []
+    jobs = [(name, i) for name in cfg.object_list for i in range(cfg.throws)]
+    for name, i in tqdm(jobs, desc="catch ceiling", disable=not cfg.progress_bar):
+        env, catcher = runner.parts(name)
+        search = CeilingSearch(chain, catcher.planner, catcher.cfg, catcher.home)
+        init, _ = runner.throw_init(name, i)
+        env.set_next_throw(init)
+        env.reset()
+        flight = env.free_flight(max_time=cfg.classify.max_time + cfg.classify.hold_time)
+        catcher.reset(env.arm_qpos())
+        row: dict[str, Any] = {"object": name, "index": i, "counted": bool(catcher.catchable(flight))}
+        t_start = first_plan_time(flight, catcher.cfg)
+        slices = true_flight_slices(catcher.cfg, flight, grasp_point=catcher.planner.grasp_point)
+        row["t_start"] = t_start
+        for scale in cfg.speed_scales:
+            res = InTime(False)
+            if t_start is not None and slices is not None:
+                res = search.search(slices, t_start, cfg.lead, scale, cfg.starts, cfg.steps, cfg.lr,
+                                    cfg.check_every, gen)  # fmt: skip
+            row[_scale_key(scale)] = dataclasses.asdict(res)
+        if outcomes is not None:
+            row["outcome"] = outcomes.get((name, i))
+        rows.append(row)
+    write_text(out / "throws.jsonl", "".join(json.dumps(r) + "\n" for r in rows))
+    metrics = _metrics(cfg, rows, time.perf_counter() - t0)
+    plot(out / "ceiling.png", cfg, rows)
+    emit_metrics(out, metrics)
+    return metrics
+
+
+def plot(path: Path, cfg: CatchCeilingConfig, rows: list[dict[str, Any]]) -> None:
+    """``ceiling.png``: per object, the share of counted throws with a catch in time at each speed scale, and
+    the share the catching run caught (with one)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = cfg.object_list
+    bars: list[tuple[str, list[float]]] = []
+    for scale in cfg.speed_scales:
+        k = _scale_key(scale)
+        bars.append(
+            (f"catch in time, limits x{k}", [_share(rows, n, lambda r, k=k: r[k]["found"]) for n in names])
+        )
+    if any("outcome" in r for r in rows):
+        bars.append(
+            (
+                "caught (eval.catching)",
+                [_share(rows, n, lambda r: r.get("outcome") == "success") for n in names],
+            )
+        )
+    fig, ax = plt.subplots(figsize=(1.6 * len(names) + 2.5, 3.6))
+    width = 0.8 / len(bars)
+    x = np.arange(len(names))
+    for j, (label, values) in enumerate(bars):
+        ax.bar(x + (j - (len(bars) - 1) / 2) * width, values, width, label=label)
+    ax.axhline(0.9, color="k", lw=0.8, ls="--", label="issue target 0.9")
+    ax.set_xticks(x, names)
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("share of counted throws")
+    ax.set_title(
+        f"seed {cfg.seed}, {cfg.catcher.limits.velocity_preset} limits, from the ready posture", fontsize=9
+    )
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+
+
+def _share(rows: list[dict[str, Any]], name: str, pred: Any) -> float:
+    counted = [r for r in rows if r["object"] == name and r["counted"]]
+    return sum(bool(pred(r)) for r in counted) / len(counted) if counted else 0.0
+
+
+def _metrics(cfg: CatchCeilingConfig, rows: list[dict[str, Any]], wall: float) -> dict[str, Any]:
+    m: dict[str, Any] = {
+        "seed": cfg.seed, "throws": cfg.throws, "velocity_preset": cfg.catcher.limits.velocity_preset,
+        "lead": cfg.lead, "starts": cfg.starts, "steps": cfg.steps, "speed_scales": cfg.speed_scales,
+    }  # fmt: skip
+    groups = {name: [r for r in rows if r["object"] == name] for name in cfg.object_list}
+    groups["overall"] = rows
+    for key, rs in groups.items():
+        counted = [r for r in rs if r["counted"]]
+        entry: dict[str, Any] = {"counted": len(counted), "excluded_unreachable": len(rs) - len(counted)}
+        for scale in cfg.speed_scales:
+            k = _scale_key(scale)
+            n = sum(r[k]["found"] for r in counted)
+            entry[f"in_time_x{k}"] = n
+            entry[f"ceiling_x{k}"] = n / len(counted) if counted else None
+            entry[f"in_time_but_excluded_x{k}"] = sum(r[k]["found"] for r in rs if not r["counted"])
+        if any("outcome" in r for r in rs):
+            k = _scale_key(cfg.speed_scales[0])
+            by = Counter((r.get("outcome"), r[k]["found"]) for r in rs)
+            entry["outcome_by_in_time"] = {
+                o: {"in_time": by[(o, True)], "not_in_time": by[(o, False)]}
+                for o in sorted({o for o, _ in by}, key=str)
+            }
+        m[key] = entry
+    m["wall_s"] = wall
+    return m
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    cfg = config.parse_cli(CatchCeilingConfig, argv, prog="python -m eval.catch_ceiling", description=__doc__)
+    print(f"eval.catch_ceiling: {len(cfg.object_list)} object(s) x {cfg.throws} throws", file=sys.stderr)
+    return run(cfg)
+
+
+if __name__ == "__main__":
+    main()

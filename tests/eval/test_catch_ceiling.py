@@ -1,0 +1,122 @@
+"""eval.catch_ceiling: the first plan's time, the in-time search against a catch of known joints, the config."""
+
+from __future__ import annotations
+
+import math
+import types
+
+import numpy as np
+import pytest
+import torch
+
+from torchcatch.exceptions import ConfigError
+
+pytest.importorskip("mujoco")
+
+# joint offsets of the known catch from the ready posture: joint 4 the slowest, 0.35 rad
+_DQ = np.array([0.25, -0.2, 0.15, 0.35, -0.1, 0.2, 0.1])
+
+
+@pytest.fixture(scope="module")
+def problem():
+    """A planner whose only grasps lie within ~1 cm / ~1 deg of the palm pose of ``q* = q0 + _DQ``, and one slice
+    with the object where that grasp puts it, flying into the palm."""
+    from torchcatch.catching import CatchPlanner
+    from torchcatch.catching.online import CatcherConfig
+    from torchcatch.catching.planner import PlannerConfig
+    from torchcatch.robot import IIWA_HOME, RobotChain
+
+    chain = RobotChain.from_name("iiwa", "torchcatch_hand")
+    q0 = np.asarray(IIWA_HOME, dtype=np.float64)
+    q_star = q0 + _DQ
+    p, R = (x[0] for x in chain.fk(torch.from_numpy(q_star)[None]))
+    grip = torch.tensor([0.04, 0.0, 0.0], dtype=torch.float64)  # the object 4 cm in front of the palm
+    p_obj, R_obj = p + R @ grip, R.clone()
+    grasp_mean = torch.cat([-grip, torch.tensor([1.0, 0, 0, 0, 1.0, 0], dtype=torch.float64)])
+    std = torch.tensor([0.01] * 3 + [0.02] * 6, dtype=torch.float64)
+    grasp = (torch.ones(1), grasp_mean[None], torch.diag(std**2)[None])
+    reach = (torch.ones(1), torch.cat([p, R[:, 0], R[:, 1]])[None], torch.eye(9, dtype=torch.float64)[None])
+    # the grasp threshold 4.5 nats below the peak (the 9-D ellipsoid of Mahalanobis distance 3); reach anywhere
+    peak = float(-0.5 * 9 * math.log(2 * math.pi) - torch.log(std).sum())
+    planner = CatchPlanner(grasp, reach, PlannerConfig(palm_axis="+x", grasp_log_threshold=peak - 4.5,
+                                                       reach_log_threshold=-1e6, backend="torch"))  # fmt: skip
+    v = -5.0 * R[:, 0]  # into the palm (+x is its outward normal)
+    cfg = CatcherConfig()
+    slice_at = lambda t: (torch.tensor([t]), p_obj[None], R_obj[None], v[None])  # noqa: E731
+    need = float(np.max(np.abs(_DQ) / np.asarray(cfg.limits.velocity_rad_s)))
+    return types.SimpleNamespace(chain=chain, planner=planner, cfg=cfg, q0=q0, slice_at=slice_at, need=need)
+
+
+def _search(problem, t_star, t_start=0.0, speed_scale=1.0):
+    from eval.catch_ceiling import CeilingSearch
+
+    search = CeilingSearch(problem.chain, problem.planner, problem.cfg, problem.q0)
+    return search.search(problem.slice_at(t_star), t_start, 0.0, speed_scale, starts=32, steps=200, lr=0.1,
+                         check_every=10, gen=torch.Generator().manual_seed(0))  # fmt: skip
+
+
+def test_the_search_finds_the_catch_when_the_arm_has_the_time(problem):
+    assert 0.1 < problem.need < 0.3
+    res = _search(problem, t_star=problem.need + 0.2)
+    assert res.found
+    assert res.t_star == pytest.approx(problem.need + 0.2)
+    assert res.need <= res.budget + 1e-9
+    assert res.budget == pytest.approx(problem.need + 0.2)
+
+
+def test_no_catch_is_found_in_a_fraction_of_the_time_the_joints_need(problem):
+    # in 0.3 of the time the slowest joint gets 0.1 rad of its 0.35: the palm is tens of cm from the only grasps
+    res = _search(problem, t_star=0.3 * problem.need)
+    assert not res.found and res.t_star is None
+
+
+def test_a_faster_arm_gets_there_in_the_same_time(problem):
+    t = 0.6 * problem.need
+    assert not _search(problem, t).found
+    assert _search(problem, t, speed_scale=2.0).found
+
+
+def test_no_time_left_at_any_slice_is_not_in_time(problem):
+    res = _search(problem, t_star=0.5, t_start=0.6)
+    assert not res.found
+
+
+def test_the_first_plan_waits_for_the_ekf_frames_after_the_object_comes_into_view():
+    from eval.catch_ceiling import first_plan_time
+    from torchcatch.catching.online import CatcherConfig
+
+    cfg = CatcherConfig()  # 240 Hz, 3.5 m from the base, 3 frames
+    t = np.arange(0.0, 1.0, 0.002)
+    pos = np.stack([-4.0 + 5.0 * t, np.zeros_like(t), np.ones_like(t)], axis=1)
+    flight = types.SimpleNamespace(t=t, pos=pos)
+    seen = t[np.flatnonzero(np.linalg.norm(pos, axis=1) <= 3.5)[0]]
+    assert first_plan_time(flight, cfg) == pytest.approx(seen + 2 / 240)
+    flight.pos = pos + np.array([0.0, 5.0, 0.0])  # passes 5 m from the base: never seen
+    assert first_plan_time(flight, cfg) is None
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        ("starts", 0, "key 'starts': expected an int >= 1, got 0"),
+        ("lead", -0.1, "key 'lead': expected a time >= 0"),
+        ("speed_scales", [], "key 'speed_scales': expected a non-empty list"),
+        ("speed_scales", [1.0, 0.0], "key 'speed_scales': expected a non-empty list of factors > 0"),
+    ],
+)
+def test_bad_options_are_named(key, value, message):
+    from eval.catch_ceiling import CatchCeilingConfig
+
+    with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        CatchCeilingConfig(**{key: value})
+
+
+def test_a_catching_run_of_another_seed_is_refused(tmp_path):
+    from eval.catch_ceiling import _run_records
+
+    (tmp_path / "config.yaml").write_text("seed: 1000\n")
+    (tmp_path / "throws.jsonl").write_text('{"object": "box", "index": 0, "outcome": "late"}\n')
+    assert _run_records(tmp_path, 1000) == {("box", 0): "late"}
+    with pytest.raises(ConfigError, match="of seed 1000, this search of seed 4000"):
+        _run_records(tmp_path, 4000)
+    assert _run_records(tmp_path / "none", 4000) is None
