@@ -11,7 +11,8 @@ limits). Gradient ascent in that box (``starts`` random starts per slice, Adam o
 the forward kinematics of pytorch-kinematics) looks for a configuration whose palm pose is a catch: the planner's
 feasibility rule (grasp and reach thresholds, the palm cone of eq. 12, the wrist shell) at that slice, within
 ``max_palm_reach`` and above ``min_catch_height``. A pose it finds is checked again by the planner's own rule
-(:meth:`~torchcatch.catching.CatchPlanner.pose_feasible`).
+(:meth:`~torchcatch.catching.CatchPlanner.pose_figures`). ``reach_rules: false`` drops the reach model's
+rules (the joints found prove the pose reachable): what the reach model's own limits cost.
 
 The figure is optimistic: the velocity box ignores acceleration and torque limits, the flight is known exactly
 from the first plan on, and the hand may arrive at ``t*`` exactly (``lead`` 0; the loop aims 0.05 s early).
@@ -72,6 +73,9 @@ class CatchCeilingConfig(CatchingEvalConfig):
         check_every: steps between checks of the poses found (the search of a throw stops at the first catch).
         lead: s the palm must be there before the slice's time (the loop's ``motion.arrival_lead`` is 0.05).
         speed_scales: factors of the joint velocity limits to search with (1.0: the config's limits).
+        reach_rules: a catch must also meet the reach model's rules (its threshold and wrist shell), as the
+            planner's catches do. False: the joints found prove the pose reachable, and only the grasp
+            threshold, the palm cone and the heights count (what the reach model's own limits cost).
         search_seed: seeds the random starts.
     """
 
@@ -81,6 +85,7 @@ class CatchCeilingConfig(CatchingEvalConfig):
     check_every: int = 20
     lead: float = 0.0
     speed_scales: list[float] = dataclasses.field(default_factory=lambda: [1.0])
+    reach_rules: bool = True
     search_seed: int = 0
 
     def __post_init__(self) -> None:
@@ -129,10 +134,13 @@ class CeilingSearch:
         planner: the object's :class:`~torchcatch.catching.CatchPlanner` (its mixtures, thresholds, palm cone, shell).
         catcher_cfg: the object's :class:`~torchcatch.catching.online.CatcherConfig` (limits, reach, heights).
         q0: ``(7,)`` the ready posture.
+        reach_rules: see :class:`CatchCeilingConfig`.
     """
 
-    def __init__(self, chain: Any, planner: Any, catcher_cfg: Any, q0: np.ndarray) -> None:
-        self.chain, self.planner, self.cfg = chain, planner, catcher_cfg
+    def __init__(
+        self, chain: Any, planner: Any, catcher_cfg: Any, q0: np.ndarray, reach_rules: bool = True
+    ) -> None:
+        self.chain, self.planner, self.cfg, self.reach_rules = chain, planner, catcher_cfg, reach_rules
         dt = torch.float64
         self.q0 = torch.as_tensor(np.asarray(q0, dtype=np.float64))
         self.lower = torch.tensor(catcher_cfg.limits.lower, dtype=dt)
@@ -168,7 +176,9 @@ class CeilingSearch:
         R_o = Rt @ R
         eta_o = torch.cat([p_o, R_o[..., 0], R_o[..., 1]], dim=-1)
         eta = torch.cat([p, R[..., 0], R[..., 1]], dim=-1)
-        out = [_log_prob(self._g, eta_o) - self.th_g, _log_prob(self._r, eta) - self.th_r]
+        out = [_log_prob(self._g, eta_o) - self.th_g]
+        if self.reach_rules:
+            out.append(_log_prob(self._r, eta) - self.th_r)
         normal = self.palm_sign * R[..., self.palm_col]
         speed = v.norm(dim=-1, keepdim=True).clamp_min(1e-9)
         cos = -(normal * (v / speed)[:, None]).sum(-1)
@@ -176,7 +186,7 @@ class CeilingSearch:
         out.append(_LENGTH_SCALE * (p[..., 2] - self.min_z))
         if math.isfinite(self.max_reach):
             out.append(_LENGTH_SCALE * (self.max_reach - (p - self.center).norm(dim=-1)))
-        if self.shell is not None:
+        if self.shell is not None and self.reach_rules:
             off, center, r_min, r_max = self.shell
             w = (p + (R @ off) - center).norm(dim=-1)
             out += [_LENGTH_SCALE * (w - r_min), _LENGTH_SCALE * (r_max - w)]
@@ -228,7 +238,8 @@ class CeilingSearch:
             return None
         for s, n in sorted(map(tuple, torch.nonzero(ok).tolist())):
             eta = self.chain.fk_pose9(q[s, n][None])[0]
-            if self.planner.pose_feasible(eta, p_obj[s], R_obj[s], v[s]):
+            failed = self.planner.pose_figures(eta, p_obj[s], R_obj[s], v[s]).failed
+            if not (set(failed) - (set() if self.reach_rules else {"reach", "shell"})):
                 need = float(((q[s, n] - self.q0).abs() / (self.vmax * speed_scale)).max())
                 return InTime(True, float(t[s]), need, float(budget[s]))
         return None
@@ -281,7 +292,7 @@ def run(cfg: CatchCeilingConfig) -> dict[str, Any]:
     jobs = [(name, i) for name in cfg.object_list for i in range(cfg.throws)]
     for name, i in tqdm(jobs, desc="catch ceiling", disable=not cfg.progress_bar):
         env, catcher = runner.parts(name)
-        search = CeilingSearch(chain, catcher.planner, catcher.cfg, catcher.home)
+        search = CeilingSearch(chain, catcher.planner, catcher.cfg, catcher.home, cfg.reach_rules)
         init, _ = runner.throw_init(name, i)
         env.set_next_throw(init)
         env.reset()
@@ -356,7 +367,7 @@ def _share(rows: list[dict[str, Any]], name: str, pred: Any) -> float:
 def _metrics(cfg: CatchCeilingConfig, rows: list[dict[str, Any]], wall: float) -> dict[str, Any]:
     m: dict[str, Any] = {
         "seed": cfg.seed, "throws": cfg.throws, "velocity_preset": cfg.catcher.limits.velocity_preset,
-        "lead": cfg.lead, "starts": cfg.starts, "steps": cfg.steps, "speed_scales": cfg.speed_scales,
+        "lead": cfg.lead, "reach_rules": cfg.reach_rules, "starts": cfg.starts, "steps": cfg.steps, "speed_scales": cfg.speed_scales,
     }  # fmt: skip
     groups = {name: [r for r in rows if r["object"] == name] for name in cfg.object_list}
     groups["overall"] = rows

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import types
 
@@ -44,13 +45,18 @@ def problem():
     cfg = CatcherConfig()
     slice_at = lambda t: (torch.tensor([t]), p_obj[None], R_obj[None], v[None])  # noqa: E731
     need = float(np.max(np.abs(_DQ) / np.asarray(cfg.limits.velocity_rad_s)))
-    return types.SimpleNamespace(chain=chain, planner=planner, cfg=cfg, q0=q0, slice_at=slice_at, need=need)
+    # the same grasps with a reach threshold no pose meets
+    unreachable = CatchPlanner(grasp, reach, dataclasses.replace(planner.cfg, reach_log_threshold=1e6))
+    return types.SimpleNamespace(
+        chain=chain, planner=planner, unreachable=unreachable, cfg=cfg, q0=q0, slice_at=slice_at, need=need
+    )
 
 
-def _search(problem, t_star, t_start=0.0, speed_scale=1.0):
+def _search(problem, t_star, t_start=0.0, speed_scale=1.0, planner=None, reach_rules=True):
     from eval.catch_ceiling import CeilingSearch
 
-    search = CeilingSearch(problem.chain, problem.planner, problem.cfg, problem.q0)
+    planner = problem.planner if planner is None else planner
+    search = CeilingSearch(problem.chain, planner, problem.cfg, problem.q0, reach_rules)
     return search.search(problem.slice_at(t_star), t_start, 0.0, speed_scale, starts=32, steps=200, lr=0.1,
                          check_every=10, gen=torch.Generator().manual_seed(0))  # fmt: skip
 
@@ -74,6 +80,12 @@ def test_a_faster_arm_gets_there_in_the_same_time(problem):
     t = 0.6 * problem.need
     assert not _search(problem, t).found
     assert _search(problem, t, speed_scale=2.0).found
+
+
+def test_without_the_reach_rules_a_pose_the_reach_model_refuses_counts(problem):
+    t = problem.need + 0.2
+    assert not _search(problem, t, planner=problem.unreachable).found
+    assert _search(problem, t, planner=problem.unreachable, reach_rules=False).found
 
 
 def test_no_time_left_at_any_slice_is_not_in_time(problem):
