@@ -52,6 +52,7 @@ from eval.common import emit_metrics
 from torchcatch import config
 from torchcatch.catching.online import true_flight_slices
 from torchcatch.exceptions import ConfigError
+from torchcatch.geometry.pose import gram_schmidt
 from torchcatch.io import atomic_path, write_text
 
 _AXES = "xyz"
@@ -59,6 +60,8 @@ _AXES = "xyz"
 _COS_SCALE = 20.0
 _LENGTH_SCALE = 20.0
 _SOFTMIN_TEMPERATURE = 0.5
+_IK_ITERS = 30
+_EDGE = 1e-4  # a seed at its box's edge starts this far inside it (of the width): 0.1 mrad at 1 rad
 
 
 @dataclasses.dataclass
@@ -67,7 +70,9 @@ class CatchCeilingConfig(CatchingEvalConfig):
     search's options.
 
     Attributes:
-        starts: random starts per slice in its joint box.
+        starts: starts per slice in its joint box: the ``ik_seeds`` and the ready posture, the rest uniform.
+        ik_seeds: of them, the DLS solutions (from the ready posture, clamped into the box) for the planner's
+            optimum at the slice and for ``ik_seeds - 1`` grasps drawn from the graspable space moved there.
         steps: Adam steps of the ascent.
         lr: Adam's step size (on the box's sigmoid parameters).
         check_every: steps between checks of the poses found (the search of a throw stops at the first catch).
@@ -80,6 +85,7 @@ class CatchCeilingConfig(CatchingEvalConfig):
     """
 
     starts: int = 64
+    ik_seeds: int = 16
     steps: int = 120
     lr: float = 0.15
     check_every: int = 20
@@ -90,10 +96,14 @@ class CatchCeilingConfig(CatchingEvalConfig):
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        for key in ("starts", "steps", "check_every"):
+        for key in ("starts", "steps", "check_every", "ik_seeds"):
             value = getattr(self, key)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ConfigError(f"key '{key}': expected an int >= 1, got {value!r}")
+        if self.ik_seeds >= self.starts:
+            raise ConfigError(
+                f"key 'ik_seeds': expected fewer than 'starts' ({self.starts}), got {self.ik_seeds}"
+            )
         if not (math.isfinite(self.lr) and self.lr > 0):
             raise ConfigError(f"key 'lr': expected a step size > 0, got {self.lr!r}")
         if not (math.isfinite(self.lead) and self.lead >= 0):
@@ -130,7 +140,7 @@ class CeilingSearch:
     """The in-time catch search of one object (see the module docstring).
 
     Args:
-        chain: the arm's :class:`~torchcatch.robot.RobotChain` (palm frame).
+        ik: the arm's :class:`~torchcatch.robot.DLSIK` (its chain of the palm frame, the loop's IK options).
         planner: the object's :class:`~torchcatch.catching.CatchPlanner` (its mixtures, thresholds, palm cone, shell).
         catcher_cfg: the object's :class:`~torchcatch.catching.online.CatcherConfig` (limits, reach, heights).
         q0: ``(7,)`` the ready posture.
@@ -138,9 +148,10 @@ class CeilingSearch:
     """
 
     def __init__(
-        self, chain: Any, planner: Any, catcher_cfg: Any, q0: np.ndarray, reach_rules: bool = True
+        self, ik: Any, planner: Any, catcher_cfg: Any, q0: np.ndarray, reach_rules: bool = True
     ) -> None:
-        self.chain, self.planner, self.cfg, self.reach_rules = chain, planner, catcher_cfg, reach_rules
+        self.ik, self.chain, self.planner = ik, ik.chain, planner
+        self.cfg, self.reach_rules = catcher_cfg, reach_rules
         dt = torch.float64
         self.q0 = torch.as_tensor(np.asarray(q0, dtype=np.float64))
         self.lower = torch.tensor(catcher_cfg.limits.lower, dtype=dt)
@@ -192,12 +203,33 @@ class CeilingSearch:
             out += [_LENGTH_SCALE * (w - r_min), _LENGTH_SCALE * (r_max - w)]
         return torch.stack(out, dim=-1)
 
+    def ik_seeds(self, slices: tuple[torch.Tensor, ...], n: int, seed: int = 0) -> torch.Tensor:
+        """``(T, n, 7)`` DLS solutions from ``q0`` at each slice ``(t, p, R, v)``: for the planner's optimum there
+        (its ascent from the ready palm, no slice skipped) and ``n - 1`` grasps of the graspable space (the same
+        draws at every slice) moved to it. Unconverged ones are as far as the IK got."""
+        t, p_obj, R_obj, v = (x.to(torch.float64) for x in slices)
+        T = t.shape[0]
+        home = self.chain.fk_pose9(self.q0[None])[0]
+        plan = self.planner.with_search_options(prune_slices=False, slice_stride=1).plan(
+            t, p_obj, R_obj, v, home
+        )
+        etas = plan.slice_eta.to(torch.float64)[:, None]
+        if n > 1:
+            g = self.planner.grasp_samples(4 * n, seed=seed)[: n - 1]
+            moved = self.planner.moved_samples(g, p_obj.numpy(), R_obj.numpy())
+            etas = torch.cat([etas, torch.from_numpy(moved)], dim=1)
+        etas = etas.reshape(-1, 9)
+        R = gram_schmidt(etas[:, 3:6], etas[:, 6:9])
+        q = self.ik.dls_step(self.q0.expand(etas.shape[0], 7).clone(), etas[:, :3], R, iters=_IK_ITERS)
+        return q.reshape(T, -1, 7)
+
     def search(
         self, slices: tuple[torch.Tensor, ...], t_start: float, lead: float, speed_scale: float,
-        starts: int, steps: int, lr: float, check_every: int, gen: torch.Generator,
+        starts: int, steps: int, lr: float, check_every: int, gen: torch.Generator, seeds: torch.Tensor | None = None,
     ) -> InTime:  # fmt: skip
         """Whether a catch exists in time on the slices ``(t, p, R, v)`` of :func:`true_flight_slices` for an arm
-        that leaves ``q0`` at ``t_start`` (see the module docstring)."""
+        that leaves ``q0`` at ``t_start`` (see the module docstring); ``seeds (T, k, 7)``: configurations to start
+        from at each slice (:meth:`ik_seeds`, clamped into the boxes), k < ``starts``."""
         t, p_obj, R_obj, v = (x.to(torch.float64) for x in slices)
         budget = t - t_start - lead
         keep = budget >= 0.0
@@ -209,9 +241,12 @@ class CeilingSearch:
         lo = torch.maximum(self.lower, self.q0 - reach)[:, None]
         hi = torch.minimum(self.upper, self.q0 + reach)[:, None]
         width = (hi - lo).clamp_min(1e-12)
-        # starts uniform in each box, the first one at q0 itself
+        # starts uniform in each box, the first one at q0 itself, then the seeds
         u0 = torch.rand(S, starts, 7, generator=gen, dtype=torch.float64) * 0.96 + 0.02
         u0[:, 0] = ((self.q0 - lo[:, 0]) / width[:, 0]).clamp(0.02, 0.98)
+        if seeds is not None:
+            k = seeds.shape[1]
+            u0[:, 1 : 1 + k] = ((seeds[keep] - lo) / width).clamp(_EDGE, 1.0 - _EDGE)
         z = torch.logit(u0).requires_grad_(True)
         opt = torch.optim.Adam([z], lr=lr)
         for step in range(1, steps + 1):
@@ -286,13 +321,12 @@ def run(cfg: CatchCeilingConfig) -> dict[str, Any]:
     out = Path(cfg.out_dir) / "ceiling"
     out.mkdir(parents=True, exist_ok=True)
     runner = ThrowRunner(cfg)
-    chain = runner.parts(cfg.object_list[0])[1].ik.chain
     gen = torch.Generator().manual_seed(cfg.search_seed)
     rows: list[dict[str, Any]] = []
     jobs = [(name, i) for name in cfg.object_list for i in range(cfg.throws)]
     for name, i in tqdm(jobs, desc="catch ceiling", disable=not cfg.progress_bar):
         env, catcher = runner.parts(name)
-        search = CeilingSearch(chain, catcher.planner, catcher.cfg, catcher.home, cfg.reach_rules)
+        search = CeilingSearch(catcher.ik, catcher.planner, catcher.cfg, catcher.home, cfg.reach_rules)
         init, _ = runner.throw_init(name, i)
         env.set_next_throw(init)
         env.reset()
@@ -302,11 +336,16 @@ def run(cfg: CatchCeilingConfig) -> dict[str, Any]:
         t_start = first_plan_time(flight, catcher.cfg)
         slices = true_flight_slices(catcher.cfg, flight, grasp_point=catcher.planner.grasp_point)
         row["t_start"] = t_start
+        seeds = (
+            None
+            if t_start is None or slices is None
+            else search.ik_seeds(slices, cfg.ik_seeds, cfg.search_seed)
+        )
         for scale in cfg.speed_scales:
             res = InTime(False)
-            if t_start is not None and slices is not None:
+            if seeds is not None:
                 res = search.search(slices, t_start, cfg.lead, scale, cfg.starts, cfg.steps, cfg.lr,
-                                    cfg.check_every, gen)  # fmt: skip
+                                    cfg.check_every, gen, seeds)  # fmt: skip
             row[_scale_key(scale)] = dataclasses.asdict(res)
         if outcomes is not None:
             row["outcome"] = outcomes.get((name, i))
@@ -347,12 +386,12 @@ def plot(path: Path, cfg: CatchCeilingConfig, rows: list[dict[str, Any]]) -> Non
         ax.bar(x + (j - (len(bars) - 1) / 2) * width, values, width, label=label)
     ax.axhline(0.9, color="k", lw=0.8, ls="--", label="issue target 0.9")
     ax.set_xticks(x, names)
-    ax.set_ylim(0, 1.05)
+    ax.set_ylim(0, 1.25)
     ax.set_ylabel("share of counted throws")
     ax.set_title(
         f"seed {cfg.seed}, {cfg.catcher.limits.velocity_preset} limits, from the ready posture", fontsize=9
     )
-    ax.legend(fontsize=7, loc="lower right")
+    ax.legend(fontsize=7, loc="upper center", ncol=len(bars) + 1)
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110, format="png")
@@ -367,7 +406,7 @@ def _share(rows: list[dict[str, Any]], name: str, pred: Any) -> float:
 def _metrics(cfg: CatchCeilingConfig, rows: list[dict[str, Any]], wall: float) -> dict[str, Any]:
     m: dict[str, Any] = {
         "seed": cfg.seed, "throws": cfg.throws, "velocity_preset": cfg.catcher.limits.velocity_preset,
-        "lead": cfg.lead, "reach_rules": cfg.reach_rules, "starts": cfg.starts, "steps": cfg.steps, "speed_scales": cfg.speed_scales,
+        "lead": cfg.lead, "reach_rules": cfg.reach_rules, "starts": cfg.starts, "ik_seeds": cfg.ik_seeds, "steps": cfg.steps, "speed_scales": cfg.speed_scales,
     }  # fmt: skip
     groups = {name: [r for r in rows if r["object"] == name] for name in cfg.object_list}
     groups["overall"] = rows

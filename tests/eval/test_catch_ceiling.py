@@ -15,7 +15,7 @@ from torchcatch.exceptions import ConfigError
 pytest.importorskip("mujoco")
 
 # joint offsets of the known catch from the ready posture: joint 4 the slowest, 0.35 rad
-_DQ = np.array([0.25, -0.2, 0.15, 0.35, -0.1, 0.2, 0.1])
+_DQ = np.array([0.25, -0.2, 0.15, -0.35, -0.1, 0.2, 0.1])
 
 
 @pytest.fixture(scope="module")
@@ -25,7 +25,7 @@ def problem():
     from torchcatch.catching import CatchPlanner
     from torchcatch.catching.online import CatcherConfig
     from torchcatch.catching.planner import PlannerConfig
-    from torchcatch.robot import IIWA_HOME, RobotChain
+    from torchcatch.robot import DLSIK, IIWA_HOME, RobotChain
 
     chain = RobotChain.from_name("iiwa", "torchcatch_hand")
     q0 = np.asarray(IIWA_HOME, dtype=np.float64)
@@ -47,18 +47,23 @@ def problem():
     need = float(np.max(np.abs(_DQ) / np.asarray(cfg.limits.velocity_rad_s)))
     # the same grasps with a reach threshold no pose meets
     unreachable = CatchPlanner(grasp, reach, dataclasses.replace(planner.cfg, reach_log_threshold=1e6))
+    ik = DLSIK(chain, cfg.limits, dataclasses.replace(cfg.motion.ik, rest=q0.tolist()))
     return types.SimpleNamespace(
-        chain=chain, planner=planner, unreachable=unreachable, cfg=cfg, q0=q0, slice_at=slice_at, need=need
+        ik=ik, planner=planner, unreachable=unreachable, cfg=cfg, q0=q0, slice_at=slice_at, need=need
     )
 
 
-def _search(problem, t_star, t_start=0.0, speed_scale=1.0, planner=None, reach_rules=True):
+def _search(
+    problem, t_star, t_start=0.0, speed_scale=1.0, planner=None, reach_rules=True, ik_seeds=0, steps=200
+):
     from eval.catch_ceiling import CeilingSearch
 
     planner = problem.planner if planner is None else planner
-    search = CeilingSearch(problem.chain, planner, problem.cfg, problem.q0, reach_rules)
-    return search.search(problem.slice_at(t_star), t_start, 0.0, speed_scale, starts=32, steps=200, lr=0.1,
-                         check_every=10, gen=torch.Generator().manual_seed(0))  # fmt: skip
+    search = CeilingSearch(problem.ik, planner, problem.cfg, problem.q0, reach_rules)
+    slices = problem.slice_at(t_star)
+    seeds = search.ik_seeds(slices, ik_seeds) if ik_seeds else None
+    return search.search(slices, t_start, 0.0, speed_scale, starts=32, steps=steps, lr=0.1, check_every=10,
+                         gen=torch.Generator().manual_seed(0), seeds=seeds)  # fmt: skip
 
 
 def test_the_search_finds_the_catch_when_the_arm_has_the_time(problem):
@@ -68,6 +73,21 @@ def test_the_search_finds_the_catch_when_the_arm_has_the_time(problem):
     assert res.t_star == pytest.approx(problem.need + 0.2)
     assert res.need <= res.budget + 1e-9
     assert res.budget == pytest.approx(problem.need + 0.2)
+
+
+def test_the_ik_seeds_start_on_the_catch(problem):
+    from eval.catch_ceiling import CeilingSearch
+
+    search = CeilingSearch(problem.ik, problem.planner, problem.cfg, problem.q0)
+    slices = problem.slice_at(1.0)
+    seeds = search.ik_seeds(slices, 4)
+    assert seeds.shape == (1, 4, 7)
+    # the planner's optimum (the first seed) is the grasp mean's pose, whose DLS solution is the known catch
+    eta = problem.ik.chain.fk_pose9(seeds[0, :1])[0]
+    assert problem.planner.pose_feasible(eta, *(x[0] for x in slices[1:]))
+    # with them, the search needs no ascent step: the first check finds it
+    res = _search(problem, t_star=problem.need + 0.2, ik_seeds=4, steps=1)
+    assert res.found and res.need <= res.budget + 1e-9
 
 
 def test_no_catch_is_found_in_a_fraction_of_the_time_the_joints_need(problem):
@@ -111,6 +131,7 @@ def test_the_first_plan_waits_for_the_ekf_frames_after_the_object_comes_into_vie
     ("key", "value", "message"),
     [
         ("starts", 0, "key 'starts': expected an int >= 1, got 0"),
+        ("ik_seeds", 64, "key 'ik_seeds': expected fewer than 'starts' (64), got 64"),
         ("lead", -0.1, "key 'lead': expected a time >= 0"),
         ("speed_scales", [], "key 'speed_scales': expected a non-empty list"),
         ("speed_scales", [1.0, 0.0], "key 'speed_scales': expected a non-empty list of factors > 0"),
