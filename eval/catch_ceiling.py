@@ -7,19 +7,23 @@ loop's first plan can be made: ``ekf_init_frames`` measurements after the object
 mocap's ``visibility_range_m`` (the object's own, as the loop's). A joint can then move at most
 ``v_max * (t - t_start - lead)`` by time ``t``: at each slice of the throw's true flight (every ``forecast_dt``,
 the slices the loop plans on) the configurations the arm can be in form a box around ``q0`` (within the joint
-limits). Gradient ascent in that box (``starts`` random starts per slice, Adam on a sigmoid parametrization,
-the forward kinematics of pytorch-kinematics) looks for a configuration whose palm pose is a catch: the planner's
-feasibility rule (grasp and reach thresholds, the palm cone of eq. 12, the wrist shell) at that slice, within
+limits). Gradient ascent in that box (``starts`` per slice: ``q0``, the DLS solutions from it for the planner's
+optimum and for grasps drawn from the graspable space moved to the slice, the rest uniform; Adam on a sigmoid
+parametrization, the forward kinematics of pytorch-kinematics) looks for a configuration whose palm pose is a
+catch: the planner's feasibility rule (grasp and reach thresholds, the palm cone of eq. 12, the wrist shell) at that slice, within
 ``max_palm_reach`` and above ``min_catch_height``. A pose it finds is checked again by the planner's own rule
 (:meth:`~torchcatch.catching.CatchPlanner.pose_figures`). ``reach_rules: false`` drops the reach model's
 rules (the joints found prove the pose reachable): what the reach model's own limits cost.
 
 The figure is optimistic: the velocity box ignores acceleration and torque limits, the flight is known exactly
 from the first plan on, and the hand may arrive at ``t*`` exactly (``lead`` 0; the loop aims 0.05 s early).
-A throw with no catch in time cannot be caught by any loop on this arm from this posture, so per object
-``ceiling = in_time / counted`` bounds the success rate that ``eval.catching`` can reach (``counted``: the throws
-it does not exclude as unreachable, :meth:`~torchcatch.catching.online.Catcher.catchable`). The search is a
-sampled one: more ``starts`` or ``steps`` can only find more (``metrics.json`` says what was used).
+A throw with no catch in time cannot be caught by any loop on this arm from this posture at a pose the models
+call a catch, so per object ``ceiling = in_time / counted`` bounds the success rate that ``eval.catching`` can
+reach (``counted``: the throws it does not exclude as unreachable,
+:meth:`~torchcatch.catching.online.Catcher.catchable`), up to catches the models' rules do not cover (a box can
+be held from a pose below the grasp threshold). The search is a sampled one: it can miss a catch (more
+``starts`` or ``steps`` find more, near the edge of the time left), so the figure is an estimate, not a proof;
+``metrics.json`` says what was used.
 ``speed_scales`` repeats the search with the velocity limits scaled (1.5: a 1.5 times faster arm).
 
 Writes in ``out_dir/ceiling`` (next to a catching run's results if ``out_dir`` holds one):
