@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import types
 
@@ -182,3 +183,26 @@ def test_the_ceiling_counts_only_the_counted_throws():
     assert m["box"]["outcome_by_in_time"]["late"] == {"in_time": 0, "not_in_time": 1}
     assert m["hammer"]["ceiling_x1"] == 0.0
     assert m["overall"]["counted"] == 3 and m["overall"]["in_time_x1.5"] == 2
+
+
+@pytest.mark.slow
+def test_the_ceiling_of_a_catching_run_holds_its_caught_throws(tmp_path):
+    """End to end on the shipped models: a catching run's caught throws have a catch in time (the loop got there)."""
+    from eval.catch_ceiling import main as ceiling
+    from eval.catching import main as catching
+    from torchcatch.io import read_json
+
+    common = ["--config", "configs/eval/catching.yaml", "--object", "bottle", "--throws", "3", "--seed", "1000",
+              "--out_dir", str(tmp_path), "--progress_bar", "false"]  # fmt: skip
+    run = catching([*common, "--video_throws", "0"])
+    m = ceiling([*common, "--speed_scales", "[1.0, 2.0]"])
+    assert read_json(tmp_path / "ceiling" / "metrics.json") == m
+    assert (tmp_path / "ceiling" / "ceiling.png").is_file()
+    rows = [json.loads(line) for line in (tmp_path / "ceiling" / "throws.jsonl").read_text().splitlines()]
+    assert [r["index"] for r in rows] == [0, 1, 2]
+    caught = [r for r in rows if r["outcome"] == "success"]
+    assert caught, run["success_rate"]  # the shipped loop catches bottles 0-2 of seed 1000
+    for r in caught:
+        assert r["counted"] and r["1"]["found"] and r["1"]["need"] <= r["1"]["budget"] + 1e-9
+        assert r["2"]["found"]  # a faster arm is in time wherever the slower one is
+    assert m["bottle"]["counted"] == sum(r["counted"] for r in rows)
