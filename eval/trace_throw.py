@@ -4,7 +4,9 @@
 Runs throw ``index`` of ``object`` as ``eval.catching`` runs it with the same config and seed (its record is that
 throw's line of ``throws.jsonl``), with the online loop's :class:`~torchcatch.catching.online.LoopTrace` on, and
 holds each target against the throw's true flight (the free flight without the robot,
-:meth:`~torchcatch.sim.catching_env.CatchingEnv.free_flight`). Writes in ``out_dir``:
+:meth:`~torchcatch.sim.catching_env.CatchingEnv.free_flight`). Writes in ``out_dir/trace/<object>_<index>``
+(:func:`trace_dir`; ``out_dir`` is the catching config's, so a trace of a run's throw sits next to that run's
+results and never overwrites them):
 
 * ``trace.json``: the record, every decision of the loop (time, kind, the target's t* and the error of the
   forecast object pose at t* it was set on, against the true flight) and the summary;
@@ -43,14 +45,14 @@ from torchcatch.io import atomic_path, write_json
 
 @dataclasses.dataclass
 class TraceThrowConfig(CatchingEvalConfig):
-    """:class:`~eval.catching.CatchingEvalConfig` (the same file), the throw to trace and where to write.
+    """:class:`~eval.catching.CatchingEvalConfig` (the same file) and the throw to trace (written under its ``out_dir``,
+    :func:`trace_dir`).
 
     Attributes:
         index: the throw's index among ``object``'s throws of the seed (``throws.jsonl``'s ``index``).
     """
 
     index: int = 0
-    out_dir: Path = Path("runs/eval/trace_throw")
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -183,8 +185,13 @@ def plot(
     plt.close(fig)
 
 
+def trace_dir(cfg: TraceThrowConfig) -> Path:
+    """Where the trace of ``cfg``'s throw is written: ``out_dir/trace/<object>_<index>``."""
+    return Path(cfg.out_dir) / "trace" / f"{cfg.object}_{cfg.index}"
+
+
 def run(cfg: TraceThrowConfig) -> dict[str, Any]:
-    """Trace the throw; returns the summary (also written to ``cfg.out_dir/metrics.json``)."""
+    """Trace the throw; returns the summary (also written to :func:`trace_dir`'s ``metrics.json``)."""
     torch.set_num_threads(1)
     runner = ThrowRunner(cfg)
     env, catcher = runner.parts(cfg.object)
@@ -196,7 +203,7 @@ def run(cfg: TraceThrowConfig) -> dict[str, Any]:
     errors = [forecast_error(d, flight) for d in decisions]
     newest = [forecast_error(d, flight, "newest") for d in decisions]
     summary = {"seed": cfg.seed, **summarize(record, decisions, errors)}
-    out = Path(cfg.out_dir)
+    out = trace_dir(cfg)
     out.mkdir(parents=True, exist_ok=True)
     rows = [
         {

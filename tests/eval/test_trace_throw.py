@@ -108,11 +108,14 @@ def test_trace_throw_runs_the_eval_throw_and_writes_its_trace(tmp_path):
 
     argv = ["--config", "configs/eval/catching.yaml", "--object", "bottle", "--index", "1", "--seed", "1000",
             "--out_dir", str(tmp_path)]  # fmt: skip
+    (tmp_path / "metrics.json").write_text("a catching run's")  # the trace goes next to it, not over it
     summary = main(argv)
+    out = tmp_path / "trace" / "bottle_1"
     for name in ("trace.json", "trace.png", "metrics.json"):
-        assert (tmp_path / name).is_file()
+        assert (out / name).is_file()
+    assert (tmp_path / "metrics.json").read_text() == "a catching run's"
     record, _ = ThrowRunner(config.parse_cli(TraceThrowConfig, argv)).run("bottle", 1)
-    traced = read_json(tmp_path / "trace.json")["record"]
+    traced = read_json(out / "trace.json")["record"]
     for key in (
         "outcome",
         "catch_time",
