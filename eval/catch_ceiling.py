@@ -351,8 +351,8 @@ def run(cfg: CatchCeilingConfig) -> dict[str, Any]:
                 res = search.search(slices, t_start, cfg.lead, scale, cfg.starts, cfg.steps, cfg.lr,
                                     cfg.check_every, gen, seeds)  # fmt: skip
             row[_scale_key(scale)] = dataclasses.asdict(res)
-        if outcomes is not None:
-            row["outcome"] = outcomes.get((name, i))
+        if outcomes is not None and (name, i) in outcomes:  # a run of other objects or fewer throws has none
+            row["outcome"] = outcomes[(name, i)]
         rows.append(row)
     write_text(out / "throws.jsonl", "".join(json.dumps(r) + "\n" for r in rows))
     metrics = _metrics(cfg, rows, time.perf_counter() - t0)
@@ -380,7 +380,10 @@ def plot(path: Path, cfg: CatchCeilingConfig, rows: list[dict[str, Any]]) -> Non
         bars.append(
             (
                 "caught (eval.catching)",
-                [_share(rows, n, lambda r: r.get("outcome") == "success") for n in names],
+                [
+                    _share([r for r in rows if "outcome" in r], n, lambda r: r["outcome"] == "success")
+                    for n in names
+                ],
             )
         )
     fig, ax = plt.subplots(figsize=(1.6 * len(names) + 2.5, 3.6))
@@ -404,7 +407,7 @@ def plot(path: Path, cfg: CatchCeilingConfig, rows: list[dict[str, Any]]) -> Non
 
 def _share(rows: list[dict[str, Any]], name: str, pred: Any) -> float:
     counted = [r for r in rows if r["object"] == name and r["counted"]]
-    return sum(bool(pred(r)) for r in counted) / len(counted) if counted else 0.0
+    return sum(bool(pred(r)) for r in counted) / len(counted) if counted else math.nan  # nan: no bar
 
 
 def _metrics(cfg: CatchCeilingConfig, rows: list[dict[str, Any]], wall: float) -> dict[str, Any]:
@@ -425,7 +428,7 @@ def _metrics(cfg: CatchCeilingConfig, rows: list[dict[str, Any]], wall: float) -
             entry[f"in_time_but_excluded_x{k}"] = sum(r[k]["found"] for r in rs if not r["counted"])
         if any("outcome" in r for r in rs):
             k = _scale_key(cfg.speed_scales[0])
-            by = Counter((r.get("outcome"), r[k]["found"]) for r in rs)
+            by = Counter((r["outcome"], r[k]["found"]) for r in rs if "outcome" in r)
             entry["outcome_by_in_time"] = {
                 o: {"in_time": by[(o, True)], "not_in_time": by[(o, False)]}
                 for o in sorted({o for o, _ in by}, key=str)

@@ -161,27 +161,23 @@ def test_the_ceiling_counts_only_the_counted_throws():
 
     cfg = CatchCeilingConfig(objects=["box", "hammer"], speed_scales=[1.0, 1.5])
 
-    def row(name, counted, found1, found15, outcome):
-        return {
-            "object": name,
-            "counted": counted,
-            "1": {"found": found1},
-            "1.5": {"found": found15},
-            "outcome": outcome,
-        }
+    def row(name, counted, found1, found15, outcome=None):
+        r = {"object": name, "counted": counted, "1": {"found": found1}, "1.5": {"found": found15}}
+        return r if outcome is None else {**r, "outcome": outcome}
 
     rows = [
         row("box", True, True, True, "success"),
         row("box", True, False, True, "late"),
         row("box", False, True, True, "unreachable"),  # in time but excluded: not in the ceiling
-        row("hammer", True, False, False, "late"),
+        row("hammer", True, False, False),  # the catching run threw boxes only
     ]
     m = _metrics(cfg, rows, wall=1.0)
     assert m["box"]["counted"] == 2 and m["box"]["excluded_unreachable"] == 1
     assert m["box"]["in_time_x1"] == 1 and m["box"]["ceiling_x1"] == 0.5 and m["box"]["ceiling_x1.5"] == 1.0
     assert m["box"]["in_time_but_excluded_x1"] == 1
     assert m["box"]["outcome_by_in_time"]["late"] == {"in_time": 0, "not_in_time": 1}
-    assert m["hammer"]["ceiling_x1"] == 0.0
+    assert m["hammer"]["ceiling_x1"] == 0.0 and "outcome_by_in_time" not in m["hammer"]
+    assert sum(v["in_time"] + v["not_in_time"] for v in m["overall"]["outcome_by_in_time"].values()) == 3
     assert m["overall"]["counted"] == 3 and m["overall"]["in_time_x1.5"] == 2
 
 
