@@ -32,7 +32,8 @@ Writes in ``out_dir/ceiling`` (next to a catching run's results if ``out_dir`` h
   ``ceiling`` for each speed scale; with a catching run of the same seed in ``out_dir`` (its ``throws.jsonl``),
   ``outcome_by_in_time``: how many throws of each outcome had a catch in time;
 * ``throws.jsonl``: per throw, whether it was counted, the start time and, per speed scale, whether a catch was
-  found in time and its slice time, the slowest joint's need and the time left for it.
+  found in time and, for the catch with the most time to spare when the search first found one, its slice time,
+  the slowest joint's need and the time left for it.
 """
 
 from __future__ import annotations
@@ -121,7 +122,9 @@ class CatchCeilingConfig(CatchingEvalConfig):
 @dataclasses.dataclass
 class InTime:
     """The search's answer for one throw at one speed: ``found`` a catch in time, at slice time ``t_star``, whose
-    slowest joint needs ``need`` s of the ``budget`` s left (both None if none was found)."""
+    slowest joint needs ``need`` s of the ``budget`` s left (None if none was found). Of the catches the search
+    held when it first found one, this is the one with the most time to spare (``budget - need``): a lower bound
+    on the throw's spare time."""
 
     found: bool
     t_star: float | None = None
@@ -271,16 +274,19 @@ class CeilingSearch:
         self, q: torch.Tensor, worst: torch.Tensor, t: torch.Tensor, p_obj: torch.Tensor, R_obj: torch.Tensor,
         v: torch.Tensor, budget: torch.Tensor, speed_scale: float,
     ) -> InTime | None:  # fmt: skip
-        """The earliest slice's configuration whose every margin holds and which the planner's own rule accepts."""
+        """Of the configurations whose every margin holds, the one with the most time to spare (the time left less
+        the slowest joint's need) that the planner's own rule accepts."""
         ok = worst >= 0.0
         if not bool(ok.any()):
             return None
-        for s, n in sorted(map(tuple, torch.nonzero(ok).tolist())):
+        need = ((q - self.q0).abs() / (self.vmax * speed_scale)).amax(dim=-1)  # (S, N)
+        spare = budget[:, None] - need
+        idx = torch.nonzero(ok)
+        for s, n in idx[torch.argsort(spare[ok], descending=True, stable=True)].tolist():
             eta = self.chain.fk_pose9(q[s, n][None])[0]
             failed = self.planner.pose_figures(eta, p_obj[s], R_obj[s], v[s]).failed
             if not (set(failed) - (set() if self.reach_rules else {"reach", "shell"})):
-                need = float(((q[s, n] - self.q0).abs() / (self.vmax * speed_scale)).max())
-                return InTime(True, float(t[s]), need, float(budget[s]))
+                return InTime(True, float(t[s]), float(need[s, n]), float(budget[s]))
         return None
 
 

@@ -91,6 +91,20 @@ def test_the_ik_seeds_start_on_the_catch(problem):
     assert res.found and res.need <= res.budget + 1e-9
 
 
+def test_the_catch_reported_has_the_most_time_to_spare(problem):
+    from eval.catch_ceiling import CeilingSearch
+
+    search = CeilingSearch(problem.ik, problem.planner, problem.cfg, problem.q0)
+    one = problem.slice_at(0.0)
+    ts = torch.tensor([problem.need + 0.02, problem.need + 0.3])
+    slices = (ts, *(torch.cat([x, x]) for x in one[1:]))  # the object held at the same pose at two times
+    seeds = search.ik_seeds(slices, 4)
+    res = search.search(slices, 0.0, 0.0, 1.0, starts=32, steps=1, lr=0.1, check_every=1,
+                        gen=torch.Generator().manual_seed(0), seeds=seeds)  # fmt: skip
+    assert res.found and res.t_star == pytest.approx(problem.need + 0.3)
+    assert res.budget - res.need > 0.1  # the earlier slice has about 0.02 s to spare
+
+
 def test_no_catch_is_found_in_a_fraction_of_the_time_the_joints_need(problem):
     # in 0.3 of the time the slowest joint gets 0.1 rad of its 0.35: the palm is tens of cm from the only grasps
     res = _search(problem, t_star=0.3 * problem.need)
