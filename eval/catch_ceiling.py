@@ -59,6 +59,7 @@ from torchcatch.catching.online import true_flight_slices
 from torchcatch.exceptions import ConfigError
 from torchcatch.geometry.pose import gram_schmidt
 from torchcatch.io import atomic_path, write_text
+from torchcatch.sim.objects import object_names
 
 _AXES = "xyz"
 # margins in the same units as the log-densities: 0.05 of cosine, 5 cm of height or reach, one nat
@@ -86,7 +87,7 @@ class CatchCeilingConfig(CatchingEvalConfig):
         reach_rules: a catch must also meet the reach model's rules (its threshold and wrist shell), as the
             planner's catches do. False: the joints found prove the pose reachable, and only the grasp
             threshold, the palm cone and the heights count (what the reach model's own limits cost).
-        search_seed: seeds the random starts.
+        search_seed: seeds the random starts (each throw's from it and the throw, :func:`search_generator`).
     """
 
     starts: int = 64
@@ -130,6 +131,16 @@ class InTime:
     t_star: float | None = None
     need: float | None = None
     budget: float | None = None
+
+
+def search_generator(search_seed: int, name: str, index: int) -> torch.Generator:
+    """The random starts' generator of throw ``index`` of object ``name``: from ``SeedSequence([search_seed, j,
+    index])`` (``j``: the object's index in :func:`~torchcatch.sim.objects.object_names`), so that a throw's search
+    is the same whichever other throws run (``--object``, ``--throws``)."""
+    j = object_names().index(name)
+    return torch.Generator().manual_seed(
+        int(np.random.SeedSequence([search_seed, j, index]).generate_state(1)[0])
+    )
 
 
 def first_plan_time(flight: Any, catcher_cfg: Any) -> float | None:
@@ -331,7 +342,6 @@ def run(cfg: CatchCeilingConfig) -> dict[str, Any]:
     out = Path(cfg.out_dir) / "ceiling"
     out.mkdir(parents=True, exist_ok=True)
     runner = ThrowRunner(cfg)
-    gen = torch.Generator().manual_seed(cfg.search_seed)
     rows: list[dict[str, Any]] = []
     jobs = [(name, i) for name in cfg.object_list for i in range(cfg.throws)]
     for name, i in tqdm(jobs, desc="catch ceiling", disable=not cfg.progress_bar):
@@ -346,6 +356,7 @@ def run(cfg: CatchCeilingConfig) -> dict[str, Any]:
         t_start = first_plan_time(flight, catcher.cfg)
         slices = true_flight_slices(catcher.cfg, flight, grasp_point=catcher.planner.grasp_point)
         row["t_start"] = t_start
+        gen = search_generator(cfg.search_seed, name, i)
         seeds = (
             None
             if t_start is None or slices is None

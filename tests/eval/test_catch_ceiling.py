@@ -216,3 +216,13 @@ def test_the_ceiling_of_a_catching_run_holds_its_caught_throws(tmp_path):
         assert r["counted"] and r["1"]["found"] and r["1"]["need"] <= r["1"]["budget"] + 1e-9
         assert r["2"]["found"]  # a faster arm is in time wherever the slower one is
     assert m["bottle"]["counted"] == sum(r["counted"] for r in rows)
+
+
+def test_each_throw_has_its_own_search_seed():
+    from eval.catch_ceiling import search_generator
+
+    draw = lambda *key: torch.rand(4, generator=search_generator(*key))  # noqa: E731
+    assert torch.equal(draw(0, "hammer", 3), draw(0, "hammer", 3))  # whatever ran before it
+    assert not torch.equal(draw(0, "hammer", 3), draw(0, "hammer", 4))
+    assert not torch.equal(draw(0, "hammer", 3), draw(0, "box", 3))
+    assert not torch.equal(draw(0, "hammer", 3), draw(1, "hammer", 3))
