@@ -118,6 +118,8 @@ class CatchCeilingConfig(CatchingEvalConfig):
             raise ConfigError(
                 f"key 'speed_scales': expected a non-empty list of factors > 0, got {self.speed_scales!r}"
             )
+        if len({_scale_key(x) for x in self.speed_scales}) != len(self.speed_scales):
+            raise ConfigError(f"key 'speed_scales': each factor once, got {self.speed_scales!r}")
 
 
 @dataclasses.dataclass

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 import types
 
 import numpy as np
@@ -150,12 +151,13 @@ def test_the_first_plan_waits_for_the_ekf_frames_after_the_object_comes_into_vie
         ("lead", -0.1, "key 'lead': expected a time >= 0"),
         ("speed_scales", [], "key 'speed_scales': expected a non-empty list"),
         ("speed_scales", [1.0, 0.0], "key 'speed_scales': expected a non-empty list of factors > 0"),
+        ("speed_scales", [1.0, 1.5, 1.0], "key 'speed_scales': each factor once, got [1.0, 1.5, 1.0]"),
     ],
 )
 def test_bad_options_are_named(key, value, message):
     from eval.catch_ceiling import CatchCeilingConfig
 
-    with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace(")", r"\)")):
+    with pytest.raises(ConfigError, match=re.escape(message)):
         CatchCeilingConfig(**{key: value})
 
 
