@@ -61,7 +61,6 @@ from torchcatch.geometry.pose import gram_schmidt
 from torchcatch.io import atomic_path, write_text
 from torchcatch.sim.objects import object_names
 
-_AXES = "xyz"
 # margins in the same units as the log-densities: 0.05 of cosine, 5 cm of height or reach, one nat
 _COS_SCALE = 20.0
 _LENGTH_SCALE = 20.0
@@ -177,12 +176,8 @@ class CeilingSearch:
         self.lower = torch.tensor(catcher_cfg.limits.lower, dtype=dt)
         self.upper = torch.tensor(catcher_cfg.limits.upper, dtype=dt)
         self.vmax = torch.tensor(catcher_cfg.limits.velocity_rad_s, dtype=dt)
-        axis = planner.cfg.palm_axis
-        self.palm_col, self.palm_sign = _AXES.index(axis[-1]), (-1.0 if axis.startswith("-") else 1.0)
         self.palm_d = float(planner.cfg.palm_d)
         self.th_g, self.th_r = float(planner.grasp_log_threshold), float(planner.reach_log_threshold)
-        self._g = _mixture(planner.grasp)
-        self._r = _mixture(planner.reach)
         self.center = torch.tensor(catcher_cfg.reach_center, dtype=dt)
         self.max_reach = math.inf if catcher_cfg.max_palm_reach is None else float(catcher_cfg.max_palm_reach)
         self.min_z = (
@@ -201,18 +196,11 @@ class CeilingSearch:
         S, N, _ = q.shape
         p, R = self.chain.fk(q.reshape(S * N, 7))
         p, R = p.reshape(S, N, 3), R.reshape(S, N, 3, 3)
-        # the pose in the object frame (eq. 5 inverted): R_obj^T (p - p_obj), R_obj^T R e1, R_obj^T R e2
-        Rt = R_obj.mT[:, None]
-        p_o = (Rt @ (p - p_obj[:, None]).unsqueeze(-1)).squeeze(-1)
-        R_o = Rt @ R
-        eta_o = torch.cat([p_o, R_o[..., 0], R_o[..., 1]], dim=-1)
         eta = torch.cat([p, R[..., 0], R[..., 1]], dim=-1)
-        out = [_log_prob(self._g, eta_o) - self.th_g]
+        log_g, log_r, cos = self.planner.rule_figures(eta, p_obj, R_obj, v)
+        out = [log_g - self.th_g]
         if self.reach_rules:
-            out.append(_log_prob(self._r, eta) - self.th_r)
-        normal = self.palm_sign * R[..., self.palm_col]
-        speed = v.norm(dim=-1, keepdim=True).clamp_min(1e-9)
-        cos = -(normal * (v / speed)[:, None]).sum(-1)
+            out.append(log_r - self.th_r)
         out.append(_COS_SCALE * (cos - self.palm_d))
         out.append(_LENGTH_SCALE * (p[..., 2] - self.min_z))
         if math.isfinite(self.max_reach):
@@ -301,21 +289,6 @@ class CeilingSearch:
             if not (set(failed) - (set() if self.reach_rules else {"reach", "shell"})):
                 return InTime(True, float(t[s]), float(need[s, n]), float(budget[s]))
         return None
-
-
-def _mixture(mix: Any) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(log weights (K,), Gaussians)`` of a :class:`~torchcatch.catching.planner.RawMixture`, in float64."""
-    w = mix.weights.to(torch.float64)
-    dist = torch.distributions.MultivariateNormal(
-        mix.means.to(torch.float64), covariance_matrix=mix.covariances.to(torch.float64)
-    )
-    return torch.log(w), dist
-
-
-def _log_prob(mix: tuple[torch.Tensor, Any], x: torch.Tensor) -> torch.Tensor:
-    """``log sum_k w_k N(x | mu_k, Sigma_k)`` for ``x (..., D)`` (the planner's densities, weights as they are)."""
-    log_w, dist = mix
-    return torch.logsumexp(log_w + dist.log_prob(x.unsqueeze(-2)), dim=-1)
 
 
 def _run_records(out_dir: Path, seed: int) -> dict[tuple[str, int], str] | None:

@@ -785,6 +785,30 @@ def test_pose_feasible_is_the_search_feasibility_of_a_slice() -> None:
     assert sum(verdicts) >= 5 and len(verdicts) - sum(verdicts) >= 5
 
 
+def test_rule_figures_are_the_pose_figures_of_many_poses_and_differentiable() -> None:
+    rng = np.random.default_rng(13)
+    fast, _ = _pose_test_planners(rng)
+    pr = throw(5, rng)
+    p, R, v = (torch.as_tensor(pr[k]) for k in ("p", "R", "v"))
+    plan = _plan(fast, pr)
+    # at each slice: the search's pose and two others, 2 cm and 0.1 rad off it
+    eta = torch.stack([plan.slice_eta, plan.slice_eta + 0.02, plan.slice_eta - 0.02], dim=1).to(torch.float64)
+    eta = torch.cat(
+        [eta[..., :3], gram_schmidt(eta[..., 3:6], eta[..., 6:9]).mT[..., :2, :].flatten(-2)], dim=-1
+    )
+    eta.requires_grad_(True)
+    log_g, log_r, cos = fast.rule_figures(eta, p, R, v)
+    assert log_g.shape == log_r.shape == cos.shape == (5, 3)
+    for t in range(5):
+        for n in range(3):
+            fig = fast.pose_figures(eta[t, n].detach(), p[t], R[t], v[t])
+            assert float(log_g[t, n]) == pytest.approx(fig.log_grasp, abs=1e-9)
+            assert float(log_r[t, n]) == pytest.approx(fig.log_reach, abs=1e-9)
+            assert float(cos[t, n]) == pytest.approx(fig.palm_cos, abs=1e-12)
+    (log_g.sum() + log_r.sum() + cos.sum()).backward()
+    assert eta.grad is not None and torch.isfinite(eta.grad).all() and eta.grad.abs().sum() > 0
+
+
 def test_pose_feasible_tests_another_palm_cone_when_told() -> None:
     # A feasible pose met at 72.5 deg off its palm normal (cosine 0.3): outside the planner's cone (0.5), inside
     # one of cosine 0.2, on both backends; the other rules stay.

@@ -1939,7 +1939,8 @@ class CatchPlanner:
         _check_stride(cfg, self.backend)
         self._nb = _numba_terms(self.grasp, self.reach) if self.backend == "numba" else None
         self._log_ratio = math.log(cfg.prune_ratio)
-        self._reach64 = _gaussians(self.reach, torch.float64)  # reach_log_prob
+        self._reach64 = _gaussians(self.reach, torch.float64)  # reach_log_prob, rule_figures
+        self._grasp64 = _gaussians(self.grasp, torch.float64)  # rule_figures
 
     # Options that only steer the search (read at each call): a copy with other values shares every model term.
     _SEARCH_OPTIONS = ("steps", "step_size", "palm_d", "selection", "prune_slices", "ascent", "slice_stride")
@@ -2294,6 +2295,32 @@ class CatchPlanner:
         """``(N,)`` log-density of the reach mixture at poses ``etas (N, 9)`` (float64, as the search's)."""
         x = torch.from_numpy(np.ascontiguousarray(etas, dtype=np.float64))
         return torch.logsumexp(_component_log_probs(self._reach64, x), dim=-1).numpy()
+
+    def rule_figures(
+        self, eta: Tensor, obj_p: Tensor, obj_R: Tensor, obj_v: Tensor
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """The feasibility rule's figures of many poses, in float64 and differentiable in ``eta``: the grasp
+        log-density (in each slice's object frame), the reach log-density and the palm cosine of eq. 12.
+
+        Args:
+            eta: ``(T, N, 9)`` poses [p; R e1; R e2], N at each of T slices.
+            obj_p: ``(T, 3)`` object positions.  obj_R: ``(T, 3, 3)`` object rotations.  obj_v: ``(T, 3)`` the
+                velocities eq. 12 opposes.
+
+        Returns:
+            ``(log_g, log_r, palm_cos)``, each ``(T, N)``; compare them with ``grasp_log_threshold``,
+            ``reach_log_threshold`` and ``cfg.palm_d`` (:meth:`pose_figures` for one pose, with the shell).
+        """
+        T, N, _ = eta.shape
+        obj_p, obj_R, obj_v = (x.to(torch.float64) for x in (obj_p, obj_R, obj_v))
+        log_g = torch.logsumexp(
+            _component_log_probs(self._grasp64, self._to_object(eta, obj_R, obj_p)), dim=-1
+        )
+        log_r = torch.logsumexp(_component_log_probs(self._reach64, eta), dim=-1)
+        v = obj_v[:, None].expand(T, N, 3).reshape(T * N, 3)
+        moving = v.norm(dim=-1, keepdim=True) > _TINY_SPEED
+        palm = _palm_cos(eta.reshape(T * N, 9), _incoming(v), moving, self._palm_col, self._palm_sign)
+        return log_g, log_r, palm.reshape(T, N)
 
     def _feasible(self, eta: Tensor, log_g: Tensor, log_r: Tensor, palm_cos: Tensor) -> Tensor:
         """``(N,)`` the search's feasibility rule for poses ``eta (N, 9)`` with their densities and palm
