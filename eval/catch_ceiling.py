@@ -49,11 +49,11 @@ from typing import Any
 
 import numpy as np
 import torch
-import yaml
 from tqdm import tqdm
 
 from eval.catching import CatchingEvalConfig, ThrowRunner
 from eval.common import emit_metrics
+from eval.compare_catching import load_run
 from torchcatch import config
 from torchcatch.catching.online import true_flight_slices
 from torchcatch.exceptions import ConfigError
@@ -171,6 +171,7 @@ class CeilingSearch:
     ) -> None:
         self.ik, self.chain, self.planner = ik, ik.chain, planner
         self.cfg, self.reach_rules = catcher_cfg, reach_rules
+        self._grasps: dict[tuple[int, int], np.ndarray] = {}  # ik_seeds' grasp samples by (n, seed)
         dt = torch.float64
         self.q0 = torch.as_tensor(np.asarray(q0, dtype=np.float64))
         self.lower = torch.tensor(catcher_cfg.limits.lower, dtype=dt)
@@ -223,7 +224,9 @@ class CeilingSearch:
         )
         etas = plan.slice_eta.to(torch.float64)[:, None]
         if n > 1:
-            g = self.planner.grasp_samples(4 * n, seed=seed)[: n - 1]
+            if (n, seed) not in self._grasps:  # the same draws for every throw
+                self._grasps[(n, seed)] = self.planner.grasp_samples(4 * n, seed=seed)[: n - 1]
+            g = self._grasps[(n, seed)]
             moved = self.planner.moved_samples(g, p_obj.numpy(), R_obj.numpy())
             etas = torch.cat([etas, torch.from_numpy(moved)], dim=1)
         etas = etas.reshape(-1, 9)
@@ -292,18 +295,18 @@ class CeilingSearch:
 
 
 def _run_records(out_dir: Path, seed: int) -> dict[tuple[str, int], str] | None:
-    """The outcomes of the catching run in ``out_dir`` (its ``throws.jsonl``), if it is one of ``seed``."""
-    path, cfg_path = out_dir / "throws.jsonl", out_dir / "config.yaml"
-    if not (path.is_file() and cfg_path.is_file()):
+    """The outcomes of the catching run in ``out_dir`` (:func:`~eval.compare_catching.load_run`), if it holds one;
+    a run of another seed than ``seed`` raises ``ConfigError``."""
+    if not ((out_dir / "metrics.json").is_file() and (out_dir / "throws.jsonl").is_file()):
         return None
-    run_seed = yaml.safe_load(cfg_path.read_text()).get("seed")
+    metrics, outcomes, _, _ = load_run(out_dir)
+    run_seed = metrics.get("seed")
     if run_seed != seed:
         raise ConfigError(
             f"the catching run in {out_dir} is of seed {run_seed}, this search of seed {seed}: pass --seed {run_seed} "
             "or another --out_dir"
         )
-    rows = (json.loads(line) for line in path.read_text().splitlines() if line.strip())
-    return {(r["object"], int(r["index"])): r["outcome"] for r in rows}
+    return outcomes
 
 
 def _scale_key(scale: float) -> str:
@@ -318,10 +321,15 @@ def run(cfg: CatchCeilingConfig) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     runner = ThrowRunner(cfg)
     rows: list[dict[str, Any]] = []
+    searches: dict[str, CeilingSearch] = {}
     jobs = [(name, i) for name in cfg.object_list for i in range(cfg.throws)]
     for name, i in tqdm(jobs, desc="catch ceiling", disable=not cfg.progress_bar):
         env, catcher = runner.parts(name)
-        search = CeilingSearch(catcher.ik, catcher.planner, catcher.cfg, catcher.home, cfg.reach_rules)
+        if name not in searches:
+            searches[name] = CeilingSearch(
+                catcher.ik, catcher.planner, catcher.cfg, catcher.home, cfg.reach_rules
+            )
+        search = searches[name]
         init, _ = runner.throw_init(name, i)
         env.set_next_throw(init)
         env.reset()

@@ -164,7 +164,7 @@ def test_bad_options_are_named(key, value, message):
 def test_a_catching_run_of_another_seed_is_refused(tmp_path):
     from eval.catch_ceiling import _run_records
 
-    (tmp_path / "config.yaml").write_text("seed: 1000\n")
+    (tmp_path / "metrics.json").write_text('{"seed": 1000}')
     (tmp_path / "throws.jsonl").write_text('{"object": "box", "index": 0, "outcome": "late"}\n')
     assert _run_records(tmp_path, 1000) == {("box", 0): "late"}
     with pytest.raises(ConfigError, match="of seed 1000, this search of seed 4000"):
