@@ -1,5 +1,5 @@
 """How many throws the arm could catch at all, at its joint speed limits: ``python -m eval.catch_ceiling
---config configs/eval/catching.yaml [--object hammer] [--seed 4000] [--out_dir runs/X]``.
+--config configs/eval/catching.yaml [--object hammer] [--seed 4000] [--out_dir runs/X] [--workers 2]``.
 
 For each throw of ``eval.catching`` (the same config, seed and draw), the question is whether *any* catch exists
 that the arm could get to in time, whatever the loop does. The arm waits in the ready posture ``q0`` until the
@@ -25,12 +25,17 @@ be held from a pose below the grasp threshold). The search is a sampled one: it 
 ``starts`` or ``steps`` find more, near the edge of the time left), so the figure is an estimate, not a proof;
 ``metrics.json`` says what was used.
 ``speed_scales`` repeats the search with the velocity limits scaled (1.5: a 1.5 times faster arm).
+The throws run through ``eval.catching``'s Lightning predict loop (:func:`~eval.catching.predict_records`;
+``--workers N``: DDP on N CPU processes, the cores shared among them); a throw's search does not depend on
+which process runs it or which other throws run (:func:`search_generator`). On 2 cores two processes take as
+long as one: the search's batched kinematics use both cores either way.
 
 Writes in ``out_dir/ceiling`` (next to a catching run's results if ``out_dir`` holds one):
 
 * ``metrics.json`` (also the last stdout line): per object and overall, ``counted``, ``in_time`` and
   ``ceiling`` for each speed scale; with a catching run of the same seed in ``out_dir`` (its ``throws.jsonl``),
   ``outcome_by_in_time``: how many throws of each outcome had a catch in time;
+* ``throws/<object>_<index>.json``: each throw's row, written as it finishes;
 * ``throws.jsonl``: per throw, whether it was counted, the start time and, per speed scale, whether a catch was
   found in time and, for the catch with the most time to spare when the search first found one, its slice time,
   the slowest joint's need and the time left for it.
@@ -41,6 +46,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import sys
 import time
 from collections import Counter
@@ -49,9 +55,8 @@ from typing import Any
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
-from eval.catching import CatchingEvalConfig, ThrowRunner
+from eval.catching import CatchingEvalConfig, CatchModule, ThrowRunner, predict_records
 from eval.common import emit_metrics
 from eval.compare_catching import load_run
 from torchcatch import config
@@ -313,47 +318,69 @@ def _scale_key(scale: float) -> str:
     return f"{scale:g}"
 
 
+def search_throw(
+    cfg: CatchCeilingConfig, runner: ThrowRunner, searches: dict[str, CeilingSearch], name: str, i: int
+) -> dict[str, Any]:
+    """The row of throw ``i`` of object ``name`` in ``throws.jsonl`` (without the catching run's outcome):
+    whether it is counted, when the arm may leave the posture and, per speed scale, the search's
+    :class:`InTime`. ``searches`` holds each object's :class:`CeilingSearch`, made on its first throw."""
+    env, catcher = runner.parts(name)
+    if name not in searches:
+        searches[name] = CeilingSearch(
+            catcher.ik, catcher.planner, catcher.cfg, catcher.home, cfg.reach_rules
+        )
+    search = searches[name]
+    init, _ = runner.throw_init(name, i)
+    env.set_next_throw(init)
+    env.reset()
+    flight = env.free_flight(max_time=cfg.classify.max_time + cfg.classify.hold_time)
+    catcher.reset(env.arm_qpos())
+    row: dict[str, Any] = {"object": name, "index": i, "counted": bool(catcher.catchable(flight))}
+    t_start = first_plan_time(flight, catcher.cfg)
+    slices = true_flight_slices(catcher.cfg, flight, grasp_point=catcher.planner.grasp_point)
+    row["t_start"] = t_start
+    gen = search_generator(cfg.search_seed, name, i)
+    seeds = (
+        None if t_start is None or slices is None else search.ik_seeds(slices, cfg.ik_seeds, cfg.search_seed)
+    )
+    for scale in cfg.speed_scales:
+        res = InTime(False)
+        if seeds is not None:
+            res = search.search(slices, t_start, cfg.lead, scale, cfg.starts, cfg.steps, cfg.lr,
+                                cfg.check_every, gen, seeds)  # fmt: skip
+        row[_scale_key(scale)] = dataclasses.asdict(res)
+    return row
+
+
+class CeilingModule(CatchModule):
+    """The Lightning predict loop of :func:`~eval.catching.predict_records` with each throw's record its
+    :func:`search_throw` row (each process keeps one :class:`CeilingSearch` per object)."""
+
+    def __init__(self, cfg: CatchCeilingConfig, jobs: list[tuple[str, int]], throw_dir: Path) -> None:
+        super().__init__(cfg, jobs, throw_dir)
+        self.searches: dict[str, CeilingSearch] = {}
+
+    def threads(self) -> int:
+        """The cores shared among the processes: the search's batched kinematics use them."""
+        return max(1, (os.cpu_count() or 1) // self.cfg.workers)
+
+    def record(self, runner: ThrowRunner, name: str, index: int) -> dict[str, Any]:
+        return search_throw(self.cfg, runner, self.searches, name, index)
+
+
 def run(cfg: CatchCeilingConfig) -> dict[str, Any]:
-    """Search every throw of ``cfg``; write ``cfg.out_dir/ceiling`` and return the metrics."""
+    """Search every throw of ``cfg`` (``workers`` processes of the Lightning predict loop, as ``eval.catching``);
+    write ``cfg.out_dir/ceiling`` and return the metrics."""
     t0 = time.perf_counter()
     outcomes = _run_records(Path(cfg.out_dir), cfg.seed)
     out = Path(cfg.out_dir) / "ceiling"
     out.mkdir(parents=True, exist_ok=True)
-    runner = ThrowRunner(cfg)
-    rows: list[dict[str, Any]] = []
-    searches: dict[str, CeilingSearch] = {}
     jobs = [(name, i) for name in cfg.object_list for i in range(cfg.throws)]
-    for name, i in tqdm(jobs, desc="catch ceiling", disable=not cfg.progress_bar):
-        env, catcher = runner.parts(name)
-        if name not in searches:
-            searches[name] = CeilingSearch(
-                catcher.ik, catcher.planner, catcher.cfg, catcher.home, cfg.reach_rules
-            )
-        search = searches[name]
-        init, _ = runner.throw_init(name, i)
-        env.set_next_throw(init)
-        env.reset()
-        flight = env.free_flight(max_time=cfg.classify.max_time + cfg.classify.hold_time)
-        catcher.reset(env.arm_qpos())
-        row: dict[str, Any] = {"object": name, "index": i, "counted": bool(catcher.catchable(flight))}
-        t_start = first_plan_time(flight, catcher.cfg)
-        slices = true_flight_slices(catcher.cfg, flight, grasp_point=catcher.planner.grasp_point)
-        row["t_start"] = t_start
-        gen = search_generator(cfg.search_seed, name, i)
-        seeds = (
-            None
-            if t_start is None or slices is None
-            else search.ik_seeds(slices, cfg.ik_seeds, cfg.search_seed)
-        )
-        for scale in cfg.speed_scales:
-            res = InTime(False)
-            if seeds is not None:
-                res = search.search(slices, t_start, cfg.lead, scale, cfg.starts, cfg.steps, cfg.lr,
-                                    cfg.check_every, gen, seeds)  # fmt: skip
-            row[_scale_key(scale)] = dataclasses.asdict(res)
-        if outcomes is not None and (name, i) in outcomes:  # a run of other objects or fewer throws has none
-            row["outcome"] = outcomes[(name, i)]
-        rows.append(row)
+    rows = predict_records(cfg, jobs, out / "throws", CeilingModule)
+    for row in rows:
+        key = (row["object"], row["index"])
+        if outcomes is not None and key in outcomes:  # a run of other objects or fewer throws has none
+            row["outcome"] = outcomes[key]
     write_text(out / "throws.jsonl", "".join(json.dumps(r) + "\n" for r in rows))
     metrics = _metrics(cfg, rows, time.perf_counter() - t0)
     plot(out / "ceiling.png", cfg, rows)

@@ -51,9 +51,10 @@ from typing import Any, Literal
 import lightning as L
 import numpy as np
 import torch
+import yaml
 from torch.utils.data import DataLoader, Dataset
 
-from eval.common import count_by_kind, emit_metrics, median, wilson_interval
+from eval.common import RECORD_FREE, count_by_kind, emit_metrics, flat_keys, median, wilson_interval
 from torchcatch import config
 from torchcatch.catching.online import (
     APPROACHES,
@@ -172,6 +173,10 @@ class CatchingEvalConfig:
         camera: robosuite camera of the video.
         out_dir: output folder.
         progress_bar: show a tqdm bar.
+        resume: keep the records that an interrupted run of the same settings left in ``out_dir/throws`` (one
+            file a throw, written as it finishes) and run only the missing throws. Its ``throws/config.yaml``
+            must equal this run's in every setting but :data:`~eval.common.RECORD_FREE`; otherwise this raises
+            ``ConfigError`` naming what differs, and removes nothing. False: every throw runs again.
         seed: seeds the throws and the measurement noise (held-out seeds: not the training ones).
     """
 
@@ -203,6 +208,7 @@ class CatchingEvalConfig:
     camera: str = "frontview"
     out_dir: Path = Path("runs/eval/catching")
     progress_bar: bool = True
+    resume: bool = False
     seed: int = 1000
 
     def __post_init__(self) -> None:
@@ -491,10 +497,11 @@ class ThrowDataset(Dataset):
 
 
 class CatchModule(L.LightningModule):
-    """``predict_step`` runs one throw and writes its record to ``throw_dir/<object>_<index>.json``.
+    """``predict_step`` runs one throw and writes its record (:meth:`record`) to ``throw_dir/<object>_<index>.json``.
 
     Module-level (not a closure) so that ``ddp_spawn`` can pickle it into the worker processes; each
-    process builds its envs and catchers once (:class:`ThrowRunner`).
+    process builds its envs and catchers once (:class:`ThrowRunner`). A subclass that overrides :meth:`record`
+    measures something else of the same throws through the same loop (``eval.catch_ceiling``).
     """
 
     def __init__(self, cfg: CatchingEvalConfig, jobs: list[tuple[str, int]], throw_dir: Path) -> None:
@@ -503,12 +510,16 @@ class CatchModule(L.LightningModule):
         self.runner: ThrowRunner | None = None
 
     def predict_step(self, batch: Any, batch_idx: int) -> int:
-        # Lightning predicts under inference mode; stand-in fits need autograd.
+        # Lightning predicts under inference mode; stand-in fits (and eval.catch_ceiling's search) need autograd.
         with torch.inference_mode(False), torch.enable_grad():
             return self._run(batch)
 
+    def threads(self) -> int:
+        """Torch threads of each process: one (the loop's latencies are those of one core)."""
+        return 1
+
     def _run(self, batch: Any) -> int:
-        torch.set_num_threads(1)
+        torch.set_num_threads(self.threads())
         if self.runner is None:
             self.runner = ThrowRunner(self.cfg)
         for i in torch.as_tensor(batch).reshape(-1).tolist():
@@ -516,16 +527,62 @@ class CatchModule(L.LightningModule):
             path = self.throw_dir / f"{name}_{index:05d}.json"
             if path.is_file():  # DistributedSampler pads with repeats: same seed, same result
                 continue
-            record, _ = self.runner.run(name, index)
-            record["models"] = self.runner.used
-            tmp = path.with_suffix(f".{os.getpid()}.tmp")
-            tmp.write_text(json.dumps(record))
-            tmp.replace(path)
+            write_text(path, json.dumps(self.record(self.runner, name, index)))  # atomically
         return 0
 
+    def record(self, runner: ThrowRunner, name: str, index: int) -> dict[str, Any]:
+        """The record of throw ``index`` of object ``name``: the closed loop's (:meth:`ThrowRunner.run`)."""
+        record, _ = runner.run(name, index)
+        record["models"] = runner.used
+        return record
 
-def _predict(cfg: CatchingEvalConfig, jobs: list[tuple[str, int]], throw_dir: Path) -> None:
-    """Run every job through ``L.Trainer.predict`` (DDP on CPU processes when ``workers > 1``)."""
+
+def _records_config(cfg: CatchingEvalConfig) -> str:
+    """``cfg``'s YAML with the :data:`RECORD_FREE` settings at their defaults: what a throw's record depends on."""
+    defaults = type(cfg)()
+    return config.dump(dataclasses.replace(cfg, **{k: getattr(defaults, k) for k in RECORD_FREE}))
+
+
+def _prepare_throw_dir(cfg: CatchingEvalConfig, throw_dir: Path) -> None:
+    """Make ``throw_dir`` ready for the records of ``cfg``: with ``resume``, check that the records there are of
+    the same settings and keep them; else remove them. Its ``config.yaml`` says which settings they are of."""
+    throw_dir.mkdir(parents=True, exist_ok=True)
+    stamp, ran = throw_dir / "config.yaml", _records_config(cfg)
+    old = sorted(throw_dir.glob("*.json"))
+    if cfg.resume and old:
+        if not stamp.is_file():
+            raise ConfigError(
+                f"resume: the {len(old)} records in {throw_dir} do not say which settings they are of (no "
+                "config.yaml, an older version's run); run without --resume to start over"
+            )
+        a, b = (flat_keys(yaml.safe_load(text) or {}) for text in (stamp.read_text(), ran))
+        diff = [
+            f"{k}: {a.get(k)!r} there, {b.get(k)!r} now"
+            for k in sorted(set(a) | set(b))
+            if a.get(k) != b.get(k)
+        ]
+        if diff:
+            raise ConfigError(
+                f"resume: the records in {throw_dir} are of other settings ({'; '.join(diff)}); resume with "
+                "theirs or run without --resume to start over"
+            )
+        return
+    for path in old:
+        path.unlink()
+    write_text(stamp, ran)
+
+
+def predict_records(
+    cfg: CatchingEvalConfig,
+    jobs: list[tuple[str, int]],
+    throw_dir: Path,
+    module: type[CatchModule] = CatchModule,
+) -> list[dict[str, Any]]:
+    """The records of every job ``(object, throw index)``, in their order: ``module``'s :meth:`~CatchModule.record`
+    of each, run through ``L.Trainer.predict`` (DDP on CPU processes when ``workers > 1``). Each record is written
+    to ``throw_dir`` as its throw finishes. The records of an earlier run there are removed first, or with
+    ``cfg.resume`` kept (those throws do not run again)."""
+    _prepare_throw_dir(cfg, throw_dir)
     trainer = L.Trainer(
         accelerator="cpu",
         devices=cfg.workers,
@@ -536,7 +593,8 @@ def _predict(cfg: CatchingEvalConfig, jobs: list[tuple[str, int]], throw_dir: Pa
         enable_model_summary=False,
     )
     loader = DataLoader(ThrowDataset(jobs), batch_size=1, shuffle=False)
-    trainer.predict(CatchModule(cfg, jobs, throw_dir), loader, return_predictions=False)
+    trainer.predict(module(cfg, jobs, throw_dir), loader, return_predictions=False)
+    return [json.loads((throw_dir / f"{n}_{i:05d}.json").read_text()) for n, i in jobs]
 
 
 # ---------------------------------------------------------------------- metrics
@@ -688,13 +746,8 @@ def run(cfg: CatchingEvalConfig) -> dict[str, Any]:
     t0 = time.perf_counter()
     cfg.out_dir.mkdir(parents=True, exist_ok=True)
     write_text(cfg.out_dir / "config.yaml", config.dump(cfg))  # what ran (eval.compare_catching diffs it)
-    throw_dir = cfg.out_dir / "throws"
-    throw_dir.mkdir(exist_ok=True)
-    for old in throw_dir.glob("*.json"):
-        old.unlink()
     jobs = [(name, i) for name in cfg.object_list for i in range(cfg.throws)]
-    _predict(cfg, jobs, throw_dir)
-    records = [json.loads((throw_dir / f"{n}_{i:05d}.json").read_text()) for n, i in jobs]
+    records = predict_records(cfg, jobs, cfg.out_dir / "throws")
     lines = (
         json.dumps({k: v for k, v in r.items() if k not in ("plan_ms", "tick_ms_sample")}) for r in records
     )

@@ -12,6 +12,19 @@ from typing import Any
 
 from torchcatch.io import _jsonable, write_json
 
+# settings of eval.catching that change no throw's record: eval.compare_catching does not compare them, and a run
+# may be resumed (``--resume``) with other values of them
+RECORD_FREE = (
+    "out_dir",
+    "progress_bar",
+    "workers",
+    "resume",
+    "video_throws",
+    "video_fps",
+    "video_size",
+    "camera",
+)
+
 
 def emit_metrics(out_dir: str | Path, metrics: Mapping[str, Any]) -> Path:
     """Write ``metrics.json`` in ``out_dir`` (atomically) and print the same JSON as one stdout line.
@@ -22,6 +35,16 @@ def emit_metrics(out_dir: str | Path, metrics: Mapping[str, Any]) -> Path:
     path = write_json(Path(out_dir) / "metrics.json", dict(metrics))
     print(json.dumps(dict(metrics), default=_jsonable), flush=True)
     return path
+
+
+def flat_keys(d: Any, prefix: str = "") -> dict[str, Any]:
+    """A nested mapping's leaves by dotted key: ``{"a": {"b": 1}}`` -> ``{"a.b": 1}``."""
+    if not isinstance(d, dict):
+        return {prefix[:-1]: d}
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        out.update(flat_keys(v, f"{prefix}{k}."))
+    return out
 
 
 def time_ms(fn: Callable[[], Any], repeats: int = 20, warmup: int = 3) -> list[float]:

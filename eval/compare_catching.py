@@ -34,7 +34,7 @@ from typing import Any
 
 import yaml
 
-from eval.common import count_by_kind, mcnemar_exact_p, wilson_interval
+from eval.common import RECORD_FREE, count_by_kind, flat_keys, mcnemar_exact_p, wilson_interval
 from torchcatch.catching.online import CONTACT_DIRECTIONS, FIRST_TOUCHES, contact_direction, first_touch
 from torchcatch.exceptions import ConfigError, DataError
 from torchcatch.io import read_json, write_json
@@ -43,7 +43,6 @@ from torchcatch.sim.robot import servo_lag
 _ByThrow = dict[tuple[str, int], str]  # {(object, index): an outcome, a direction or a first touch}
 
 # Settings that do not change which throws are caught.
-_NOT_COMPARED = ("out_dir", "progress_bar", "workers", "video_throws", "video_fps", "video_size", "camera")
 
 
 def load_run(
@@ -82,28 +81,19 @@ def load_run(
     return metrics, outcomes, directions, touches
 
 
-def _flat(d: Any, prefix: str = "") -> dict[str, Any]:
-    if not isinstance(d, dict):
-        return {prefix[:-1]: d}
-    out: dict[str, Any] = {}
-    for k, v in d.items():
-        out.update(_flat(v, f"{prefix}{k}."))
-    return out
-
-
 def config_diff(run_a: str | Path, run_b: str | Path) -> dict[str, list[Any]] | None:
     """``{dotted key: [value in A, value in B]}`` of the settings that differ between the runs' ``config.yaml``;
     None when a run has none (written by ``eval.catching`` since it records its config)."""
     paths = Path(run_a) / "config.yaml", Path(run_b) / "config.yaml"
     if not all(p.is_file() for p in paths):
         return None
-    fa, fb = (_flat(yaml.safe_load(p.read_text()) or {}) for p in paths)
+    fa, fb = (flat_keys(yaml.safe_load(p.read_text()) or {}) for p in paths)
     for flat in (fa, fb):  # the lead that ran: servo_feedforward sets it from the servo's gains
         if flat.get("servo_feedforward"):
             kp, ratio = flat.get("servo_kp", 1000.0), flat.get("servo_damping_ratio", 1.0)
             flat["catcher.motion.servo_lead"] = servo_lag(kp, ratio)
     keys = sorted(set(fa) | set(fb))
-    return {k: [fa.get(k), fb.get(k)] for k in keys if k not in _NOT_COMPARED and fa.get(k) != fb.get(k)}
+    return {k: [fa.get(k), fb.get(k)] for k in keys if k not in RECORD_FREE and fa.get(k) != fb.get(k)}
 
 
 def _paired(a: dict[tuple[str, int], str], b: dict[tuple[str, int], str], keys: list) -> dict[str, Any]:

@@ -231,3 +231,4 @@ video_size: [320, 240]
 camera: frontview
 out_dir: runs/eval/catching
 progress_bar: true
+resume: false                # true: keep the throws an interrupted run of the same settings left in out_dir/throws, run the rest

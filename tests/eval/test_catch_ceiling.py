@@ -218,6 +218,16 @@ def test_the_ceiling_of_a_catching_run_holds_its_caught_throws(tmp_path):
         assert r["counted"] and r["1"]["found"] and r["1"]["need"] <= r["1"]["budget"] + 1e-9
         assert r["2"]["found"]  # a faster arm is in time wherever the slower one is
     assert m["bottle"]["counted"] == sum(r["counted"] for r in rows)
+    # two processes of the predict loop give every row (the throws' own search seeds), with no catching run there
+    w2 = [*common[:-4], "--progress_bar", "false", "--out_dir", str(tmp_path / "w2"), "--workers", "2"]
+    m2 = ceiling([*w2, "--speed_scales", "[1.0, 2.0]"])
+    rows2 = [
+        json.loads(line) for line in (tmp_path / "w2" / "ceiling" / "throws.jsonl").read_text().splitlines()
+    ]
+    assert rows2 == [{k: v for k, v in r.items() if k != "outcome"} for r in rows]
+    assert (
+        m2["bottle"]["in_time_x1"] == m["bottle"]["in_time_x1"] and "outcome_by_in_time" not in m2["bottle"]
+    )
 
 
 def test_each_throw_has_its_own_search_seed():

@@ -290,3 +290,57 @@ def test_grasp_stand_in_covers_every_copy_of_the_graspable_part() -> None:
     middle[:3, 3] -= 0.5 * (T[1, :3, 3].numpy() + nominal[:3, 3])
     far = torch.as_tensor(middle)[None]
     assert not gmm.accepts(pose9_from_pR(far[:, :3, 3], far[:, :3, :3])).any()
+
+
+def _key_module():
+    """A :class:`~eval.catching.CatchModule` whose record is its throw's key (no simulation): the predict loop's
+    bookkeeping alone."""
+    from eval.catching import CatchModule
+
+    class KeyModule(CatchModule):
+        def record(self, runner, name, index):
+            return {"object": name, "index": index, "ran": True}
+
+    return KeyModule
+
+
+def test_resume_keeps_the_records_of_an_interrupted_run_of_the_same_settings(tmp_path):
+    from eval.catching import CatchingEvalConfig, predict_records
+
+    jobs = [("box", 0), ("box", 1), ("hammer", 0), ("hammer", 1)]
+    throw_dir = tmp_path / "throws"
+    cfg = CatchingEvalConfig(objects=["box", "hammer"], throws=2, progress_bar=False, out_dir=tmp_path)
+    module = _key_module()
+    assert [r["index"] for r in predict_records(cfg, jobs, throw_dir, module)] == [0, 1, 0, 1]
+    # an interrupted run: hammer 1 never written, box 1's record kept (marked to see that it is not run again)
+    (throw_dir / "hammer_00001.json").unlink()
+    (throw_dir / "box_00001.json").write_text(json.dumps({"object": "box", "index": 1, "ran": "before"}))
+    resumed = CatchingEvalConfig(
+        objects=["box", "hammer"],
+        throws=2,
+        resume=True,
+        workers=1,
+        video_throws=0,
+        out_dir=tmp_path / "elsewhere",
+    )  # the progress bar, the video and the folder change no record
+    records = predict_records(resumed, jobs, throw_dir, module)
+    assert [r["ran"] for r in records] == [True, "before", True, True]
+    # other settings: refused, named, and the records stay
+    other = CatchingEvalConfig(
+        objects=["box", "hammer"], throws=2, seed=1001, resume=True, progress_bar=False
+    )
+    with pytest.raises(ConfigError, match="seed: 1000 there, 1001 now"):
+        predict_records(other, jobs, throw_dir, module)
+    assert json.loads((throw_dir / "box_00001.json").read_text())["ran"] == "before"
+    # without resume every throw runs again
+    assert [r["ran"] for r in predict_records(cfg, jobs, throw_dir, module)] == [True] * 4
+
+
+def test_resume_refuses_records_that_do_not_say_their_settings(tmp_path):
+    from eval.catching import CatchingEvalConfig, predict_records
+
+    (tmp_path / "box_00000.json").write_text("{}")
+    cfg = CatchingEvalConfig(objects=["box"], throws=1, resume=True, progress_bar=False)
+    with pytest.raises(ConfigError, match="no config.yaml"):
+        predict_records(cfg, [("box", 0)], tmp_path, _key_module())
+    assert (tmp_path / "box_00000.json").read_text() == "{}"
