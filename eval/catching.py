@@ -631,6 +631,7 @@ def _metrics(cfg: CatchingEvalConfig, records: list[dict[str, Any]], wall: float
     out["plans_not_in_time"] = sum(r.get("plans_not_in_time", 0) for r in records)
     out["targets_followed"] = sum(r.get("targets_followed", 0) for r in records)
     out["targets_sampled"] = sum(r.get("targets_sampled", 0) for r in records)
+    out["plans_restarted"] = sum(r.get("plans_restarted", 0) for r in records)
     # Which way the counted throws met the hand (their velocity in the palm frame the tick before the first
     # contact): an object sliding toward the open finger tips leaves the hand more often than one coming head-on.
     out["contact_direction"] = count_by_kind(

@@ -1361,3 +1361,69 @@ def test_loop_trace_records_each_decision_and_tick_and_changes_nothing(parts, se
     assert np.all(np.diff(t) > 0) and np.all(dist >= 0) and np.all((angle >= 0) & (angle <= 180))
     c.reset(c.home)
     assert c.trace.decisions == [] and c.trace.ticks == []
+
+
+class _StartSpy:
+    """The real planner, with the hand pose each ``plan`` call started from kept (a spy, not a stand-in)."""
+
+    def __init__(self, planner):
+        self._planner, self.hands = planner, []
+
+    def __getattr__(self, name):
+        return getattr(self._planner, name)
+
+    def plan(self, forecast_t, obj_p, obj_R, obj_v, hand_eta):
+        self.hands.append(np.array(hand_eta, dtype=np.float64))
+        return self._planner.plan(forecast_t, obj_p, obj_R, obj_v, hand_eta)
+
+
+def test_restart_infeasible_plans_again_from_the_next_reach_mean_while_there_is_no_target(parts, seds):
+    from torchcatch.catching.online import Catcher, CatcherConfig, Target
+    from torchcatch.flight import BallisticModel
+    from torchcatch.sim.throws import simulate_throw
+
+    chain, planner, cds = parts
+    flight = simulate_throw("hammer", np.array([-2.0, 0.0, 0.9]), np.array([4.5, 0.0, 2.5]), np.zeros(3),
+                            density=0.0, viscosity=0.0, max_time=0.8)  # fmt: skip
+    z = np.concatenate([flight.pos[0], flight.quat[0]])
+
+    def run(spy, restart, times):
+        cfg = CatcherConfig(forecast_source="truth", restart_infeasible=restart)
+        c = Catcher(chain, spy, BallisticModel(), seds, seds, cds, cfg, seed=0)
+        c.set_true_flight(flight)
+        calls = []
+        for t in times:
+            before = len(spy.hands)
+            assert c.on_measurement(t, z)
+            calls.append(len(spy.hands) - before)
+        return c, calls
+
+    # a palm cone of 4 deg: nothing is feasible from any start, so each measurement restarts once
+    spy = _StartSpy(planner.with_search_options(palm_d=0.9975))
+    times = [0.1, 0.104, 0.108, 0.112]
+    c, calls = run(spy, True, times)
+    assert calls == [2, 2, 2, 2] and c.n_restarted == 0 and not c.ever_feasible
+    p, R, _ = c.kin.fk_jacobian(c.home)
+    home = np.concatenate((p, R[:, 0], R[:, 1]))
+    means = planner.reach.means.to(torch.float64).numpy()
+    # the reach components' means, nearest the ready palm first, one after the other
+    order = np.argsort(((means - home) ** 2).sum(axis=1), kind="stable")
+    np.testing.assert_array_equal(np.stack(spy.hands[1::2]), means[order[: len(times)]])
+    np.testing.assert_allclose(spy.hands[0], home, atol=1e-12)  # the first start: the arm's palm
+    # off: one plan a measurement
+    _, calls = run(_StartSpy(planner.with_search_options(palm_d=0.9975)), False, times)
+    assert calls == [1] * len(times)
+    # with a target the arm keeps it (follow_object corrects it): no restart
+    spy = _StartSpy(planner.with_search_options(palm_d=0.9975))
+    cfg = CatcherConfig(
+        forecast_source="truth", restart_infeasible=True, palm_speed=None
+    )  # plan on every slice
+    c = Catcher(chain, spy, BallisticModel(), seds, seds, cds, cfg, seed=0)
+    c.set_true_flight(flight)
+    eye = torch.eye(3, dtype=torch.float64)
+    c.target = Target(p=torch.from_numpy(home[:3].copy()), R=eye, t=0.6, plan=None)
+    assert c.on_measurement(0.1, z) and len(spy.hands) == 1
+    # a feasible plan from the arm's palm: none either
+    spy = _StartSpy(planner)
+    c, calls = run(spy, True, times[:2])
+    assert calls == [1, 1] and c.ever_feasible and c.n_restarted == 0

@@ -344,3 +344,22 @@ def test_resume_refuses_records_that_do_not_say_their_settings(tmp_path):
     with pytest.raises(ConfigError, match="no config.yaml"):
         predict_records(cfg, [("box", 0)], tmp_path, _key_module())
     assert (tmp_path / "box_00000.json").read_text() == "{}"
+
+
+@pytest.mark.slow
+def test_restart_infeasible_finds_the_catch_the_ascent_from_the_arms_palm_misses():
+    """Seed 1000's racket 4 with the shipped models: its flight passes through the catchable space, but from the
+    arm's palm the ascent finds no feasible slice on any of the loop's ~160 plans; restarted from the reach
+    components' means, it does."""
+    from eval.catching import _REPO, CatchingEvalConfig, ThrowRunner
+
+    def runner(restart):
+        overrides = {"seed": 1000, "catcher.restart_infeasible": restart}
+        return ThrowRunner(
+            config.load(CatchingEvalConfig, _REPO / "configs/eval/catching.yaml", overrides=overrides)
+        )
+
+    off, _ = runner(False).run("racket", 4)
+    assert off["catchable"] and not off["loop_feasible"] and off["plans_restarted"] == 0
+    on, _ = runner(True).run("racket", 4)
+    assert on["loop_feasible"] and on["plans_restarted"] > 0 and on["feasible_plans"] > 0

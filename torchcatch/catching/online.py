@@ -348,6 +348,12 @@ class CatcherConfig:
             keeps the grasp the arm is already heading to; once the forecast has turned the object by
             tens of degrees, that grasp's palm leaves the planner's cone, and the target stays on the
             stale forecast. 0: the palm at most square to the incoming direction.
+        restart_infeasible: while the arm has no target, a plan with no feasible slice is made again from one
+            other start: the ascent of every slice from the product component nearest one of the reach
+            components' means (the next one each measurement, nearest the ready palm first), and that plan is
+            taken if it has one. The ascent is local: from the arm's palm it can climb to an infeasible
+            maximum on every slice of a throw whose flight passes through the catchable space
+            (:meth:`Catcher.catchable` starts from every mean at once). At most one more plan a measurement.
         palm_velocity: the velocity the palm must oppose (eq. 12) on every slice the loop plans on or
             checks. ``"object"``: the object frame's linear velocity (the paper). ``"grasp_point"``: the
             velocity ``v + omega x R r_g`` of the object's point at the graspable space's mean palm
@@ -389,6 +395,7 @@ class CatcherConfig:
     follow_object: bool = False
     follow_late: float = 0.0
     follow_palm_d: float | None = None
+    restart_infeasible: bool = False
     palm_velocity: Literal["object", "grasp_point"] = "object"
     motion: MotionConfig = dataclasses.field(default_factory=MotionConfig)
     control_dt: float = 0.002
@@ -1251,6 +1258,11 @@ class Catcher:
             if jr is not None and jr.samples
             else None
         )
+        # restart_infeasible's starts: the reach components' means, nearest the ready palm (pose9) first
+        p_home, R_home, _ = self.kin.fk_jacobian(self.home)
+        means = planner.reach.means.detach().to(torch.float64).numpy()
+        home9 = np.concatenate((p_home, R_home[:, 0], R_home[:, 1]))
+        self._restarts = means[np.argsort(((means - home9) ** 2).sum(axis=1), kind="stable")]
         # _catch_window's time grid and the fall under gravity at its times
         t = np.arange(0.0, cfg.forecast_horizon + 1e-9, 0.02)
         self._window_grid = (t, 0.5 * GRAVITY * t**2)
@@ -1306,6 +1318,8 @@ class Catcher:
         self.n_not_in_time = 0  # feasible plans no slice of which the arm could get to in time
         self.n_followed = 0  # targets moved with the object (follow_object)
         self.n_sampled = 0  # targets set from joint_reach.samples
+        self.n_restarted = 0  # plans taken from restart_infeasible's starts
+        self._restart_next = 0  # the next of them
         self.timings = {
             k: [] for k in ("plan_ms", "ekf_ms", "forecast_ms", "planner_ms", "joint_check_ms", "tick_ms")
         }
@@ -1415,13 +1429,20 @@ class Catcher:
         _slices.quat_matrices(zeta[:, 3:7], idx, n, slice_R)
         slice_v = self._palm_velocity(zeta[idx], slice_R)
         plan = self.planner.plan(slice_t, pos[idx], slice_R, slice_v, hand_eta)
+        feasible = plan.feasible and self._within_reach(plan.eta)
+        if not feasible and cfg.restart_infeasible and self.target is None:
+            start = self._restarts[self._restart_next % len(self._restarts)]
+            self._restart_next += 1
+            again = self.planner.plan(slice_t, pos[idx], slice_R, slice_v, start)
+            if again.feasible and self._within_reach(again.eta):
+                plan, feasible = again, True
+                self.n_restarted += 1
         t_plan = time.perf_counter()
         self.n_plans += 1
         self.last_plan = plan
         if self.first_plan_time is None:
             self.first_plan_time = float(t)
         chosen = None
-        feasible = plan.feasible and self._within_reach(plan.eta)
         sampling = self._samples is not None and self.target is None
         if feasible:
             self.n_feasible += 1
@@ -2027,6 +2048,7 @@ class ThrowResult:
         loop_feasible: a plan of the loop itself was feasible (on its forecasts).
         targets_followed: targets moved with the object (``follow_object``).
         targets_sampled: targets set from grasp samples (``joint_reach.samples``).
+        plans_restarted: feasible plans from another start than the arm's palm (``restart_infeasible``).
         plans_not_in_time: feasible plans of which no slice could be reached in time from the arm's
             joints (``joint_reach``), so the target was not changed.
         stage_ms: median time of each stage of a measurement (``ekf_ms``, ``forecast_ms``,
@@ -2070,6 +2092,7 @@ class ThrowResult:
     plans_not_in_time: int = 0
     targets_followed: int = 0
     targets_sampled: int = 0
+    plans_restarted: int = 0
     stage_ms: dict[str, float] = dataclasses.field(default_factory=dict)
     frames: list[np.ndarray] = dataclasses.field(default_factory=list)
 
@@ -2325,6 +2348,7 @@ def run_throw(
         plans_not_in_time=catcher.n_not_in_time,
         targets_followed=catcher.n_followed,
         targets_sampled=catcher.n_sampled,
+        plans_restarted=catcher.n_restarted,
         stage_ms={
             k: float(np.median(v))
             for k, v in catcher.timings.items()
