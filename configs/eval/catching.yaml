@@ -101,10 +101,10 @@ catcher:
                                # at most square to the flight. The corrected forecast turns the object by tens of degrees and
                                # the kept grasp's palm leaves the planner's cone. Seeds 1000 / 4000 / 5000 / 6000: 179 / 172 /
                                # 170 / 161 vs 176 / 168 / 170 / 160 (14 gained, 6 lost); 0.2 on 1000 / 4000 / 5000: 178 / 170 / 170
-  restart_infeasible: true   # no target yet and the plan from the arm's palm has no feasible slice: plan again from one reach
-                               # component's mean (the next each measurement). The ascent is local: 12 catchable throws of
+  restart_search: true       # no target yet and a plan gives none (no feasible slice, or none in time): plan again from one
+                               # reach component's mean (the next each time). The ascent is local: 12 catchable throws of
                                # seeds 1000-6000 never had a feasible plan from the palm, now none. Seeds 1000/4000/5000/
-                               # 6000/2000/3000: 180/180/171/163/166/174 vs 179/179/172/162/165/174 (5 gained, 1 lost)
+                               # 6000/2000/3000: 180/181/171/163/167/175 vs 179/179/172/162/165/174 (9 gained, 3 lost)
   palm_velocity: object      # eq. 12 opposes the frame's v (the paper). grasp_point (v + w x R r_g, the mean grasp's
                              # point) caught 63 vs 58, 47 vs 47 and 48 vs 52 on the throws counted either way of
                              # seeds 1000, 2000 and 3000: no gain over three seeds, +0.04 ms a plan

@@ -1377,9 +1377,10 @@ class _StartSpy:
         return self._planner.plan(forecast_t, obj_p, obj_R, obj_v, hand_eta)
 
 
-def test_restart_infeasible_plans_again_from_the_next_reach_mean_while_there_is_no_target(parts, seds):
+def test_restart_search_plans_again_from_the_next_reach_mean_while_there_is_no_target(parts, seds):
     from torchcatch.catching.online import Catcher, CatcherConfig, Target
     from torchcatch.flight import BallisticModel
+    from torchcatch.robot import JointLimits
     from torchcatch.sim.throws import simulate_throw
 
     chain, planner, cds = parts
@@ -1388,7 +1389,7 @@ def test_restart_infeasible_plans_again_from_the_next_reach_mean_while_there_is_
     z = np.concatenate([flight.pos[0], flight.quat[0]])
 
     def run(spy, restart, times):
-        cfg = CatcherConfig(forecast_source="truth", restart_infeasible=restart)
+        cfg = CatcherConfig(forecast_source="truth", restart_search=restart)
         c = Catcher(chain, spy, BallisticModel(), seds, seds, cds, cfg, seed=0)
         c.set_true_flight(flight)
         calls = []
@@ -1415,15 +1416,41 @@ def test_restart_infeasible_plans_again_from_the_next_reach_mean_while_there_is_
     assert calls == [1] * len(times)
     # with a target the arm keeps it (follow_object corrects it): no restart
     spy = _StartSpy(planner.with_search_options(palm_d=0.9975))
-    cfg = CatcherConfig(
-        forecast_source="truth", restart_infeasible=True, palm_speed=None
-    )  # plan on every slice
+    cfg = CatcherConfig(forecast_source="truth", restart_search=True, palm_speed=None)  # plan on every slice
     c = Catcher(chain, spy, BallisticModel(), seds, seds, cds, cfg, seed=0)
     c.set_true_flight(flight)
     eye = torch.eye(3, dtype=torch.float64)
     c.target = Target(p=torch.from_numpy(home[:3].copy()), R=eye, t=0.6, plan=None)
     assert c.on_measurement(0.1, z) and len(spy.hands) == 1
-    # a feasible plan from the arm's palm: none either
+    # a feasible plan from the arm's palm that the arm gets to in time (fast joints): none either
     spy = _StartSpy(planner)
-    c, calls = run(spy, True, times[:2])
-    assert calls == [1, 1] and c.ever_feasible and c.n_restarted == 0
+    cfg = CatcherConfig(forecast_source="truth", restart_search=True, limits=JointLimits(velocity=[20.0] * 7))
+    c = Catcher(chain, spy, BallisticModel(), seds, seds, cds, cfg, seed=0)
+    c.set_true_flight(flight)
+    assert c.on_measurement(0.1, z) and len(spy.hands) == 1
+    assert c.target is not None and c.n_restarted == 0
+
+
+def test_restart_search_plans_again_when_no_feasible_slice_is_in_time(parts, seds):
+    from torchcatch.catching.online import Catcher, CatcherConfig
+    from torchcatch.flight import BallisticModel
+    from torchcatch.robot import JointLimits
+    from torchcatch.sim.throws import simulate_throw
+
+    chain, planner, cds = parts
+    flight = simulate_throw("hammer", np.array([-2.0, 0.0, 0.9]), np.array([4.5, 0.0, 2.5]), np.zeros(3),
+                            density=0.0, viscosity=0.0, max_time=0.8)  # fmt: skip
+    z = np.concatenate([flight.pos[0], flight.quat[0]])
+    slow = JointLimits(velocity=[0.05] * 7)  # every feasible pose is seconds away for these joints
+    for restart, per_measurement in ((True, 2), (False, 1)):
+        spy = _StartSpy(planner)
+        cfg = CatcherConfig(forecast_source="truth", restart_search=restart, limits=slow)
+        c = Catcher(chain, spy, BallisticModel(), seds, seds, cds, cfg, seed=0)
+        c.set_true_flight(flight)
+        for t in (0.1, 0.104, 0.108):
+            before = len(spy.hands)
+            assert c.on_measurement(t, z)
+            assert len(spy.hands) - before == per_measurement  # the palm's plan is feasible: one restart
+        assert c.ever_feasible and c.target is None and c.n_not_in_time == 3 and c.n_restarted == 0
+        if restart:
+            np.testing.assert_array_equal(np.stack(spy.hands[1::2]), c._restarts[:3])

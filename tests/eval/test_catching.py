@@ -347,14 +347,14 @@ def test_resume_refuses_records_that_do_not_say_their_settings(tmp_path):
 
 
 @pytest.mark.slow
-def test_restart_infeasible_finds_the_catch_the_ascent_from_the_arms_palm_misses():
+def test_restart_search_finds_the_catch_the_ascent_from_the_arms_palm_misses():
     """Seed 1000's racket 4 with the shipped models: its flight passes through the catchable space, but from the
     arm's palm the ascent finds no feasible slice on any of the loop's ~160 plans; restarted from the reach
     components' means, it does."""
     from eval.catching import _REPO, CatchingEvalConfig, ThrowRunner
 
     def runner(restart):
-        overrides = {"seed": 1000, "catcher.restart_infeasible": restart}
+        overrides = {"seed": 1000, "catcher.restart_search": restart}
         return ThrowRunner(
             config.load(CatchingEvalConfig, _REPO / "configs/eval/catching.yaml", overrides=overrides)
         )

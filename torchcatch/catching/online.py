@@ -348,12 +348,14 @@ class CatcherConfig:
             keeps the grasp the arm is already heading to; once the forecast has turned the object by
             tens of degrees, that grasp's palm leaves the planner's cone, and the target stays on the
             stale forecast. 0: the palm at most square to the incoming direction.
-        restart_infeasible: while the arm has no target, a plan with no feasible slice is made again from one
-            other start: the ascent of every slice from the product component nearest one of the reach
-            components' means (the next one each measurement, nearest the ready palm first), and that plan is
-            taken if it has one. The ascent is local: from the arm's palm it can climb to an infeasible
-            maximum on every slice of a throw whose flight passes through the catchable space
-            (:meth:`Catcher.catchable` starts from every mean at once). At most one more plan a measurement.
+        restart_search: while the arm has no target, a plan that gives it none is made again from another
+            start: the ascent of every slice from the product component nearest one of the reach components'
+            means (the next one each time, nearest the ready palm first). A plan with no feasible slice is
+            replaced by the restarted one if that has one; a feasible plan with no slice the arm gets to in
+            time (``joint_reach``), if that has one. The ascent is local: from the arm's palm it can climb to
+            an infeasible maximum on every slice of a throw whose flight passes through the catchable space
+            (:meth:`Catcher.catchable` starts from every mean at once), or to poses of one grasp mode that
+            are all too far for the joints. At most two more plans a measurement, none once there is a target.
         palm_velocity: the velocity the palm must oppose (eq. 12) on every slice the loop plans on or
             checks. ``"object"``: the object frame's linear velocity (the paper). ``"grasp_point"``: the
             velocity ``v + omega x R r_g`` of the object's point at the graspable space's mean palm
@@ -395,7 +397,7 @@ class CatcherConfig:
     follow_object: bool = False
     follow_late: float = 0.0
     follow_palm_d: float | None = None
-    restart_infeasible: bool = False
+    restart_search: bool = False
     palm_velocity: Literal["object", "grasp_point"] = "object"
     motion: MotionConfig = dataclasses.field(default_factory=MotionConfig)
     control_dt: float = 0.002
@@ -1258,11 +1260,13 @@ class Catcher:
             if jr is not None and jr.samples
             else None
         )
-        # restart_infeasible's starts: the reach components' means, nearest the ready palm (pose9) first
-        p_home, R_home, _ = self.kin.fk_jacobian(self.home)
-        means = planner.reach.means.detach().to(torch.float64).numpy()
-        home9 = np.concatenate((p_home, R_home[:, 0], R_home[:, 1]))
-        self._restarts = means[np.argsort(((means - home9) ** 2).sum(axis=1), kind="stable")]
+        # restart_search's starts: the reach components' means, nearest the ready palm (pose9) first
+        self._restarts: np.ndarray | None = None
+        if cfg.restart_search:
+            p_home, R_home, _ = self.kin.fk_jacobian(self.home)
+            means = planner.reach.means.detach().to(torch.float64).numpy()
+            home9 = np.concatenate((p_home, R_home[:, 0], R_home[:, 1]))
+            self._restarts = means[np.argsort(((means - home9) ** 2).sum(axis=1), kind="stable")]
         # _catch_window's time grid and the fall under gravity at its times
         t = np.arange(0.0, cfg.forecast_horizon + 1e-9, 0.02)
         self._window_grid = (t, 0.5 * GRAVITY * t**2)
@@ -1318,7 +1322,7 @@ class Catcher:
         self.n_not_in_time = 0  # feasible plans no slice of which the arm could get to in time
         self.n_followed = 0  # targets moved with the object (follow_object)
         self.n_sampled = 0  # targets set from joint_reach.samples
-        self.n_restarted = 0  # plans taken from restart_infeasible's starts
+        self.n_restarted = 0  # plans taken from restart_search's starts
         self._restart_next = 0  # the next of them
         self.timings = {
             k: [] for k in ("plan_ms", "ekf_ms", "forecast_ms", "planner_ms", "joint_check_ms", "tick_ms")
@@ -1430,16 +1434,14 @@ class Catcher:
         slice_v = self._palm_velocity(zeta[idx], slice_R)
         plan = self.planner.plan(slice_t, pos[idx], slice_R, slice_v, hand_eta)
         feasible = plan.feasible and self._within_reach(plan.eta)
-        if not feasible and cfg.restart_infeasible and self.target is None:
-            start = self._restarts[self._restart_next % len(self._restarts)]
-            self._restart_next += 1
-            again = self.planner.plan(slice_t, pos[idx], slice_R, slice_v, start)
-            if again.feasible and self._within_reach(again.eta):
+        restart = cfg.restart_search and self.target is None
+        if not feasible and restart:
+            again = self._restarted_plan(slice_t, pos[idx], slice_R, slice_v)
+            if again is not None:
                 plan, feasible = again, True
                 self.n_restarted += 1
         t_plan = time.perf_counter()
         self.n_plans += 1
-        self.last_plan = plan
         if self.first_plan_time is None:
             self.first_plan_time = float(t)
         chosen = None
@@ -1448,6 +1450,15 @@ class Catcher:
             self.n_feasible += 1
             self.ever_feasible = True
             chosen = self._reachable_slice(plan, slice_t, float(t), late_ok=not sampling)
+            if chosen is None and restart:
+                again = self._restarted_plan(slice_t, pos[idx], slice_R, slice_v)
+                late = (
+                    None if again is None else self._reachable_slice(again, slice_t, float(t), not sampling)
+                )
+                if late is not None:
+                    plan, chosen = again, late
+                    self.n_restarted += 1
+        self.last_plan = plan
         if sampling and (chosen is None or chosen.excess > 0.0):
             sampled = self._sampled_slice(slice_t, pos[idx], slice_R, slice_v, float(t), p_arm, R_arm, J_arm)
             if sampled is not None and (chosen is None or sampled.excess < chosen.excess):
@@ -1476,6 +1487,17 @@ class Catcher:
         self.timings["joint_check_ms"].append((t_end - t_plan) * 1e3)
         self.timings["plan_ms"].append((t_end - t_start) * 1e3)
         return True
+
+    def _restarted_plan(
+        self, ts: np.ndarray, obj_p: np.ndarray, obj_R: np.ndarray, obj_v: np.ndarray
+    ) -> PlanResult | None:
+        """``restart_search``: the plan of the slices ``ts (T,)``, ``obj_p (T, 3)``, ``obj_R (T, 3, 3)``, ``obj_v
+        (T, 3)`` from the next start in turn, if it is feasible within reach; else None."""
+        assert self._restarts is not None  # restart_search is on
+        start = self._restarts[self._restart_next % len(self._restarts)]
+        self._restart_next += 1
+        plan = self.planner.plan(ts, obj_p, obj_R, obj_v, start)
+        return plan if plan.feasible and self._within_reach(plan.eta) else None
 
     def _record(
         self, t: float, kind: str, excess: float | None = None,
@@ -2048,7 +2070,7 @@ class ThrowResult:
         loop_feasible: a plan of the loop itself was feasible (on its forecasts).
         targets_followed: targets moved with the object (``follow_object``).
         targets_sampled: targets set from grasp samples (``joint_reach.samples``).
-        plans_restarted: feasible plans from another start than the arm's palm (``restart_infeasible``).
+        plans_restarted: plans taken from another start than the arm's palm (``restart_search``).
         plans_not_in_time: feasible plans of which no slice could be reached in time from the arm's
             joints (``joint_reach``), so the target was not changed.
         stage_ms: median time of each stage of a measurement (``ekf_ms``, ``forecast_ms``,
