@@ -1445,13 +1445,16 @@ class Catcher:
         if self.first_plan_time is None:
             self.first_plan_time = float(t)
         chosen = None
+        t_late = 0.0  # s of the restart after the joint check (restart_search)
         sampling = self._samples is not None and self.target is None
         if feasible:
             self.n_feasible += 1
             self.ever_feasible = True
             chosen = self._reachable_slice(plan, slice_t, float(t), late_ok=not sampling)
             if chosen is None and restart:
+                t_again = time.perf_counter()
                 again = self._restarted_plan(slice_t, pos[idx], slice_R, slice_v)
+                t_late = time.perf_counter() - t_again  # a planner call: timed as one
                 late = (
                     None if again is None else self._reachable_slice(again, slice_t, float(t), not sampling)
                 )
@@ -1483,8 +1486,8 @@ class Catcher:
             else:
                 kind = "followed" if followed else "not_in_time" if feasible else "infeasible"
                 self._record(t, kind, forecast=(times, zeta))
-        self.timings["planner_ms"].append((t_plan - t_fc) * 1e3)
-        self.timings["joint_check_ms"].append((t_end - t_plan) * 1e3)
+        self.timings["planner_ms"].append((t_plan - t_fc + t_late) * 1e3)
+        self.timings["joint_check_ms"].append((t_end - t_plan - t_late) * 1e3)
         self.timings["plan_ms"].append((t_end - t_start) * 1e3)
         return True
 
