@@ -38,6 +38,7 @@ an error.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import math
 import os
@@ -175,8 +176,9 @@ class CatchingEvalConfig:
         progress_bar: show a tqdm bar.
         resume: keep the records that an interrupted run of the same settings left in ``out_dir/throws`` (one
             file a throw, written as it finishes) and run only the missing throws. Its ``throws/config.yaml``
-            must equal this run's in every setting but :data:`~eval.common.RECORD_FREE`; otherwise this raises
-            ``ConfigError`` naming what differs, and removes nothing. False: every throw runs again.
+            must equal this run's in every setting but :data:`~eval.common.RECORD_FREE`, and the code and model
+            files must be the same (:func:`code_digest`); otherwise this raises ``ConfigError`` naming what
+            differs, and removes nothing. False: every throw runs again.
         seed: seeds the throws and the measurement noise (held-out seeds: not the training ones).
     """
 
@@ -543,17 +545,41 @@ def _records_config(cfg: CatchingEvalConfig) -> str:
     return config.dump(dataclasses.replace(cfg, **{k: getattr(defaults, k) for k in RECORD_FREE}))
 
 
+def code_digest(cfg: CatchingEvalConfig) -> str:
+    """SHA-256 of what a throw's record depends on besides its settings: the Python sources of ``torchcatch/`` and
+    ``eval/`` and the files of ``cfg.models`` (its folders and the reach model), each by its path and bytes."""
+    m = cfg.models
+    files = [f for d in ("torchcatch", "eval") for f in (_REPO / d).rglob("*.py")]
+    for d in (m.dynamics_dir, m.grasp_dir, m.motion_dir):
+        root = _resolve(Path(d))
+        files += [f for f in root.rglob("*") if f.is_file()] if root.is_dir() else []
+    reach = _resolve(Path(m.reach))
+    files += [reach] if reach.is_file() else []
+    h = hashlib.sha256()
+    for f in sorted(set(files)):
+        name = f.relative_to(_REPO) if f.is_relative_to(_REPO) else f  # the same in another checkout
+        h.update(str(name).encode() + b"\0" + f.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
 def _prepare_throw_dir(cfg: CatchingEvalConfig, throw_dir: Path) -> None:
     """Make ``throw_dir`` ready for the records of ``cfg``: with ``resume``, check that the records there are of
-    the same settings and keep them; else remove them. Its ``config.yaml`` says which settings they are of."""
+    the same settings and code (:func:`code_digest`) and keep them; else remove them. Its ``config.yaml`` and
+    ``code.sha256`` say which settings and code they are of."""
     throw_dir.mkdir(parents=True, exist_ok=True)
     stamp, ran = throw_dir / "config.yaml", _records_config(cfg)
+    code_file, code = throw_dir / "code.sha256", code_digest(cfg)
     old = sorted(throw_dir.glob("*.json"))
     if cfg.resume and old:
-        if not stamp.is_file():
+        if not (stamp.is_file() and code_file.is_file()):
             raise ConfigError(
-                f"resume: the {len(old)} records in {throw_dir} do not say which settings they are of (no "
-                "config.yaml, an older version's run); run without --resume to start over"
+                f"resume: the {len(old)} records in {throw_dir} do not say which settings and code they are of "
+                "(no config.yaml or code.sha256, an older version's run); run without --resume to start over"
+            )
+        if code_file.read_text().strip() != code:
+            raise ConfigError(
+                f"resume: the records in {throw_dir} were written by other code or models (the SHA-256 of the "
+                "torchcatch/ and eval/ sources and the model files differs); run without --resume to start over"
             )
         a, b = (flat_keys(yaml.safe_load(text) or {}) for text in (stamp.read_text(), ran))
         diff = [
@@ -570,6 +596,7 @@ def _prepare_throw_dir(cfg: CatchingEvalConfig, throw_dir: Path) -> None:
     for path in old:
         path.unlink()
     write_text(stamp, ran)
+    write_text(code_file, code + "\n")
 
 
 def predict_records(

@@ -341,9 +341,29 @@ def test_resume_refuses_records_that_do_not_say_their_settings(tmp_path):
 
     (tmp_path / "box_00000.json").write_text("{}")
     cfg = CatchingEvalConfig(objects=["box"], throws=1, resume=True, progress_bar=False)
-    with pytest.raises(ConfigError, match="no config.yaml"):
+    with pytest.raises(ConfigError, match="no config.yaml or code.sha256"):
         predict_records(cfg, [("box", 0)], tmp_path, _key_module())
     assert (tmp_path / "box_00000.json").read_text() == "{}"
+
+
+def test_resume_refuses_records_of_other_model_files(tmp_path):
+    from eval.catching import CatchingEvalConfig, ModelPaths, code_digest, predict_records
+
+    dynamics = tmp_path / "dynamics"
+    dynamics.mkdir()
+    (dynamics / "box.safetensors").write_bytes(b"trained once")
+    models = ModelPaths(dynamics_dir=dynamics)
+    cfg = CatchingEvalConfig(objects=["box"], throws=1, progress_bar=False, models=models)
+    throw_dir = tmp_path / "throws"
+    predict_records(cfg, [("box", 0)], throw_dir, _key_module())
+    before = code_digest(cfg)
+    assert (throw_dir / "code.sha256").read_text().strip() == before
+    (dynamics / "box.safetensors").write_bytes(b"trained again")  # retrained between the two runs
+    assert code_digest(cfg) != before
+    resumed = CatchingEvalConfig(objects=["box"], throws=1, progress_bar=False, models=models, resume=True)
+    with pytest.raises(ConfigError, match="written by other code or models"):
+        predict_records(resumed, [("box", 0)], throw_dir, _key_module())
+    assert (throw_dir / "box_00000.json").is_file()
 
 
 @pytest.mark.slow
