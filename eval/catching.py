@@ -55,7 +55,15 @@ import torch
 import yaml
 from torch.utils.data import DataLoader, Dataset
 
-from eval.common import RECORD_FREE, count_by_kind, emit_metrics, flat_keys, median, wilson_interval
+from eval.common import (
+    RECORD_FREE,
+    count_by_kind,
+    emit_metrics,
+    flat_keys,
+    median,
+    settings_diff,
+    wilson_interval,
+)
 from torchcatch import config
 from torchcatch.catching.online import (
     APPROACHES,
@@ -581,12 +589,8 @@ def _prepare_throw_dir(cfg: CatchingEvalConfig, throw_dir: Path) -> None:
                 f"resume: the records in {throw_dir} were written by other code or models (the SHA-256 of the "
                 "torchcatch/ and eval/ sources and the model files differs); run without --resume to start over"
             )
-        a, b = (flat_keys(yaml.safe_load(text) or {}) for text in (stamp.read_text(), ran))
-        diff = [
-            f"{k}: {a.get(k)!r} there, {b.get(k)!r} now"
-            for k in sorted(set(a) | set(b))
-            if a.get(k) != b.get(k)
-        ]
+        there, now = (flat_keys(yaml.safe_load(text) or {}) for text in (stamp.read_text(), ran))
+        diff = [f"{k}: {a!r} there, {b!r} now" for k, (a, b) in settings_diff(there, now).items()]
         if diff:
             raise ConfigError(
                 f"resume: the records in {throw_dir} are of other settings ({'; '.join(diff)}); resume with "

@@ -47,6 +47,13 @@ def flat_keys(d: Any, prefix: str = "") -> dict[str, Any]:
     return out
 
 
+def settings_diff(a: Mapping[str, Any], b: Mapping[str, Any]) -> dict[str, list[Any]]:
+    """``{dotted key: [value in a, value in b]}`` of the settings that differ between two flattened configs
+    (:func:`flat_keys`), leaving out :data:`RECORD_FREE`; a key one of them lacks counts as None there."""
+    keys = sorted(set(a) | set(b))
+    return {k: [a.get(k), b.get(k)] for k in keys if k not in RECORD_FREE and a.get(k) != b.get(k)}
+
+
 def time_ms(fn: Callable[[], Any], repeats: int = 20, warmup: int = 3) -> list[float]:
     """Wall-clock milliseconds of ``fn()`` over ``repeats`` calls after ``warmup`` calls."""
     for _ in range(warmup):

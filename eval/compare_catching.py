@@ -34,15 +34,13 @@ from typing import Any
 
 import yaml
 
-from eval.common import RECORD_FREE, count_by_kind, flat_keys, mcnemar_exact_p, wilson_interval
+from eval.common import count_by_kind, flat_keys, mcnemar_exact_p, settings_diff, wilson_interval
 from torchcatch.catching.online import CONTACT_DIRECTIONS, FIRST_TOUCHES, contact_direction, first_touch
 from torchcatch.exceptions import ConfigError, DataError
 from torchcatch.io import read_json, write_json
 from torchcatch.sim.robot import servo_lag
 
 _ByThrow = dict[tuple[str, int], str]  # {(object, index): an outcome, a direction or a first touch}
-
-# Settings that do not change which throws are caught.
 
 
 def load_run(
@@ -92,8 +90,7 @@ def config_diff(run_a: str | Path, run_b: str | Path) -> dict[str, list[Any]] | 
         if flat.get("servo_feedforward"):
             kp, ratio = flat.get("servo_kp", 1000.0), flat.get("servo_damping_ratio", 1.0)
             flat["catcher.motion.servo_lead"] = servo_lag(kp, ratio)
-    keys = sorted(set(fa) | set(fb))
-    return {k: [fa.get(k), fb.get(k)] for k in keys if k not in RECORD_FREE and fa.get(k) != fb.get(k)}
+    return settings_diff(fa, fb)
 
 
 def _paired(a: dict[tuple[str, int], str], b: dict[tuple[str, int], str], keys: list) -> dict[str, Any]:
