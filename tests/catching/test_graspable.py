@@ -228,7 +228,11 @@ QUICK = TrialConfig(duration=0.1)
 
 
 @pytest.mark.slow
-def test_collect_caches_resumes_and_rejects_other_settings(tmp_path):
+def test_collect_caches_resumes_and_rejects_other_settings(tmp_path, monkeypatch):
+    import dataclasses
+
+    from torchcatch.sim import objects
+
     kw = dict(seed=3, cache_dir=tmp_path, sampling=SAMPLING, trial=QUICK, batch_size=4, progress=False)
     first = collect_grasps("hammer", n_accept=3, **kw)
     assert first.n_accepted == 3 and first.outcomes.held[-1]  # stops at the third success
@@ -243,6 +247,13 @@ def test_collect_caches_resumes_and_rejects_other_settings(tmp_path):
     np.testing.assert_array_equal(more.outcomes.held[: first.n_tried], first.outcomes.held)
     with pytest.raises(ConfigError, match="other settings \\(differing: sampling\\)"):
         collect_grasps("hammer", n_accept=3, **{**kw, "sampling": GraspSampling()})
+    # grasps drawn around another graspable part are not these, though every setting is the same
+    spec = objects.OBJECTS["hammer"]
+    moved = dataclasses.replace(spec.graspable_part, end=(0.0, 0.0, 0.2))
+    monkeypatch.setitem(objects.OBJECTS, "hammer", dataclasses.replace(spec, graspable_part=moved))
+    with pytest.raises(ConfigError, match="other settings \\(differing: part\\)"):
+        collect_grasps("hammer", n_accept=3, **kw)
+    assert collect_grasps("hammer", n_accept=3, **kw, overwrite=True).from_cache == 0
 
 
 @pytest.mark.slow

@@ -582,8 +582,10 @@ def _settings(
         "trial": dataclasses.asdict(trial),
     }
     spec = get_object(object_name)
+    record = _graspable_record(spec)
+    out["part"] = record["part"]  # the candidates are drawn around it: grasps of another part are not these
     if spec.grasp_symmetries:  # the candidates depend on them (an object without any keeps its old caches)
-        out["symmetries"] = _graspable_record(spec)["symmetries"]
+        out["symmetries"] = record["symmetries"]
     return out
 
 
