@@ -59,7 +59,8 @@ class CollectConfig:
 
     Attributes:
         n_accept: successful grasps to collect (the paper: 300).
-        cache_dir: where ``<object>.npz`` and ``<object>.json`` are kept; reruns read them.
+        cache_dir: where ``<object>.npz`` and ``<object>.json`` are kept; reruns read them (a cache of other
+            settings, another graspable part or other arm, hand or object models is refused).
         workers: processes running hold trials (the machine has 2 cores).
         batch_size: candidates per batch and per cache write.
         max_trials: give up after this many candidates.

@@ -50,7 +50,7 @@ from torchcatch.ds.cds import load_cds, load_coupling, save_coupling
 from torchcatch.ds.demos import ReachDemoConfig, ReachDemos, finger_demonstrations, reach_demonstrations
 from torchcatch.exceptions import ConfigError, ConvergenceError, DataError
 from torchcatch.io import write_json
-from torchcatch.robot.chain import RobotChain, RobotConfig
+from torchcatch.robot.chain import RobotChain, RobotConfig, model_digest
 from train.base import TrainerConfig, fit_solver, log_figure, make_logger
 
 __all__ = [
@@ -182,7 +182,8 @@ class MotionStageConfig:
         robot_config: YAML of the robot (:class:`~torchcatch.robot.chain.RobotConfig`: robot, hand, home
             configuration, joint limits); a relative path is also tried from the repository root.
         demos: how the demonstrations are made (seeded by ``demos.seed``).
-        cache: demonstrations file; reused when it was made with the same ``demos`` and robot config,
+        cache: demonstrations file; reused when it was made with the same ``demos``, robot config and arm and
+            hand MJCF (:func:`~torchcatch.robot.chain.model_digest`),
             regenerated (and overwritten) otherwise; null: always generate.
         subsample: fit on every n-th sample of the 500 Hz records.
         position: the hand position SEDS.
@@ -516,7 +517,10 @@ def _robot(cfg: MotionStageConfig) -> RobotConfig:
 
 
 def _demonstrations(cfg: MotionStageConfig, robot: RobotConfig) -> tuple[ReachDemos, bool]:
-    key = _jsonable({"demos": config.to_dict(cfg.demos), "robot": config.to_dict(robot)})
+    key = _jsonable({
+        "demos": config.to_dict(cfg.demos), "robot": config.to_dict(robot),
+        "models": model_digest(robot.robot, robot.hand),  # the arm and hand the demonstrations were made with
+    })  # fmt: skip
     if cfg.cache is not None and cfg.cache.is_file():
         try:
             demos, made_with = ReachDemos.load(cfg.cache)

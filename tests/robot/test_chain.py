@@ -8,6 +8,7 @@ from torchcatch.geometry import axis_angle_to_matrix, matrix_to_axis_angle
 from torchcatch.robot.chain import (
     RobotChain,
     bare_iiwa_mjcf,
+    model_digest,
     sample_joint_grid,
     sample_joint_uniform,
 )
@@ -216,3 +217,13 @@ def test_simulator_model_fk_matches_mujoco():
     assert (p - p_ref).abs().max() < 1e-12 and (R - R_ref).abs().max() < 1e-12
     p32, _ = chain.fk(q.float())
     assert (p32.double() - p_ref).abs().max() < 1e-6
+
+
+def test_model_digest_changes_with_the_model_and_the_extra_texts():
+    d = model_digest("iiwa", "torchcatch_hand")
+    assert d == model_digest("iiwa", "torchcatch_hand") and len(d) == 64
+    assert model_digest("iiwa", "bare") != d  # another hand, another model
+    assert model_digest("iiwa", "torchcatch_hand", "<body/>") not in (
+        d,
+        model_digest("iiwa", "torchcatch_hand", "<body />"),
+    )

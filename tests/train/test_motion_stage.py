@@ -37,7 +37,7 @@ def _tiny(tmp_path, **over) -> MotionStageConfig:
 
 
 @pytest.mark.slow
-def test_stage_runs_end_to_end_and_reruns_from_the_cache(tmp_path):
+def test_stage_runs_end_to_end_and_reruns_from_the_cache(tmp_path, monkeypatch):
     summary = run(_tiny(tmp_path))
     assert summary["demos"]["n_demos"] == 3 and not summary["demos"]["from_cache"]
     models = tmp_path / "models"
@@ -75,6 +75,9 @@ def test_stage_runs_end_to_end_and_reruns_from_the_cache(tmp_path):
 
     again = run(_tiny(tmp_path, models=["orientation"], plots=False))
     assert again["demos"]["from_cache"] and set(again["models"]) == {"orientation"}
+    # demonstrations of another arm or hand model (its MJCF changed) are made again, though the settings are the same
+    monkeypatch.setattr("train.motion.model_digest", lambda robot, hand: "another model")
+    assert not run(_tiny(tmp_path, models=["orientation"], plots=False))["demos"]["from_cache"]
 
 
 def test_a_fit_that_violates_the_constraints_is_not_saved(tmp_path):

@@ -19,7 +19,8 @@ and closes it; here the demonstrations are made in MuJoCo the same way:
    (:func:`grasp_point`) slips less than ``max_slip`` in the palm frame and the object turns less than
    ``max_rotation_deg`` (:class:`TrialConfig`). The successful poses are the demonstrations. Every
    trial is saved to ``<cache_dir>/<object>.npz`` with a JSON manifest after each batch, so an
-   interrupted collection resumes where it stopped and a rerun with the same settings reads the cache.
+   interrupted collection resumes where it stopped and a rerun with the same settings reads the cache (the
+   settings include the graspable part and a digest of the arm, hand and object MJCF the trials ran in).
 3. :class:`GraspableSpace` is the fitted mixture of eq. 4 with its likelihood threshold; a pose is
    graspable when ``log P(eta | M_grasp) >= log rho_grasp``.
 
@@ -50,6 +51,7 @@ from torchcatch.exceptions import ConfigError, DataError, ModelFileError, NotFit
 from torchcatch.geometry import pose9_from_pR
 from torchcatch.io import atomic_path, load_model, read_json, save_model, write_json
 from torchcatch.mixtures import GaussianMixture
+from torchcatch.robot.chain import model_digest
 from torchcatch.sim.objects import OBJECTS, GraspablePart, ObjectSpec, get_object
 
 __all__ = [
@@ -584,6 +586,7 @@ def _settings(
     spec = get_object(object_name)
     record = _graspable_record(spec)
     out["part"] = record["part"]  # the candidates are drawn around it: grasps of another part are not these
+    out["models"] = model_digest("iiwa", "torchcatch_hand", spec.body_xml())  # the rig the trials ran in
     if spec.grasp_symmetries:  # the candidates depend on them (an object without any keeps its old caches)
         out["symmetries"] = record["symmetries"]
     return out

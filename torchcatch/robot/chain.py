@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import functools
+import hashlib
 import importlib.util
 import warnings
 from collections.abc import Iterator, Mapping, Sequence
@@ -33,6 +34,7 @@ __all__ = [
     "ROBOTS",
     "HANDS",
     "robot_model",
+    "model_digest",
     "bare_iiwa_mjcf",
     "BARE_PALM_OFFSET",
     "sample_joint_grid",
@@ -136,6 +138,21 @@ def robot_model(
         raise unknown("hand", hand, HANDS)
     xml, assets, end_frame, joints = _robot_model_cached(robot, hand)
     return xml, dict(assets), end_frame, list(joints)
+
+
+def model_digest(robot: str = "iiwa", hand: str = "torchcatch_hand", *extra: str) -> str:
+    """SHA-256 of :func:`robot_model`'s MJCF and mesh files (and of the ``extra`` texts, e.g. an object's MJCF).
+
+    What was simulated or computed with the model is stale once this changes: the caches of demonstrations
+    and grasp trials keep it with their settings.
+    """
+    xml, assets, _, _ = robot_model(robot, hand)
+    h = hashlib.sha256(xml.encode())
+    for name in sorted(assets):
+        h.update(b"\0" + name.encode() + b"\0" + assets[name])
+    for text in extra:
+        h.update(b"\0" + text.encode())
+    return h.hexdigest()
 
 
 @functools.lru_cache(maxsize=4)
