@@ -59,7 +59,6 @@ from eval.common import (
     RECORD_FREE,
     count_by_kind,
     emit_metrics,
-    flat_keys,
     median,
     settings_diff,
     wilson_interval,
@@ -589,7 +588,7 @@ def _prepare_throw_dir(cfg: CatchingEvalConfig, throw_dir: Path) -> None:
                 f"resume: the records in {throw_dir} were written by other code or models (the SHA-256 of the "
                 "torchcatch/ and eval/ sources and the model files differs); run without --resume to start over"
             )
-        there, now = (flat_keys(yaml.safe_load(text) or {}) for text in (stamp.read_text(), ran))
+        there, now = (config.flat_keys(yaml.safe_load(text) or {}) for text in (stamp.read_text(), ran))
         diff = [f"{k}: {a!r} there, {b!r} now" for k, (a, b) in settings_diff(there, now).items()]
         if diff:
             raise ConfigError(

@@ -10,6 +10,7 @@ from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
+from torchcatch import config
 from torchcatch.io import _jsonable, write_json
 
 # settings of eval.catching that change no throw's record: eval.compare_catching does not compare them, and a run
@@ -37,21 +38,11 @@ def emit_metrics(out_dir: str | Path, metrics: Mapping[str, Any]) -> Path:
     return path
 
 
-def flat_keys(d: Any, prefix: str = "") -> dict[str, Any]:
-    """A nested mapping's leaves by dotted key: ``{"a": {"b": 1}}`` -> ``{"a.b": 1}``."""
-    if not isinstance(d, dict):
-        return {prefix[:-1]: d}
-    out: dict[str, Any] = {}
-    for k, v in d.items():
-        out.update(flat_keys(v, f"{prefix}{k}."))
-    return out
-
-
 def settings_diff(a: Mapping[str, Any], b: Mapping[str, Any]) -> dict[str, list[Any]]:
     """``{dotted key: [value in a, value in b]}`` of the settings that differ between two flattened configs
-    (:func:`flat_keys`), leaving out :data:`RECORD_FREE`; a key one of them lacks counts as None there."""
-    keys = sorted(set(a) | set(b))
-    return {k: [a.get(k), b.get(k)] for k in keys if k not in RECORD_FREE and a.get(k) != b.get(k)}
+    (:func:`~torchcatch.config.flat_keys`), leaving out :data:`RECORD_FREE`; a key one of them lacks counts as
+    None there."""
+    return config.settings_diff(a, b, ignore=RECORD_FREE)
 
 
 def time_ms(fn: Callable[[], Any], repeats: int = 20, warmup: int = 3) -> list[float]:

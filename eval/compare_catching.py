@@ -34,8 +34,9 @@ from typing import Any
 
 import yaml
 
-from eval.common import count_by_kind, flat_keys, mcnemar_exact_p, settings_diff, wilson_interval
+from eval.common import count_by_kind, mcnemar_exact_p, settings_diff, wilson_interval
 from torchcatch.catching.online import CONTACT_DIRECTIONS, FIRST_TOUCHES, contact_direction, first_touch
+from torchcatch.config import flat_keys
 from torchcatch.exceptions import ConfigError, DataError
 from torchcatch.io import read_json, write_json
 from torchcatch.sim.robot import servo_lag

@@ -31,7 +31,7 @@ _EXPONENT_FLOAT = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)[eE][+-]?\d+")
 
 T = TypeVar("T")
 
-__all__ = ["from_dict", "to_dict", "load", "parse_cli", "dump"]
+__all__ = ["from_dict", "to_dict", "load", "parse_cli", "dump", "flat_keys", "settings_diff"]
 
 
 def _type_name(tp: Any) -> str:
@@ -173,6 +173,25 @@ def to_dict(obj: Any) -> Any:
     if isinstance(obj, (list, tuple)):
         return [to_dict(v) for v in obj]
     return obj
+
+
+def flat_keys(d: Any, prefix: str = "") -> dict[str, Any]:
+    """A nested mapping's leaves by dotted key: ``{"a": {"b": 1}}`` -> ``{"a.b": 1}``."""
+    if not isinstance(d, dict):
+        return {prefix[:-1]: d}
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        out.update(flat_keys(v, f"{prefix}{k}."))
+    return out
+
+
+def settings_diff(
+    a: Mapping[str, Any], b: Mapping[str, Any], ignore: Sequence[str] = ()
+) -> dict[str, list[Any]]:
+    """``{dotted key: [value in a, value in b]}`` of the settings that differ between two flattened configs
+    (:func:`flat_keys`), leaving out the keys in ``ignore``; a key one of them lacks counts as None there."""
+    keys = sorted(set(a) | set(b))
+    return {k: [a.get(k), b.get(k)] for k in keys if k not in ignore and a.get(k) != b.get(k)}
 
 
 def _read_yaml(path: str | Path) -> dict[str, Any]:

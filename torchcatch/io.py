@@ -8,6 +8,7 @@ so a crash or a failed check never leaves a half-written file or clobbers a good
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import os
 import tempfile
@@ -24,6 +25,7 @@ from torchcatch.exceptions import ModelFileError
 FORMAT_VERSION = 1
 
 __all__ = [
+    "digest",
     "FORMAT_VERSION",
     "atomic_path",
     "write_text",
@@ -55,6 +57,16 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     finally:
         if tmp_path.exists():
             tmp_path.unlink()
+
+
+def digest(*parts: str | bytes) -> str:
+    """SHA-256 (hex) of the texts or bytes ``parts``, each marked off from the next (("ab", "c") is not ("a", "bc")):
+    what a cache or a dataset records of the models it was made with."""
+    h = hashlib.sha256()
+    for part in parts:
+        data = part.encode() if isinstance(part, str) else bytes(part)
+        h.update(len(data).to_bytes(8, "little") + data)
+    return h.hexdigest()
 
 
 def write_text(path: str | Path, text: str) -> Path:

@@ -241,21 +241,29 @@ def ensure_dataset(cfg: DynamicsConfig, n_train: int | None = None) -> Path:
         n_train: generate at least this many training throws (default: the data config's).
 
     Raises:
-        DataError: the dataset on disk is for another object or of another format version.
+        DataError: the dataset on disk is for another object or of another format version, or holds other throws
+            than the data config makes (a setting differs, or the object's MJCF was edited since).
         ConfigError: the data config is missing or wrong.
     """
-    root = cfg.dataset_path
-    if (root / MANIFEST).is_file():
-        manifest = read_manifest(root, expect_object=cfg.object)
-        if n_train is None or manifest["counts"]["train"] >= n_train:
-            return root
-    from train.throws import DataConfig
+    from train.throws import DataConfig, dataset_differences
     from train.throws import run as generate
 
+    root = cfg.dataset_path
     overrides: dict[str, Any] = {"object": cfg.object, "out_dir": cfg.data_dir}
     if n_train is not None:
         overrides["n_train"] = n_train
     data_cfg = load(DataConfig, cfg.data_config.format(object=cfg.object), overrides)
+    if (root / MANIFEST).is_file():
+        manifest = read_manifest(root, expect_object=cfg.object)
+        differ = dataset_differences(manifest, data_cfg)
+        if differ:
+            raise DataError(
+                f"{root} holds other throws than {cfg.data_config.format(object=cfg.object)} makes ("
+                + "; ".join(differ)
+                + "): remove it to have them generated again, or set data_dir to another folder"
+            )
+        if n_train is None or manifest["counts"]["train"] >= n_train:
+            return root
     generate(data_cfg)
     return root
 

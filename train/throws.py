@@ -17,10 +17,11 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from torchcatch.config import parse_cli, to_dict
+from torchcatch.config import flat_keys, parse_cli, settings_diff, to_dict
 from torchcatch.data.dataset import SPLITS, DatasetWriter
 from torchcatch.data.recording import Recording, RecordingConfig, sim_timestep_for, simulate_recording
 from torchcatch.exceptions import ConfigError, DataError
+from torchcatch.io import digest
 from torchcatch.sim.objects import get_object
 from torchcatch.sim.throws import ThrowConfig, resolve_ranges
 
@@ -60,6 +61,30 @@ class DataConfig:
             )
 
 
+# settings that change no recorded throw: how many there are (each is drawn from its own seed, so a dataset with more
+# throws holds those of one with fewer), where they go and the progress bar
+THROW_FREE = ("n_train", "n_test", "out_dir", "progress")
+
+
+def object_model_digest(name: str) -> str:
+    """SHA-256 of object ``name``'s MJCF, which its flights are simulated with (kept in a dataset's manifest)."""
+    return digest(get_object(name).body_xml())
+
+
+def dataset_differences(manifest: dict[str, Any], cfg: DataConfig) -> list[str]:
+    """What makes the dataset of ``manifest`` not the one ``cfg`` generates: each differing setting ("throw.seed:
+    0 there, 1 now", :data:`THROW_FREE` left out), or the object's MJCF edited since; empty when it is the same."""
+    there, now = flat_keys(manifest.get("config", {})), flat_keys(to_dict(cfg))
+    out = [
+        f"{k}: {a!r} there, {b!r} now" for k, (a, b) in settings_diff(there, now, ignore=THROW_FREE).items()
+    ]
+    if manifest.get("object_model") != object_model_digest(cfg.object):
+        out.append(
+            f"the {cfg.object}'s MJCF (torchcatch/sim/assets/objects) is not the one its throws were simulated with"
+        )
+    return out
+
+
 def _draw(cfg: DataConfig, split: str, i: int) -> Recording:
     rng = np.random.default_rng([cfg.seed, SPLITS.index(split), i])
     for _ in range(MAX_REDRAWS):
@@ -91,6 +116,7 @@ def run(cfg: DataConfig) -> dict[str, Any]:
         "seed": cfg.seed,
         "ranges": to_dict(ranges),
         "config": to_dict(cfg),
+        "object_model": object_model_digest(cfg.object),
     }
     jobs = [("train", i) for i in range(cfg.n_train)] + [("test", i) for i in range(cfg.n_test)]
     t0 = time.perf_counter()

@@ -5,10 +5,11 @@ import pytest
 import torch
 import yaml
 
-from torchcatch.config import from_dict
-from torchcatch.exceptions import ConfigError
+from torchcatch.config import from_dict, to_dict
+from torchcatch.exceptions import ConfigError, DataError
 from torchcatch.flight import BallisticModel, ObjectDynamics, forecast
-from train.dynamics import DynamicsConfig, GridConfig, grid_search, physics_prior, run
+from train.dynamics import DynamicsConfig, GridConfig, ensure_dataset, grid_search, physics_prior, run
+from train.throws import DataConfig, dataset_differences, object_model_digest
 
 TINY_DATA = {
     "object": "bottle",
@@ -122,6 +123,37 @@ def test_stage_writes_model_and_logs(stage):
     assert events.Scalars("grid/best_C")[0].value == pytest.approx(summary["best"]["C"])
     kkt = [e.value for e in events.Scalars("svr/kkt_violation/0")]
     assert kkt[-1] < cfg.trainer.tol <= kkt[0]  # the loop ran the solver to its tolerance
+
+
+def test_dataset_differences_name_each_setting_and_the_object_model():
+    cfg = from_dict(DataConfig, TINY_DATA)
+    manifest = {"config": to_dict(cfg), "object_model": object_model_digest("bottle")}
+    assert dataset_differences(manifest, cfg) == []
+    more = from_dict(DataConfig, {**TINY_DATA, "n_train": 60, "out_dir": "elsewhere", "progress": True})
+    assert dataset_differences(manifest, more) == []  # the same throws, more of them, elsewhere
+    other = from_dict(DataConfig, {**TINY_DATA, "seed": 4, "recording": {"rate_hz": 240.0}})
+    assert dataset_differences(manifest, other) == [
+        "recording.rate_hz: 100.0 there, 240.0 now",
+        "seed: 3 there, 4 now",
+    ]
+    old = {"config": to_dict(cfg)}  # a dataset of an older version, or of an edited MJCF
+    assert dataset_differences(old, cfg) == [
+        "the bottle's MJCF (torchcatch/sim/assets/objects) is not the one its throws were simulated with"
+    ]
+
+
+@pytest.mark.slow
+def test_a_dataset_of_other_settings_is_refused_and_kept(stage, tmp_path):
+    cfg, _ = stage
+    manifest = (cfg.dataset_path / "manifest.json").read_bytes()
+    assert ensure_dataset(cfg) == cfg.dataset_path  # the same settings: used as it is
+    other = tmp_path / "data.yaml"
+    other.write_text(yaml.safe_dump({**TINY_DATA, "seed": 5}))
+    with pytest.raises(
+        DataError, match=r"holds other throws than .*data.yaml makes \(seed: 3 there, 5 now\): remove"
+    ):
+        ensure_dataset(from_dict(DynamicsConfig, {**to_dict(cfg), "data_config": str(other)}))
+    assert (cfg.dataset_path / "manifest.json").read_bytes() == manifest
 
 
 @pytest.mark.slow

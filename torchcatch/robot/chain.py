@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import copy
 import functools
-import hashlib
 import importlib.util
 import warnings
 from collections.abc import Iterator, Mapping, Sequence
@@ -26,6 +25,7 @@ import torch
 
 from torchcatch.exceptions import ConfigError, DataError, ShapeError, unknown
 from torchcatch.geometry import pose9_from_pR
+from torchcatch.io import digest
 from torchcatch.robot.limits import IIWA_HOME, N_JOINTS, JointLimits
 
 __all__ = [
@@ -147,12 +147,7 @@ def model_digest(robot: str = "iiwa", hand: str = "torchcatch_hand", *extra: str
     and grasp trials keep it with their settings.
     """
     xml, assets, _, _ = robot_model(robot, hand)
-    h = hashlib.sha256(xml.encode())
-    for name in sorted(assets):
-        h.update(b"\0" + name.encode() + b"\0" + assets[name])
-    for text in extra:
-        h.update(b"\0" + text.encode())
-    return h.hexdigest()
+    return digest(xml, *(p for name in sorted(assets) for p in (name, assets[name])), *extra)
 
 
 @functools.lru_cache(maxsize=4)
