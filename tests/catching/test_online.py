@@ -1453,4 +1453,4 @@ def test_restart_search_plans_again_when_no_feasible_slice_is_in_time(parts, sed
             assert len(spy.hands) - before == per_measurement  # the palm's plan is feasible: one restart
         assert c.ever_feasible and c.target is None and c.n_not_in_time == 3 and c.n_restarted == 0
         if restart:
-            np.testing.assert_array_equal(np.stack(spy.hands[1::2]), c._restarts[:3])
+            np.testing.assert_array_equal(np.stack(spy.hands[1::2]), c._reach_starts()[1:4])

@@ -1260,13 +1260,7 @@ class Catcher:
             if jr is not None and jr.samples
             else None
         )
-        # restart_search's starts: the reach components' means, nearest the ready palm (pose9) first
-        self._restarts: np.ndarray | None = None
-        if cfg.restart_search:
-            p_home, R_home, _ = self.kin.fk_jacobian(self.home)
-            means = planner.reach.means.detach().to(torch.float64).numpy()
-            home9 = np.concatenate((p_home, R_home[:, 0], R_home[:, 1]))
-            self._restarts = means[np.argsort(((means - home9) ** 2).sum(axis=1), kind="stable")]
+        self._starts: np.ndarray | None = None  # _reach_starts, made on first use
         # _catch_window's time grid and the fall under gravity at its times
         t = np.arange(0.0, cfg.forecast_horizon + 1e-9, 0.02)
         self._window_grid = (t, 0.5 * GRAVITY * t**2)
@@ -1496,11 +1490,22 @@ class Catcher:
     ) -> PlanResult | None:
         """``restart_search``: the plan of the slices ``ts (T,)``, ``obj_p (T, 3)``, ``obj_R (T, 3, 3)``, ``obj_v
         (T, 3)`` from the next start in turn, if it is feasible within reach; else None."""
-        assert self._restarts is not None  # restart_search is on
-        start = self._restarts[self._restart_next % len(self._restarts)]
+        starts = self._reach_starts()[1:]  # the ready palm is where the loop's own plans start near
+        start = starts[self._restart_next % len(starts)]
         self._restart_next += 1
         plan = self.planner.plan(ts, obj_p, obj_R, obj_v, start)
         return plan if plan.feasible and self._within_reach(plan.eta) else None
+
+    def _reach_starts(self) -> np.ndarray:
+        """``(1 + L, 9)`` the hand poses a search is started from when one start is not enough (restart_search,
+        :meth:`catchable`): the ready posture's palm, then the reach components' means, nearest it first."""
+        if self._starts is None:
+            p_home, R_home, _ = self.kin.fk_jacobian(self.home)
+            home9 = np.concatenate((p_home, R_home[:, 0], R_home[:, 1]))
+            means = self.planner.reach.means.detach().to(torch.float64).numpy()
+            order = np.argsort(((means - home9) ** 2).sum(axis=1), kind="stable")
+            self._starts = np.concatenate((home9[None], means[order]))
+        return self._starts
 
     def _record(
         self, t: float, kind: str, excess: float | None = None,
@@ -1805,16 +1810,13 @@ class Catcher:
         Args:
             flight: the throw's :class:`~torchcatch.sim.throws.Flight` without the robot.
         """
-        p_home, R_home, _ = self.kin.fk_jacobian(self.home)
         planner = self.planner.with_search_options(prune_slices=False, slice_stride=1)
-        starts = [pose9_from_pR(torch.from_numpy(p_home), torch.from_numpy(R_home))]
-        starts += list(planner.reach.means.to(torch.float64))
         slices = true_flight_slices(
             self.cfg, flight, grasp_point=self._grasp_point
         )  # the same for every start
         if slices is None:
             return False
-        for hand in starts:
+        for hand in self._reach_starts():
             plan = planner.plan(*slices, hand)
             if self._within_reach_many(plan.slice_eta[plan.slice_feasible]).any():
                 return True
