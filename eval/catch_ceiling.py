@@ -335,9 +335,9 @@ def search_throw(
     env.reset()
     flight = env.free_flight(max_time=cfg.classify.max_time + cfg.classify.hold_time)
     catcher.reset(env.arm_qpos())
-    row: dict[str, Any] = {"object": name, "index": i, "counted": bool(catcher.catchable(flight))}
-    t_start = first_plan_time(flight, catcher.cfg)
     slices = true_flight_slices(catcher.cfg, flight, grasp_point=catcher.planner.grasp_point)
+    row: dict[str, Any] = {"object": name, "index": i, "counted": bool(catcher.catchable(flight, slices))}
+    t_start = first_plan_time(flight, catcher.cfg)
     row["t_start"] = t_start
     gen = search_generator(cfg.search_seed, name, i)
     seeds = (

@@ -1794,7 +1794,7 @@ class Catcher:
             )
         self._true = (float(t[0]), float(t[1] - t[0]), torch.from_numpy(zeta))
 
-    def catchable(self, flight: Any) -> bool:
+    def catchable(self, flight: Any, slices: tuple[torch.Tensor, ...] | None = None) -> bool:
         """Whether the true flight ever enters the catchable space: the paper's test for excluding a throw.
 
         The planner is run on the whole flight (every ``forecast_dt`` from release to the floor, the
@@ -1809,11 +1809,11 @@ class Catcher:
 
         Args:
             flight: the throw's :class:`~torchcatch.sim.throws.Flight` without the robot.
+            slices: its :func:`true_flight_slices` with this catcher's options, if the caller has them.
         """
         planner = self.planner.with_search_options(prune_slices=False, slice_stride=1)
-        slices = true_flight_slices(
-            self.cfg, flight, grasp_point=self._grasp_point
-        )  # the same for every start
+        if slices is None:  # the same for every start
+            slices = true_flight_slices(self.cfg, flight, grasp_point=self._grasp_point)
         if slices is None:
             return False
         for hand in self._reach_starts():
