@@ -466,8 +466,11 @@ class ThrowRunner:
             init = aim_throw(name, init, self.cfg.aim, np.random.default_rng(aim_seed), throw)
         return init, noise_seed
 
-    def run(self, name: str, index: int, render_every: int = 0) -> tuple[dict[str, Any], Any]:
-        """Run throw ``index`` of object ``name``; returns its record and the :class:`ThrowResult`."""
+    def run(
+        self, name: str, index: int, render_every: int = 0, snapshot_every: int = 0
+    ) -> tuple[dict[str, Any], Any]:
+        """Run throw ``index`` of object ``name``; returns its record and the :class:`ThrowResult` (with the
+        scene's state every ``snapshot_every`` ticks, if > 0, in its ``snapshots``)."""
         from torchcatch.catching.online import run_throw
 
         env, catcher = self.parts(name, render=render_every > 0)
@@ -475,7 +478,7 @@ class ThrowRunner:
         t0 = time.perf_counter()
         res = run_throw(
             env, catcher, init, self.cfg.classify, seed=noise_seed, render_every=render_every,
-            render_size=tuple(self.cfg.video_size), camera=self.cfg.camera,
+            render_size=tuple(self.cfg.video_size), camera=self.cfg.camera, snapshot_every=snapshot_every,
         )  # fmt: skip
         record = {"object": name, "index": index, **res.summary(), "wall_s": time.perf_counter() - t0,
                   "init": init.to_dict(), "plan_ms": res.plan_ms, "tick_ms_median": _safe_median(res.tick_ms),

@@ -12,6 +12,9 @@ results and never overwrites them):
   forecast object pose at t* it was set on, against the true flight) and the summary;
 * ``trace.png``: over the throw, the commanded palm's distance and angle from its target, the forecast errors of
   the targets' object poses, and the decisions, with t* and the first hand contact;
+* ``closeup.png`` (``closeup``, on by default; ``MUJOCO_GL=egl``): the hand from the side and from in front of
+  the palm, from 30 ms before the first hand contact (t* without one) to 90 ms after, with the object as it
+  really came (how it met the hand: the part it struck, the fingers closing);
 * ``metrics.json``: the summary (printed as the last line).
 
 The summary says what the throw's outcome was decided by: how many targets were set and when the last one
@@ -50,9 +53,11 @@ class TraceThrowConfig(CatchingEvalConfig):
 
     Attributes:
         index: the throw's index among ``object``'s throws of the seed (``throws.jsonl``'s ``index``).
+        closeup: also write ``closeup.png`` (:func:`closeup`).
     """
 
     index: int = 0
+    closeup: bool = True
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -185,6 +190,51 @@ def plot(
     plt.close(fig)
 
 
+# the close-up's instants, s after the first hand contact (t* without one), and its snapshot period in ticks
+CLOSEUP_OFFSETS = (-0.03, -0.015, 0.0, 0.015, 0.03, 0.06, 0.09)
+_SNAPSHOT_EVERY = 3
+
+
+def closeup_time(record: dict[str, Any]) -> float | None:
+    """The instant the close-up centres on: the first hand contact, else t*, else None (no target)."""
+    for key in ("hand_contact_time", "catch_time"):
+        if record.get(key) is not None:
+            return float(record[key])
+    return None
+
+
+def closeup(
+    path: Path, env: Any, snapshots: list[tuple[float, np.ndarray]], lookat: np.ndarray, palm_R: np.ndarray,
+    t0: float, title: str,
+) -> None:  # fmt: skip
+    """``closeup.png``: the scene at :data:`CLOSEUP_OFFSETS` after ``t0`` (the snapshots nearest them), seen from
+    the palm's side (along its y axis) and from in front of it (against its normal), centred on ``lookat``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ts = np.array([t for t, _ in snapshots])
+    views = (("from the side", palm_R[:, 1]), ("facing the palm", -palm_R[:, 0]))
+    fig, axes = plt.subplots(len(views), len(CLOSEUP_OFFSETS), figsize=(2.4 * len(CLOSEUP_OFFSETS), 4.2))
+    for j, dt in enumerate(CLOSEUP_OFFSETS):
+        k = int(np.argmin(np.abs(ts - (t0 + dt))))
+        for i, (name, forward) in enumerate(views):
+            ax = axes[i, j]
+            ax.imshow(env.render_state(snapshots[k][1], lookat, forward, width=320, height=240))
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if i == 0:
+                ax.set_title(f"{1e3 * (ts[k] - t0):+.0f} ms", fontsize=9)
+            if j == 0:
+                ax.set_ylabel(name, fontsize=9)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
+    plt.close(fig)
+
+
 def trace_dir(cfg: TraceThrowConfig) -> Path:
     """Where the trace of ``cfg``'s throw is written: ``out_dir/trace/<object>_<index>``."""
     return Path(cfg.out_dir) / "trace" / f"{cfg.object}_{cfg.index}"
@@ -196,7 +246,7 @@ def run(cfg: TraceThrowConfig) -> dict[str, Any]:
     runner = ThrowRunner(cfg)
     env, catcher = runner.parts(cfg.object)
     catcher.trace = LoopTrace()
-    record, _ = runner.run(cfg.object, cfg.index)
+    record, result = runner.run(cfg.object, cfg.index, snapshot_every=_SNAPSHOT_EVERY if cfg.closeup else 0)
     trace = catcher.trace
     flight = env.free_flight(max_time=cfg.classify.max_time + cfg.classify.hold_time)
     decisions = trace.decisions
@@ -222,6 +272,19 @@ def run(cfg: TraceThrowConfig) -> dict[str, Any]:
     ]
     write_json(out / "trace.json", {"summary": summary, "record": record, "decisions": rows})
     plot(out / "trace.png", trace, decisions, errors, newest, summary)
+    t0 = closeup_time(record)
+    picture = out / "closeup.png"
+    picture.unlink(missing_ok=True)  # an earlier trace's
+    if cfg.closeup and t0 is not None and result.snapshots:
+        if catcher.target is not None:  # the last target: where the palm was sent
+            p_palm, R_palm = catcher.target.p.numpy(), catcher.target.R.numpy()
+        else:  # the object met the hand without a target: where the arm was commanded
+            p_palm, R_palm, _ = catcher.kin.fk_jacobian(catcher.q_cmd)
+        what = "first hand contact" if record.get("hand_contact_time") is not None else "t*"
+        closeup(
+            picture, env, result.snapshots, p_palm, R_palm, t0,
+            f"{cfg.object} throw {cfg.index} (seed {cfg.seed}): {record['outcome']}; times from the {what}",
+        )  # fmt: skip
     print(
         f"eval.trace_throw: {cfg.object} throw {cfg.index} (seed {cfg.seed}): {record['outcome']}; "
         f"{summary['targets_set']} target(s) set, "
@@ -238,7 +301,8 @@ def run(cfg: TraceThrowConfig) -> dict[str, Any]:
             else ""
         )
         + f"; decisions {summary['decisions']}; follow_object {summary['follow_outcomes']}, the infeasible ones by "
-        f"rule {summary['follow_infeasible_by']}; {out / 'trace.png'}",
+        f"rule {summary['follow_infeasible_by']}; {out / 'trace.png'}"
+        + (f", {picture}" if picture.is_file() else ""),
         file=sys.stderr,
     )
     emit_metrics(out, summary)

@@ -88,6 +88,16 @@ def test_summary_counts_the_decisions_and_dates_the_last_target_change():
     )
 
 
+def test_the_closeup_centres_on_the_first_contact_else_on_t_star():
+    from eval.trace_throw import closeup_time
+
+    assert closeup_time({"hand_contact_time": 0.61, "catch_time": 0.63}) == 0.61
+    assert closeup_time({"hand_contact_time": None, "catch_time": 0.63}) == 0.63
+    assert (
+        closeup_time({"hand_contact_time": None, "catch_time": None}) is None
+    )  # no target, no contact: none
+
+
 def test_trace_config_needs_an_object_and_a_valid_index():
     from eval.trace_throw import TraceThrowConfig
 
@@ -111,7 +121,7 @@ def test_trace_throw_runs_the_eval_throw_and_writes_its_trace(tmp_path):
     (tmp_path / "metrics.json").write_text("a catching run's")  # the trace goes next to it, not over it
     summary = main(argv)
     out = tmp_path / "trace" / "bottle_1"
-    for name in ("trace.json", "trace.png", "metrics.json"):
+    for name in ("trace.json", "trace.png", "closeup.png", "metrics.json"):
         assert (out / name).is_file()
     assert (tmp_path / "metrics.json").read_text() == "a catching run's"
     record, _ = ThrowRunner(config.parse_cli(TraceThrowConfig, argv)).run("bottle", 1)

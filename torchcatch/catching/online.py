@@ -2084,6 +2084,8 @@ class ThrowResult:
         steps: control ticks simulated.
         warnings: MuJoCo warnings, by name.
         frames: rendered RGB frames (when asked for).
+        snapshots: ``(t, qpos)`` of the whole scene every ``snapshot_every`` ticks (when asked for), to render
+            afterwards (:meth:`~torchcatch.sim.catching_env.CatchingEnv.render_state`).
     """
 
     outcome: str
@@ -2122,12 +2124,12 @@ class ThrowResult:
     plans_restarted: int = 0
     stage_ms: dict[str, float] = dataclasses.field(default_factory=dict)
     frames: list[np.ndarray] = dataclasses.field(default_factory=list)
+    snapshots: list[tuple[float, np.ndarray]] = dataclasses.field(default_factory=list)
 
     def summary(self) -> dict[str, Any]:
         """The scalar fields, for JSON."""
-        return {
-            k: v for k, v in dataclasses.asdict(self).items() if k not in ("plan_ms", "tick_ms", "frames")
-        }
+        skip = ("plan_ms", "tick_ms", "frames", "snapshots")
+        return {k: v for k, v in dataclasses.asdict(self).items() if k not in skip}
 
 
 _CONTACT_WINDOW = 0.15  # s before t*: from then on the loop keeps the object's velocity in the palm frame
@@ -2217,6 +2219,7 @@ def run_throw(
     render_every: int = 0,
     render_size: tuple[int, int] = (320, 240),
     camera: str = "frontview",
+    snapshot_every: int = 0,
 ) -> ThrowResult:
     """Run one throw in a :class:`~torchcatch.sim.catching_env.CatchingEnv` with ``catcher`` and classify it.
 
@@ -2232,6 +2235,7 @@ def run_throw(
         render_every: render an RGB frame every this many ticks (0: none).
         render_size: (width, height) of the frames.
         camera: camera of the frames.
+        snapshot_every: keep the scene's ``qpos`` every this many ticks (0: none), in ``snapshots``.
 
     Returns:
         The :class:`ThrowResult`.
@@ -2265,6 +2269,7 @@ def run_throw(
     first_parts = None  # the hand parts it touched first
     checked_catch = False
     frames: list[np.ndarray] = []
+    snapshots: list[tuple[float, np.ndarray]] = []
     steps = 0
 
     def palm_error(tgt: Target) -> tuple[float, float]:
@@ -2320,6 +2325,8 @@ def run_throw(
             checked_catch = True
         if render_every and steps % render_every == 1:
             frames.append(env.render_frame(camera, *render_size))
+        if snapshot_every and steps % snapshot_every == 0:
+            snapshots.append((t, env.qpos()))
         if tgt is not None and t >= tgt.t + cfg.hold_time:
             break
         if tgt is None and t >= cfg.max_time:
@@ -2382,6 +2389,7 @@ def run_throw(
             if k not in ("plan_ms", "tick_ms") and v
         },
         frames=frames,
+        snapshots=snapshots,
     )
 
 

@@ -188,6 +188,7 @@ class CatchingEnv(ManipulationEnv):
         self._throw_rng = np.random.default_rng(seed)
         self._next_throw: ThrowInit | None = None
         self.throw_init: ThrowInit | None = None
+        self._state_renderer: tuple[Any, ...] | None = None  # render_state's, made on first use
         super().__init__(
             robots=robot_list,
             env_configuration="default",
@@ -419,6 +420,10 @@ class CatchingEnv(ManipulationEnv):
         """``mj_forward``: positions, site frames and contacts of the current ``qpos``."""
         mujoco.mj_forward(self._mj_model, self._mj_data)
 
+    def qpos(self) -> np.ndarray:
+        """The whole scene's ``qpos`` (arm, hand, object), a copy: a state :meth:`render_state` can show."""
+        return self._mj_data.qpos.copy()
+
     def arm_qpos(self) -> np.ndarray:
         """(7,) arm joint angles (rad)."""
         return self._mj_data.qpos[self._arm_qpos].copy()
@@ -502,6 +507,34 @@ class CatchingEnv(ManipulationEnv):
             for name, value in mujoco.mjtWarning.__members__.items()
             if int(value) < len(d.warning) and d.warning[int(value)].number > 0
         }
+
+    def render_state(
+        self, qpos: np.ndarray, lookat: np.ndarray, forward: np.ndarray, distance: float = 0.45,
+        width: int = 480, height: int = 360,
+    ) -> np.ndarray:  # fmt: skip
+        """An RGB frame ``(height, width, 3)`` uint8 of the scene in configuration ``qpos`` (:meth:`qpos`), seen
+        from ``distance`` m before ``lookat (3,)`` along the direction ``forward (3,)`` by a free camera (a close-up
+        of the hand; ``MUJOCO_GL=egl``). The episode's own state is not touched."""
+        f = np.asarray(forward, dtype=np.float64)
+        f = f / max(float(np.linalg.norm(f)), 1e-12)
+        key = (id(self._mj_model), width, height)  # robosuite may build a new model at a reset
+        if self._state_renderer is None or self._state_renderer[0] != key:
+            self._state_renderer = (
+                key,
+                mujoco.Renderer(self._mj_model, height, width),
+                mujoco.MjData(self._mj_model),
+            )
+        _, renderer, data = self._state_renderer
+        data.qpos[:] = qpos
+        mujoco.mj_forward(self._mj_model, data)
+        cam = mujoco.MjvCamera()
+        cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+        cam.lookat[:] = lookat
+        cam.distance = distance
+        cam.azimuth = math.degrees(math.atan2(f[1], f[0]))
+        cam.elevation = math.degrees(math.asin(max(-0.99, min(0.99, f[2]))))
+        renderer.update_scene(data, cam)
+        return renderer.render().copy()
 
     def render_frame(self, camera: str = "frontview", width: int = 320, height: int = 240) -> np.ndarray:
         """One RGB frame ``(height, width, 3)`` uint8 from the offscreen renderer (``MUJOCO_GL=egl``)."""
