@@ -557,9 +557,14 @@ def _records_config(cfg: CatchingEvalConfig) -> str:
 
 def code_digest(cfg: CatchingEvalConfig) -> str:
     """SHA-256 of what a throw's record depends on besides its settings: the Python sources of ``torchcatch/`` and
-    ``eval/`` and the files of ``cfg.models`` (its folders and the reach model), each by its path and bytes."""
+    ``eval/``, the MJCF of the arm's hand and the objects (``torchcatch/sim/assets``), the objects' data configs the
+    throws are drawn from (``throw_source: data``) and the files of ``cfg.models`` (its folders and the reach
+    model), each by its path and bytes."""
     m = cfg.models
     files = [f for d in ("torchcatch", "eval") for f in (_REPO / d).rglob("*.py")]
+    files += [f for f in (_REPO / "torchcatch" / "sim" / "assets").rglob("*") if f.is_file()]
+    if cfg.throw_source == "data":
+        files += [p for p in (_data_config_path(cfg, name) for name in cfg.object_list) if p.is_file()]
     for d in (m.dynamics_dir, m.grasp_dir, m.motion_dir):
         root = _resolve(Path(d))
         files += [f for f in root.rglob("*") if f.is_file()] if root.is_dir() else []
@@ -589,7 +594,8 @@ def _prepare_throw_dir(cfg: CatchingEvalConfig, throw_dir: Path) -> None:
         if code_file.read_text().strip() != code:
             raise ConfigError(
                 f"resume: the records in {throw_dir} were written by other code or models (the SHA-256 of the "
-                "torchcatch/ and eval/ sources and the model files differs); run without --resume to start over"
+                "torchcatch/ and eval/ sources, the MJCF assets, the data configs and the model files differs); run "
+                "without --resume to start over"
             )
         there, now = (config.flat_keys(yaml.safe_load(text) or {}) for text in (stamp.read_text(), ran))
         diff = [f"{k}: {a!r} there, {b!r} now" for k, (a, b) in settings_diff(there, now).items()]
@@ -767,10 +773,15 @@ def throw_for(cfg: CatchingEvalConfig, name: str) -> ThrowConfig:
         return cfg.throw
     from train.throws import DataConfig
 
+    return config.load(DataConfig, _data_config_path(cfg, name)).throw
+
+
+def _data_config_path(cfg: CatchingEvalConfig, name: str) -> Path:
+    """Object ``name``'s data config (``cfg.data_config``); a relative path is also tried from the repository root."""
     path = Path(cfg.data_config.format(object=name))
     if not path.is_absolute() and not path.exists():
-        path = Path(__file__).resolve().parents[1] / path
-    return config.load(DataConfig, path).throw
+        path = _REPO / path
+    return path
 
 
 def run(cfg: CatchingEvalConfig) -> dict[str, Any]:

@@ -366,6 +366,24 @@ def test_resume_refuses_records_of_other_model_files(tmp_path):
     assert (throw_dir / "box_00000.json").is_file()
 
 
+def test_code_digest_covers_the_throws_data_configs(tmp_path):
+    from eval.catching import _REPO, CatchingEvalConfig, code_digest
+
+    (tmp_path / "box.yaml").write_text((_REPO / "configs" / "data" / "box.yaml").read_text())
+    cfg = CatchingEvalConfig(objects=["box"], throws=1, data_config=str(tmp_path / "{object}.yaml"))
+    before = code_digest(cfg)
+    assert code_digest(cfg) == before
+    (tmp_path / "box.yaml").write_text((tmp_path / "box.yaml").read_text() + "\n# the ranges edited\n")
+    assert (
+        code_digest(cfg) != before
+    )  # the throws are drawn from its ranges: a resume must not keep old records
+    assert code_digest(CatchingEvalConfig(objects=["box"], throws=1, throw_source="config")) == code_digest(
+        CatchingEvalConfig(
+            objects=["box"], throws=1, throw_source="config", data_config=str(tmp_path / "x.yaml")
+        )
+    )  # with the config's own ranges the data configs are not read
+
+
 @pytest.mark.slow
 def test_restart_search_finds_the_catch_the_ascent_from_the_arms_palm_misses():
     """Seed 1000's racket 4 with the shipped models: its flight passes through the catchable space, but from the
