@@ -63,7 +63,7 @@ from eval.common import (
     settings_diff,
     wilson_interval,
 )
-from torchcatch import config
+from torchcatch import config, provenance
 from torchcatch.catching.online import (
     APPROACHES,
     CONTACT_DIRECTIONS,
@@ -328,6 +328,11 @@ def _grasp_stand_in(name: str, sc: StandInConfig, seed: int) -> Any:
 def _load_grasp(cfg: CatchingEvalConfig, name: str, used: dict[str, str]) -> Any:
     path = _resolve(cfg.models.grasp_dir) / f"{name}.safetensors"
     if path.is_file():
+        provenance.check(
+            path,
+            provenance.grasp_digest(name),
+            f"python -m train.graspable --config configs/grasp/{name}.yaml",
+        )
         try:
             from torchcatch.catching.graspable import GraspableSpace  # written by the grasp helper
 
@@ -351,6 +356,9 @@ def _load_dynamics(cfg: CatchingEvalConfig, name: str, used: dict[str, str]) -> 
     air = cfg.sliding_mass.get(name)
     if air is not None:  # the water as a hidden state; the air from the learned model of the same shell
         model_dir = _resolve(cfg.models.dynamics_dir)
+        provenance.check(
+            model_dir / f"{air}.safetensors", provenance.object_digest(air), _retrain_dynamics(air)
+        )
         model = SlidingMassModel.with_air_of(get_object(name), get_object(air), model_dir)
         used[f"dynamics/{name}"] = (
             f"SlidingMassModel: the MJCF's sliding mass, the air of {model_dir / air}.safetensors"
@@ -358,11 +366,16 @@ def _load_dynamics(cfg: CatchingEvalConfig, name: str, used: dict[str, str]) -> 
         return model
     path = _resolve(cfg.models.dynamics_dir) / f"{name}.safetensors"
     if path.is_file():
+        provenance.check(path, provenance.object_digest(name), _retrain_dynamics(name))
         used[f"dynamics/{name}"] = str(path)
         return ObjectDynamics.load(path, object_name=name)
     _stand_in(cfg, f"dynamics/{name}", path)
     used[f"dynamics/{name}"] = "stand-in: BallisticModel (gravity only)"
     return BallisticModel()
+
+
+def _retrain_dynamics(name: str) -> str:
+    return f"python -m train.dynamics --config configs/dynamics/{name}.yaml"
 
 
 def _load_motion(cfg: CatchingEvalConfig, chain: Any, used: dict[str, str]) -> tuple[Any, Any, Any]:
@@ -374,6 +387,11 @@ def _load_motion(cfg: CatchingEvalConfig, chain: Any, used: dict[str, str]) -> t
     ]
     if all(f.is_file() for f in files):
         from torchcatch.ds.cds import load_cds
+
+        for f in files:
+            provenance.check(
+                f, provenance.arm_digest(), "python -m train.motion --config configs/motion/iiwa.yaml"
+            )
 
         used["motion"] = ", ".join(str(f) for f in files)
         return SEDS.load(files[0]), SEDS.load(files[1]), load_cds(d)
@@ -412,6 +430,9 @@ class ThrowRunner:
             path = _resolve(self.cfg.models.reach)
             if not path.is_file():
                 raise ModelFileError(f"missing reachable-space model {path} (python -m train.reachable)")
+            provenance.check(
+                path, provenance.arm_digest(), "python -m train.reachable --config configs/reach/iiwa.yaml"
+            )
             reach = ReachableSpace.load(path, robot="iiwa", hand="torchcatch_hand")
             self.used["reach"] = str(path)
             self._shared = (chain, reach, *_load_motion(self.cfg, chain, self.used))

@@ -36,6 +36,7 @@ import torch
 from torch import Tensor
 from tqdm import tqdm
 
+from torchcatch import provenance
 from torchcatch.config import load, parse_cli, to_dict
 from torchcatch.data.dataset import MANIFEST, ThrowSamples, load_trajectories, read_manifest
 from torchcatch.data.preprocess import PreprocessConfig
@@ -490,6 +491,7 @@ def run(cfg: DynamicsConfig) -> dict[str, Any]:
     logger.experiment.add_text("grid/chosen", ", ".join(f"{k}={v:g}" for k, v in grid.best.items()))
     logger.save()
     path = model.save(cfg.model_path, cfg.object, config=to_dict(cfg))
+    provenance.record(path, provenance.object_digest(cfg.object))
     summary = {
         "object": cfg.object,
         "model_path": str(path),

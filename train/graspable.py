@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from torchcatch import config
+from torchcatch import config, provenance
 from torchcatch.catching.graspable import (
     GraspableSpace,
     GraspSampling,
@@ -356,6 +356,7 @@ def run(cfg: GraspStageConfig) -> dict[str, Any]:
             for k in ("n_train", "n_held_out", "n_tried", "n_accepted", "n_components", "bic_table")
         },
     )
+    provenance.record(model_path, provenance.grasp_digest(cfg.object))
     np.save(run_dir / "held_out.npy", held_out)
     t0 = time.perf_counter()
     metrics = grasp_metrics(cfg.object, space, held_out, cfg.n_false_accept, cfg.seed, cfg.trial, c.workers)

@@ -36,7 +36,7 @@ from typing import Any, Literal
 import numpy as np
 import torch
 
-from torchcatch import config
+from torchcatch import config, provenance
 from torchcatch.ds import (
     CDS,
     SEDS,
@@ -50,7 +50,7 @@ from torchcatch.ds.cds import load_cds, load_coupling, save_coupling
 from torchcatch.ds.demos import ReachDemoConfig, ReachDemos, finger_demonstrations, reach_demonstrations
 from torchcatch.exceptions import ConfigError, ConvergenceError, DataError
 from torchcatch.io import write_json
-from torchcatch.robot.chain import RobotChain, RobotConfig, model_digest
+from torchcatch.robot.chain import RobotChain, RobotConfig
 from train.base import TrainerConfig, fit_solver, log_figure, make_logger
 
 __all__ = [
@@ -519,7 +519,7 @@ def _robot(cfg: MotionStageConfig) -> RobotConfig:
 def _demonstrations(cfg: MotionStageConfig, robot: RobotConfig) -> tuple[ReachDemos, bool]:
     key = _jsonable({
         "demos": config.to_dict(cfg.demos), "robot": config.to_dict(robot),
-        "models": model_digest(robot.robot, robot.hand),  # the arm and hand the demonstrations were made with
+        "models": provenance.arm_digest(robot.robot, robot.hand),  # the arm and hand the demonstrations were made with
     })  # fmt: skip
     if cfg.cache is not None and cfg.cache.is_file():
         try:
@@ -576,6 +576,9 @@ def run(cfg: MotionStageConfig) -> dict[str, Any]:
     run_dir = Path(logger.log_dir)
     model_dir = cfg.model_dir
     meta = {"robot": robot.robot, "hand": robot.hand, "frame": "target", "n_demos": len(demos)}
+    mjcf = provenance.arm_digest(
+        robot.robot, robot.hand
+    )  # kept next to each model file (torchcatch.provenance)
     plt = _plt() if cfg.plots else None
     if plt is not None:
         fig = demos_figure(demos)
@@ -594,6 +597,7 @@ def run(cfg: MotionStageConfig) -> dict[str, Any]:
         model = fit_seds(name, xs, vs, opts, cfg.trainer, logger, cfg.seed)
         report = _fit_report(model)
         path = _checked_save(model, name, model_dir / f"{name}.safetensors", {**meta, "state": name})
+        provenance.record(path, mjcf)
         checks, traj = _rollout_check(model, xs, cfg.check, tol)
         report.update(checks)
         report.update(_velocity_error(model, xs, vs))
@@ -625,6 +629,7 @@ def run(cfg: MotionStageConfig) -> dict[str, Any]:
         _checked_save(
             slave, "fingers_slave", model_dir / "fingers_slave.safetensors", {**meta, "state": "fingers"}
         )
+        provenance.record(model_dir / "fingers_slave.safetensors", mjcf)
         t0 = time.perf_counter()
         inference = CouplingModel(fo.inference_components, max_iter=fo.inference_iters, seed=cfg.seed)
         psi = torch.cat([h.norm(dim=-1, keepdim=True) for h in hf.hand])
@@ -632,6 +637,7 @@ def run(cfg: MotionStageConfig) -> dict[str, Any]:
         if logger is not None:
             logger.experiment.add_scalar("fingers_inference/mean_log_likelihood", loglik, 0)
         save_coupling(model_dir / "fingers_inference.safetensors", inference, fo.cds, meta)
+        provenance.record(model_dir / "fingers_inference.safetensors", mjcf)
         cds = CDS(position, inference, slave, fo.cds)
         starts_h = torch.stack([h[0] for h in hf.hand])
         starts_f = torch.stack([f[0] for f in hf.fingers])

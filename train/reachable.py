@@ -26,7 +26,7 @@ from typing import Any, Literal
 
 import torch
 
-from torchcatch import config
+from torchcatch import config, provenance
 from torchcatch.catching.reachable import ReachableSpace, ReachFilter, WristShell, reachable_samples
 from torchcatch.exceptions import ConfigError
 from torchcatch.io import write_json
@@ -305,6 +305,7 @@ def run(cfg: ReachStageConfig) -> dict[str, Any]:
         config=config.to_dict(cfg),
         meta={k: summary[k] for k in ("n_samples", "n_components", "bic_table", "final_fit", "fit_s")},
     )
+    provenance.record(cfg.model_path, provenance.arm_digest(robot.robot, robot.hand))
     summary["model_path"] = str(cfg.model_path)
     summary["run_dir"] = str(run_dir)
     summary["total_s"] = time.perf_counter() - t_start

@@ -21,7 +21,7 @@ from torchcatch.config import flat_keys, parse_cli, settings_diff, to_dict
 from torchcatch.data.dataset import SPLITS, DatasetWriter
 from torchcatch.data.recording import Recording, RecordingConfig, sim_timestep_for, simulate_recording
 from torchcatch.exceptions import ConfigError, DataError
-from torchcatch.io import digest
+from torchcatch.provenance import object_digest
 from torchcatch.sim.objects import get_object
 from torchcatch.sim.throws import ThrowConfig, resolve_ranges
 
@@ -66,11 +66,6 @@ class DataConfig:
 THROW_FREE = ("n_train", "n_test", "out_dir", "progress")
 
 
-def object_model_digest(name: str) -> str:
-    """SHA-256 of object ``name``'s MJCF, which its flights are simulated with (kept in a dataset's manifest)."""
-    return digest(get_object(name).body_xml())
-
-
 def dataset_differences(manifest: dict[str, Any], cfg: DataConfig) -> list[str]:
     """What makes the dataset of ``manifest`` not the one ``cfg`` generates: each differing setting ("throw.seed:
     0 there, 1 now", :data:`THROW_FREE` left out), or the object's MJCF edited since; empty when it is the same."""
@@ -78,7 +73,7 @@ def dataset_differences(manifest: dict[str, Any], cfg: DataConfig) -> list[str]:
     out = [
         f"{k}: {a!r} there, {b!r} now" for k, (a, b) in settings_diff(there, now, ignore=THROW_FREE).items()
     ]
-    if manifest.get("object_model") != object_model_digest(cfg.object):
+    if manifest.get("object_model") != object_digest(cfg.object):
         out.append(
             f"the {cfg.object}'s MJCF (torchcatch/sim/assets/objects) is not the one its throws were simulated with"
         )
@@ -116,7 +111,7 @@ def run(cfg: DataConfig) -> dict[str, Any]:
         "seed": cfg.seed,
         "ranges": to_dict(ranges),
         "config": to_dict(cfg),
-        "object_model": object_model_digest(cfg.object),
+        "object_model": object_digest(cfg.object),
     }
     jobs = [("train", i) for i in range(cfg.n_train)] + [("test", i) for i in range(cfg.n_test)]
     t0 = time.perf_counter()

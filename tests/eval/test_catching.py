@@ -401,3 +401,22 @@ def test_restart_search_finds_the_catch_the_ascent_from_the_arms_palm_misses():
     assert off["catchable"] and not off["loop_feasible"] and off["plans_restarted"] == 0
     on, _ = runner(True).run("racket", 4)
     assert on["loop_feasible"] and on["plans_restarted"] > 0 and on["feasible_plans"] > 0
+
+
+def test_a_model_trained_with_another_mjcf_is_refused_with_its_retrain_command(tmp_path):
+    import shutil
+
+    from eval.catching import _REPO, CatchingEvalConfig, ModelPaths, _load_grasp
+    from torchcatch.exceptions import ModelFileError
+    from torchcatch.io import write_json
+
+    shutil.copy(_REPO / "models" / "grasp" / "box.safetensors", tmp_path / "box.safetensors")
+    cfg = CatchingEvalConfig(objects=["box"], throws=1, models=ModelPaths(grasp_dir=tmp_path))
+    used: dict[str, str] = {}
+    assert _load_grasp(cfg, "box", used) is not None  # no mjcf.json next to it: taken as it is
+    write_json(tmp_path / "mjcf.json", {"box.safetensors": "the digest of a box before an edit"})
+    with pytest.raises(
+        ModelFileError,
+        match=r"trained with another MJCF.*python -m train.graspable --config configs/grasp/box",
+    ):
+        _load_grasp(cfg, "box", used)

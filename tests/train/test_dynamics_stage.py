@@ -8,8 +8,9 @@ import yaml
 from torchcatch.config import from_dict, to_dict
 from torchcatch.exceptions import ConfigError, DataError
 from torchcatch.flight import BallisticModel, ObjectDynamics, forecast
+from torchcatch.provenance import object_digest
 from train.dynamics import DynamicsConfig, GridConfig, ensure_dataset, grid_search, physics_prior, run
-from train.throws import DataConfig, dataset_differences, object_model_digest
+from train.throws import DataConfig, dataset_differences
 
 TINY_DATA = {
     "object": "bottle",
@@ -127,7 +128,7 @@ def test_stage_writes_model_and_logs(stage):
 
 def test_dataset_differences_name_each_setting_and_the_object_model():
     cfg = from_dict(DataConfig, TINY_DATA)
-    manifest = {"config": to_dict(cfg), "object_model": object_model_digest("bottle")}
+    manifest = {"config": to_dict(cfg), "object_model": object_digest("bottle")}
     assert dataset_differences(manifest, cfg) == []
     more = from_dict(DataConfig, {**TINY_DATA, "n_train": 60, "out_dir": "elsewhere", "progress": True})
     assert dataset_differences(manifest, more) == []  # the same throws, more of them, elsewhere

@@ -76,7 +76,7 @@ def test_stage_runs_end_to_end_and_reruns_from_the_cache(tmp_path, monkeypatch):
     again = run(_tiny(tmp_path, models=["orientation"], plots=False))
     assert again["demos"]["from_cache"] and set(again["models"]) == {"orientation"}
     # demonstrations of another arm or hand model (its MJCF changed) are made again, though the settings are the same
-    monkeypatch.setattr("train.motion.model_digest", lambda robot, hand: "another model")
+    monkeypatch.setattr("torchcatch.provenance.arm_digest", lambda robot, hand: "another model")
     assert not run(_tiny(tmp_path, models=["orientation"], plots=False))["demos"]["from_cache"]
 
 

@@ -51,7 +51,7 @@ from torchcatch.exceptions import ConfigError, DataError, ModelFileError, NotFit
 from torchcatch.geometry import pose9_from_pR
 from torchcatch.io import atomic_path, load_model, read_json, save_model, write_json
 from torchcatch.mixtures import GaussianMixture
-from torchcatch.robot.chain import model_digest
+from torchcatch.provenance import grasp_digest
 from torchcatch.sim.objects import OBJECTS, GraspablePart, ObjectSpec, get_object
 
 __all__ = [
@@ -586,7 +586,7 @@ def _settings(
     spec = get_object(object_name)
     record = _graspable_record(spec)
     out["part"] = record["part"]  # the candidates are drawn around it: grasps of another part are not these
-    out["models"] = model_digest("iiwa", "torchcatch_hand", spec.body_xml())  # the rig the trials ran in
+    out["models"] = grasp_digest(object_name)  # the rig the trials ran in
     if spec.grasp_symmetries:  # the candidates depend on them (an object without any keeps its old caches)
         out["symmetries"] = record["symmetries"]
     return out

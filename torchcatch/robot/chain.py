@@ -140,6 +140,7 @@ def robot_model(
     return xml, dict(assets), end_frame, list(joints)
 
 
+@functools.lru_cache(maxsize=16)
 def model_digest(robot: str = "iiwa", hand: str = "torchcatch_hand", *extra: str) -> str:
     """SHA-256 of :func:`robot_model`'s MJCF and mesh files (and of the ``extra`` texts, e.g. an object's MJCF).
 
