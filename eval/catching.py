@@ -38,7 +38,6 @@ an error.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import math
 import os
@@ -76,7 +75,7 @@ from torchcatch.catching.online import (
 )
 from torchcatch.catching.planner import PlannerConfig
 from torchcatch.exceptions import ConfigError, ModelFileError, unknown
-from torchcatch.io import write_text
+from torchcatch.io import digest, write_text
 from torchcatch.sim.throws import ThrowAim, ThrowConfig
 
 _REPO = Path(__file__).resolve().parents[1]
@@ -591,11 +590,11 @@ def code_digest(cfg: CatchingEvalConfig) -> str:
         files += [f for f in root.rglob("*") if f.is_file()] if root.is_dir() else []
     reach = _resolve(Path(m.reach))
     files += [reach] if reach.is_file() else []
-    h = hashlib.sha256()
+    parts = []
     for f in sorted(set(files)):
         name = f.relative_to(_REPO) if f.is_relative_to(_REPO) else f  # the same in another checkout
-        h.update(str(name).encode() + b"\0" + f.read_bytes() + b"\0")
-    return h.hexdigest()
+        parts += [str(name), f.read_bytes()]
+    return digest(*parts)
 
 
 def _prepare_throw_dir(cfg: CatchingEvalConfig, throw_dir: Path) -> None:
@@ -619,7 +618,7 @@ def _prepare_throw_dir(cfg: CatchingEvalConfig, throw_dir: Path) -> None:
                 "without --resume to start over"
             )
         there, now = (config.flat_keys(yaml.safe_load(text) or {}) for text in (stamp.read_text(), ran))
-        diff = [f"{k}: {a!r} there, {b!r} now" for k, (a, b) in settings_diff(there, now).items()]
+        diff = config.describe_diff(settings_diff(there, now))
         if diff:
             raise ConfigError(
                 f"resume: the records in {throw_dir} are of other settings ({'; '.join(diff)}); resume with "

@@ -31,7 +31,7 @@ _EXPONENT_FLOAT = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)[eE][+-]?\d+")
 
 T = TypeVar("T")
 
-__all__ = ["from_dict", "to_dict", "load", "parse_cli", "dump", "flat_keys", "settings_diff"]
+__all__ = ["from_dict", "to_dict", "load", "parse_cli", "dump", "flat_keys", "settings_diff", "describe_diff"]
 
 
 def _type_name(tp: Any) -> str:
@@ -192,6 +192,11 @@ def settings_diff(
     (:func:`flat_keys`), leaving out the keys in ``ignore``; a key one of them lacks counts as None there."""
     keys = sorted(set(a) | set(b))
     return {k: [a.get(k), b.get(k)] for k in keys if k not in ignore and a.get(k) != b.get(k)}
+
+
+def describe_diff(diff: Mapping[str, Sequence[Any]]) -> list[str]:
+    """Each entry of a :func:`settings_diff` of stored settings against this run's as ``"key: A there, B now"``."""
+    return [f"{k}: {a!r} there, {b!r} now" for k, (a, b) in diff.items()]
 
 
 def _read_yaml(path: str | Path) -> dict[str, Any]:

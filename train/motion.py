@@ -576,9 +576,8 @@ def run(cfg: MotionStageConfig) -> dict[str, Any]:
     run_dir = Path(logger.log_dir)
     model_dir = cfg.model_dir
     meta = {"robot": robot.robot, "hand": robot.hand, "frame": "target", "n_demos": len(demos)}
-    mjcf = provenance.arm_digest(
-        robot.robot, robot.hand
-    )  # kept next to each model file (torchcatch.provenance)
+    # the arm's and hand's MJCF, kept next to each model file written (torchcatch.provenance)
+    mjcf = provenance.arm_digest(robot.robot, robot.hand)
     plt = _plt() if cfg.plots else None
     if plt is not None:
         fig = demos_figure(demos)

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from torchcatch.config import flat_keys, parse_cli, settings_diff, to_dict
+from torchcatch.config import describe_diff, flat_keys, parse_cli, settings_diff, to_dict
 from torchcatch.data.dataset import SPLITS, DatasetWriter
 from torchcatch.data.recording import Recording, RecordingConfig, sim_timestep_for, simulate_recording
 from torchcatch.exceptions import ConfigError, DataError
@@ -70,9 +70,7 @@ def dataset_differences(manifest: dict[str, Any], cfg: DataConfig) -> list[str]:
     """What makes the dataset of ``manifest`` not the one ``cfg`` generates: each differing setting ("throw.seed:
     0 there, 1 now", :data:`THROW_FREE` left out), or the object's MJCF edited since; empty when it is the same."""
     there, now = flat_keys(manifest.get("config", {})), flat_keys(to_dict(cfg))
-    out = [
-        f"{k}: {a!r} there, {b!r} now" for k, (a, b) in settings_diff(there, now, ignore=THROW_FREE).items()
-    ]
+    out = describe_diff(settings_diff(there, now, ignore=THROW_FREE))
     if manifest.get("object_model") != object_digest(cfg.object):
         out.append(
             f"the {cfg.object}'s MJCF (torchcatch/sim/assets/objects) is not the one its throws were simulated with"
