@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import multiprocessing
 from pathlib import Path
 
 import pytest
@@ -26,6 +27,26 @@ def test_a_model_of_another_mjcf_is_refused_by_name(tmp_path):
     ):
         provenance.check(model, "abd", "retrain me")
     provenance.check(tmp_path / "hammer.safetensors", "def", "retrain me")
+
+
+def _record_many(folder: str, worker: int) -> None:
+    for i in range(40):
+        provenance.record(Path(folder) / f"model_{worker}_{i}.safetensors", f"digest {worker} {i}")
+
+
+def test_stages_recording_into_one_folder_at_once_keep_every_entry(tmp_path):
+    """Each record is a read-modify-write of mjcf.json: unlocked, processes writing at once lose entries."""
+    ctx = multiprocessing.get_context(
+        "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+    )
+    workers = [ctx.Process(target=_record_many, args=(str(tmp_path), w)) for w in range(4)]
+    for w in workers:
+        w.start()
+    for w in workers:
+        w.join(timeout=60)
+        assert w.exitcode == 0
+    entries = read_json(tmp_path / provenance.SIDECAR)
+    assert entries == {f"model_{w}_{i}.safetensors": f"digest {w} {i}" for w in range(4) for i in range(40)}
 
 
 def test_the_digests_tell_the_models_apart():

@@ -28,6 +28,7 @@ __all__ = [
     "digest",
     "FORMAT_VERSION",
     "atomic_path",
+    "locked",
     "write_text",
     "write_json",
     "read_json",
@@ -57,6 +58,28 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     finally:
         if tmp_path.exists():
             tmp_path.unlink()
+
+
+@contextlib.contextmanager
+def locked(path: str | Path) -> Iterator[None]:
+    """Hold an exclusive lock on ``path`` (its ``.lock`` file beside it) for a read-modify-write of it.
+
+    Processes that update the same file under it take turns, so none loses another's change; the lock is
+    released when the body ends or the process dies. Where the OS has no ``fcntl`` (Windows) it does not lock.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        yield
+        return
+    with open(path.parent / f".{path.name}.lock", "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
 
 
 def digest(*parts: str | bytes) -> str:

@@ -13,7 +13,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from torchcatch.exceptions import ModelFileError
-from torchcatch.io import digest, read_json, write_json
+from torchcatch.io import digest, locked, read_json, write_json
 
 __all__ = ["SIDECAR", "arm_digest", "object_digest", "grasp_digest", "record", "check"]
 
@@ -43,12 +43,16 @@ def grasp_digest(name: str, robot: str = "iiwa", hand: str = "torchcatch_hand") 
 
 
 def record(model_path: str | Path, mjcf: str) -> Path:
-    """Keep ``mjcf`` (a digest above) as the MJCF ``model_path`` was trained with, in its folder's ``mjcf.json``."""
+    """Keep ``mjcf`` (a digest above) as the MJCF ``model_path`` was trained with, in its folder's ``mjcf.json``.
+
+    The update holds the sidecar's lock, so stages training into one folder at once keep every entry.
+    """
     model_path = Path(model_path)
     sidecar = model_path.parent / SIDECAR
-    entries = read_json(sidecar) if sidecar.is_file() else {}
-    entries[model_path.name] = mjcf
-    return write_json(sidecar, dict(sorted(entries.items())))
+    with locked(sidecar):
+        entries = read_json(sidecar) if sidecar.is_file() else {}
+        entries[model_path.name] = mjcf
+        return write_json(sidecar, dict(sorted(entries.items())))
 
 
 def check(model_path: str | Path, mjcf: str, retrain: str) -> None:
