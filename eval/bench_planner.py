@@ -450,6 +450,11 @@ def run(cfg: BenchPlannerConfig) -> dict:
     grasp, g_thr = _load_or_build(cfg.grasp_model, lambda r: handle_mixture(cfg.n_grasp, r), rng)
     reach, r_thr = _load_or_build(cfg.reach_model, lambda r: reach_mixture(cfg.n_reach, r), rng)
     pcfg = dataclasses.replace(cfg.planner, grasp_log_threshold=g_thr, reach_log_threshold=r_thr)
+    if pcfg.palm_lean_deg != 0.0:
+        raise ConfigError(
+            f"key 'planner.palm_lean_deg': the NumPy reference has eq. 12 on the palm normal only, got "
+            f"{pcfg.palm_lean_deg!r}; use 0"
+        )
     planner = CatchPlanner(grasp, reach, pcfg)
     problems = [throw(cfg.n_slices, rng) for _ in range(cfg.n_problems)]
 

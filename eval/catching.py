@@ -157,6 +157,10 @@ class CatchingEvalConfig:
         approach: per-object ``catcher.motion.approach`` (``"ds"``: the paper's timed SEDS DS; ``"joint"``:
             straight in joint space to the target's IK solution, the path the joint-reach check times), for
             the objects named.
+        palm_lean: per-object ``planner.palm_lean_deg`` (eq. 12's axis turned from the palm normal toward the
+            fingers, degrees), for the objects named. A box that slides toward the open finger tips leaves the hand
+            (the thumb, open toward the wrist, meets it on the way in); one that comes toward the wrist is stopped
+            by the thumb and held.
         sliding_mass: objects whose dynamics are a :class:`~torchcatch.flight.SlidingMassModel` (the water as
             a hidden state), each mapped to the object whose learned model gives the air on the same shell
             (``{water_bottle: bottle}``); the others use ``<dynamics_dir>/<object>.safetensors``.
@@ -200,6 +204,7 @@ class CatchingEvalConfig:
     close_lead: dict[str, float] = dataclasses.field(default_factory=dict)
     ekf_init_frames: dict[str, int] = dataclasses.field(default_factory=dict)
     approach: dict[str, str] = dataclasses.field(default_factory=dict)
+    palm_lean: dict[str, float] = dataclasses.field(default_factory=dict)
     sliding_mass: dict[str, str] = dataclasses.field(default_factory=dict)
     planner: PlannerConfig = dataclasses.field(default_factory=lambda: PlannerConfig(palm_axis="+x"))
     classify: ClassifyConfig = dataclasses.field(default_factory=ClassifyConfig)
@@ -236,6 +241,11 @@ class CatchingEvalConfig:
         for name, way in _per_object("approach", self.approach):
             if way not in APPROACHES:
                 raise ConfigError(f"key 'approach.{name}': {unknown('approach', way, APPROACHES)}")
+        for name, lean in _per_object("palm_lean", self.palm_lean):
+            try:
+                dataclasses.replace(self.planner, palm_lean_deg=float(lean))
+            except (ConfigError, TypeError, ValueError) as err:
+                raise ConfigError(f"key 'palm_lean.{name}': {err}") from err
         for name, air in self.sliding_mass.items():
             for key, value in ((name, name), (f"{name}: {air}", air)):
                 if value not in _ALL_OBJECTS:
@@ -270,6 +280,12 @@ class CatchingEvalConfig:
         if not changes:
             return catcher
         return dataclasses.replace(catcher, motion=dataclasses.replace(catcher.motion, **changes))
+
+    def planner_for(self, name: str) -> PlannerConfig:
+        """The catch planner's config for object ``name``: ``planner`` with its ``palm_lean`` if it is set."""
+        if name in self.palm_lean:
+            return dataclasses.replace(self.planner, palm_lean_deg=float(self.palm_lean[name]))
+        return self.planner
 
     @property
     def object_list(self) -> list[str]:
@@ -447,7 +463,7 @@ class ThrowRunner:
             from torchcatch.catching.online import Catcher
 
             chain, reach, pos, ori, cds = self._shared_parts()
-            planner = CatchPlanner(_load_grasp(self.cfg, name, self.used), reach, self.cfg.planner)
+            planner = CatchPlanner(_load_grasp(self.cfg, name, self.used), reach, self.cfg.planner_for(name))
             dynamics = _load_dynamics(self.cfg, name, self.used)
             catcher = Catcher(
                 chain,
@@ -743,6 +759,7 @@ def _metrics(cfg: CatchingEvalConfig, records: list[dict[str, Any]], wall: float
     out["close_lead"] = {name: cfg.catcher_for(name).motion.close_lead for name in cfg.object_list}
     out["ekf_init_frames"] = {name: cfg.catcher_for(name).ekf_init_frames for name in cfg.object_list}
     out["approach"] = {name: cfg.catcher_for(name).motion.approach for name in cfg.object_list}
+    out["palm_lean_deg"] = {name: cfg.planner_for(name).palm_lean_deg for name in cfg.object_list}
     out["servo_lead"] = cfg.catcher_for(cfg.object_list[0]).motion.servo_lead  # the same for every object
     out["workers"] = cfg.workers
     out["wall_s"] = wall

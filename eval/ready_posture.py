@@ -77,7 +77,7 @@ def catch_targets(cfg: ReadyConfig, ev: CatchingEvalConfig) -> tuple[torch.Tenso
     rng = np.random.default_rng(cfg.seed)
     P, R, names = [], [], []
     for name in ev.object_list:
-        planner = CatchPlanner(_load_grasp(ev, name, runner.used), reach, ev.planner)
+        planner = CatchPlanner(_load_grasp(ev, name, runner.used), reach, ev.planner_for(name))
         throw = throw_for(ev, name)
         for _ in range(cfg.throws):
             init = sample_throw(name, throw, rng)

@@ -210,6 +210,12 @@ approach: {box: joint}       # per object over catcher.motion.approach: the box'
                              # 39/33/38/38 against 40/37/36/31/34/37 (20 gained, 3 lost). Every object (seeds 1000,
                              # 4000): 171 and 174 against 178 and 173 (hammers and rackets bounce: success ->
                              # bounced 11)
+palm_lean: {box: 30.0}       # deg, per object over planner.palm_lean_deg: eq. 12's axis turned from the palm normal toward
+                             # the fingers, so the box comes from the finger tips' side toward the wrist, where the
+                             # open thumb stops it (seeds 1000-6000, 19 of 23 bounced boxes slid toward the open
+                             # tips). Boxes on the throws counted both ways, seeds 5000 / 6000 / 1000 / 4000 / 2000
+                             # / 3000: 46 / 39 / 44 / 43 / 38 / 43 against 38 / 33 / 42 / 44 / 38 / 39 (20 deg: 44 /
+                             # 36 / 43 / 43 / 40 / 40; 40 deg on 5000 / 6000: 44 / 35)
 # The water bottle's dynamics: the water as a hidden state (torchcatch.flight.SlidingMassModel, 20-D EKF), the air
 # from the empty bottle's learned model (the same shell). Seed 1000: 32 against 20 of 39 water bottles caught with
 # its own 14-D SVRs (the true flight: 34); {}: every object its own <dynamics_dir>/<object>.safetensors.

@@ -295,6 +295,76 @@ def test_numba_search_equals_torch_search() -> None:
         assert (a.slice_kept == b.slice_kept).all() and (a.slice_feasible == b.slice_feasible).all()
 
 
+@pytest.mark.parametrize("lean_deg", [30.0, -20.0])
+def test_a_leaned_palm_cone_holds_in_every_slice_and_both_searches_agree(lean_deg: float) -> None:
+    # eq. 12 on the palm normal turned toward +z: every slice's pose meets it, the reported cosine is the
+    # leaned axis's, and the compiled search (its retraction and rules) equals the torch one.
+    grasp, reach, thr, pr = _problem(43, K=5, L=7, T=20)
+    kw = {"dtype": "float64", "palm_axis": "-x", "ascent": "mean_shift", "palm_lean_deg": lean_deg}
+    a = _plan(_planner(grasp, reach, thr, backend="numba", prune_slices=False, candidates=6, **kw), pr)
+    b = _plan(_planner(grasp, reach, thr, backend="torch", candidates=35, **kw), pr)
+    plain = _plan(
+        _planner(
+            grasp,
+            reach,
+            thr,
+            backend="numba",
+            prune_slices=False,
+            candidates=6,
+            **dict(kw, palm_lean_deg=0.0),
+        ),
+        pr,
+    )
+    R = gram_schmidt(a.slice_eta[:, 3:6], a.slice_eta[:, 6:9]).numpy()
+    lean = math.radians(lean_deg)
+    axis = -(math.cos(lean) * R[:, :, 0] + math.sin(lean) * R[:, :, 2])
+    inc = -pr["v"] / np.linalg.norm(pr["v"], axis=-1, keepdims=True)
+    cos = (axis * inc).sum(-1)
+    assert (cos >= 0.5 - 1e-6).all()
+    np.testing.assert_allclose(a.slice_palm_cos.numpy(), cos, atol=1e-9)
+    assert not torch.allclose(a.slice_eta, plain.slice_eta, atol=1e-3)  # the lean moves the poses
+    assert a.index == b.index and a.feasible == b.feasible
+    torch.testing.assert_close(a.slice_eta, b.slice_eta, atol=1e-7, rtol=0)
+    torch.testing.assert_close(a.slice_palm_cos, b.slice_palm_cos, atol=1e-7, rtol=0)
+    assert (a.slice_feasible == b.slice_feasible).all()
+    planner = _planner(grasp, reach, thr, backend="numba", **kw)
+    for t in range(0, 20, 5):  # the one-pose rules agree with the search's
+        fig = planner.pose_figures(a.slice_eta[t], pr["p"][t], pr["R"][t], pr["v"][t])
+        assert fig.palm_cos == pytest.approx(float(a.slice_palm_cos[t]), abs=1e-9)
+
+
+def test_a_leaned_retraction_equals_project_palm_with_the_lean() -> None:
+    from torchcatch.catching.planner import _nb_retract
+
+    g = torch.Generator().manual_seed(2)
+    T = 300
+    eta = torch.randn(T, 10, generator=g, dtype=torch.float64)
+    eta[:, 9] = 1.0
+    u = _incoming(torch.randn(T, 3, generator=g, dtype=torch.float64))
+    d, lean = 0.5, math.radians(25.0)
+    cos_t = d + _PALM_MARGIN
+    lc, ls = math.cos(lean), math.sin(lean)
+    got = _retract(eta, u, torch.full((T, 1), cos_t), 0, 1.0, cos_t, math.sqrt(1 - cos_t**2), (lc, ls))
+    R = project_palm(gram_schmidt(eta[:, 3:6], eta[:, 6:9]), u, d, "+x", lean_deg=25.0)
+    torch.testing.assert_close(got[:, 3:6], R[..., :, 0], atol=1e-10, rtol=0)
+    torch.testing.assert_close(got[:, 6:9], R[..., :, 1], atol=1e-10, rtol=0)
+    axis = lc * R[..., :, 0] + ls * R[..., :, 2]
+    assert ((axis * u).sum(-1) >= d).all()
+    for i in range(0, T, 10):  # the compiled retraction is the same map
+        e = eta[i, :9].numpy().copy()
+        _nb_retract(e, u[i].numpy(), True, 0, 1.0, cos_t, math.sqrt(1 - cos_t**2), lc, ls)
+        np.testing.assert_allclose(e[3:], got[i, 3:9].numpy(), atol=1e-10)
+
+
+def test_palm_lean_is_checked() -> None:
+    with pytest.raises(ConfigError, match=r"key 'palm_lean_deg': expected an angle in \(-90, 90\) degrees"):
+        PlannerConfig(palm_lean_deg=95.0)
+    with pytest.raises(
+        ConfigError, match="key 'palm_lean_deg': .*needs palm_axis '\\+x' or '-x', got '\\+y'"
+    ):
+        PlannerConfig(palm_axis="+y", palm_lean_deg=10.0)
+
+
 def test_compiled_tangent_system_equals_the_dense_products() -> None:
     # The ascent step's H = J^T (Omega Ag Omega^T + Ar) J by cross products equals the dense 9 x 6 products.
     from torchcatch.catching.planner import _nb_rotate_add, _nb_tangent_sandwich

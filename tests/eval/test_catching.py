@@ -93,6 +93,19 @@ def test_approach_per_object_overrides_that_objects_motion_only():
         config.from_dict(CatchingEvalConfig, {"approach": {"box": "straight"}})
 
 
+def test_palm_lean_per_object_overrides_that_objects_planner_only():
+    from eval.catching import CatchingEvalConfig
+
+    cfg = config.from_dict(CatchingEvalConfig, {"palm_lean": {"box": 30.0}})
+    assert cfg.planner_for("box").palm_lean_deg == 30.0
+    assert cfg.planner_for("box").palm_d == cfg.planner.palm_d  # the rest kept
+    assert cfg.planner_for("hammer") is cfg.planner and cfg.planner.palm_lean_deg == 0.0
+    with pytest.raises(ConfigError, match="key 'palm_lean': unknown object 'bx'"):
+        config.from_dict(CatchingEvalConfig, {"palm_lean": {"bx": 30.0}})
+    with pytest.raises(ConfigError, match=r"key 'palm_lean.box': key 'palm_lean_deg': expected an angle in"):
+        config.from_dict(CatchingEvalConfig, {"palm_lean": {"box": 120.0}})
+
+
 def test_servo_feedforward_sets_every_objects_servo_lead_to_the_servos_lag():
     from eval.catching import CatchingEvalConfig
     from torchcatch.sim.robot import servo_lag

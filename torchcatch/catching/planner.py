@@ -128,6 +128,10 @@ class PlannerConfig:
     prune_ratio: float = 1e-3  # ... unless lighter than this times the heaviest
     palm_d: float = 0.5  # eq. 12: cos of the largest angle between palm normal and -v (0.5: 60 deg)
     palm_axis: Literal["+x", "-x", "+y", "-y", "+z", "-z"] = "-x"  # palm normal = sign * R[:, axis]
+    # eq. 12's axis turned this many degrees from the palm normal toward the fingers (+z of a palm frame
+    # whose normal is +-x): the object must come from the finger tips' side, moving toward the wrist.
+    # 0: the paper's palm normal. Only with palm_axis +-x.
+    palm_lean_deg: float = 0.0
     selection: Literal["max_likelihood", "earliest_feasible"] = "max_likelihood"
     init_distance: Literal["pose9", "position"] = "pose9"  # metric to pick the start component
     # torch: the compute dtype; numba: float64 inside, results in this dtype
@@ -172,6 +176,15 @@ class PlannerConfig:
             raise ConfigError(f"key 'palm_d': expected a cosine in (-1, 1), got {self.palm_d!r}")
         if self.palm_axis not in _PALM_AXES:
             raise ConfigError(str(unknown("palm axis", self.palm_axis, _PALM_AXES)))
+        if not -90.0 < self.palm_lean_deg < 90.0:
+            raise ConfigError(
+                f"key 'palm_lean_deg': expected an angle in (-90, 90) degrees, got {self.palm_lean_deg!r}"
+            )
+        if self.palm_lean_deg != 0.0 and self.palm_axis not in ("+x", "-x"):
+            raise ConfigError(
+                f"key 'palm_lean_deg': leans the palm normal toward +z, so it needs palm_axis '+x' or '-x', "
+                f"got {self.palm_axis!r}"
+            )
         if self.dtype not in _DTYPES:
             raise ConfigError(str(unknown("dtype", self.dtype, _DTYPES)))
         if self.ascent not in ("newton", "mean_shift"):
@@ -474,7 +487,7 @@ def _palm_spec(axis: str) -> tuple[int, float]:
     return "xyz".index(axis[1]), (-1.0 if axis[0] == "-" else 1.0)
 
 
-def project_palm(R: Tensor, incoming: Tensor, d: float, axis: str = "-x") -> Tensor:
+def project_palm(R: Tensor, incoming: Tensor, d: float, axis: str = "-x", lean_deg: float = 0.0) -> Tensor:
     """Rotate each R by the smallest angle that makes its palm normal satisfy eq. 12.
 
     The palm normal is ``n = sign * R[:, axis]``; the constraint is ``dot(n, u) >= d`` with u the
@@ -486,12 +499,17 @@ def project_palm(R: Tensor, incoming: Tensor, d: float, axis: str = "-x") -> Ten
         incoming: (..., 3) unit vectors -v / |v|, or zero where the object has no velocity.
         d: cosine threshold in (-1, 1).
         axis: one of "+x", "-x", "+y", "-y", "+z", "-z".
+        lean_deg: the constraint's axis turned this far from the palm normal toward ``R[:, 2]``
+            (:attr:`PlannerConfig.palm_lean_deg`; an x axis only).
 
     Returns:
         (..., 3, 3) rotations satisfying the constraint.
     """
     col, sign = _palm_spec(axis)
     n = sign * R[..., :, col]
+    if lean_deg != 0.0:
+        lean = math.radians(lean_deg)
+        n = sign * (math.cos(lean) * R[..., :, col] + math.sin(lean) * R[..., :, 2])
     c = (n * incoming).sum(-1)
     target = math.acos(min(d + _PALM_MARGIN, 1.0))
     phi = (torch.acos(c.clamp(-1.0, 1.0)) - target).clamp_min(0.0)
@@ -509,11 +527,27 @@ def project_palm(R: Tensor, incoming: Tensor, d: float, axis: str = "-x") -> Ten
     return rotated.mT
 
 
-def _palm_cos(eta: Tensor, u: Tensor, moving: Tensor, palm_col: int, palm_sign: float) -> Tensor:
+def _palm_normal(
+    e1: Tensor, e2: Tensor, palm_col: int, palm_sign: float, lean: tuple[float, float]
+) -> Tensor:
+    """The axis of eq. 12 for orientation columns ``e1, e2 (N, 3)``: ``sign * R[:, col]``, turned toward the
+    frame's z by the lean ``(cos, sin)`` (``(1, 0)``: the palm normal itself; only for col 0)."""
+    if lean[1] != 0.0:
+        return palm_sign * (lean[0] * e1 + lean[1] * torch.linalg.cross(e1, e2, dim=-1))
+    return (e1, e2, torch.linalg.cross(e1, e2, dim=-1) if palm_col == 2 else e1)[palm_col] * palm_sign
+
+
+def _palm_cos(
+    eta: Tensor,
+    u: Tensor,
+    moving: Tensor,
+    palm_col: int,
+    palm_sign: float,
+    lean: tuple[float, float] = (1.0, 0.0),
+) -> Tensor:
     """``(N,)`` dot(palm normal, u) of the poses ``eta (N, 9)`` for incoming directions ``u (N, 3)``; 1 where
-    ``moving (N, 1)`` is False (no direction: eq. 12 is void)."""
-    e1, e2 = eta[:, 3:6], eta[:, 6:9]
-    n = (e1, e2, torch.linalg.cross(e1, e2, dim=-1) if palm_col == 2 else e1)[palm_col] * palm_sign
+    ``moving (N, 1)`` is False (no direction: eq. 12 is void). ``lean``: see :func:`_palm_normal`."""
+    n = _palm_normal(eta[:, 3:6], eta[:, 6:9], palm_col, palm_sign, lean)
     return torch.where(moving.squeeze(-1), (n * u).sum(-1), 1.0)
 
 
@@ -672,7 +706,14 @@ def _log_terms(x_obj: Tensor, eta: Tensor, f: _FastTerms) -> tuple[Tensor, Tenso
 
 
 def _retract(
-    eta: Tensor, u: Tensor, palm_thr: Tensor, palm_col: int, palm_sign: float, cos_t: float, sin_t: float
+    eta: Tensor,
+    u: Tensor,
+    palm_thr: Tensor,
+    palm_col: int,
+    palm_sign: float,
+    cos_t: float,
+    sin_t: float,
+    lean: tuple[float, float] = (1.0, 0.0),
 ) -> Tensor:
     """Gram-Schmidt on the orientation columns, then the palm-cone projection, in plain arithmetic.
 
@@ -681,13 +722,14 @@ def _retract(
     sent to the cone boundary ``n' = cos_t u + sin_t (n - (n.u) u) / |...|`` and the frame turned by
     the rotation taking n to n' in their plane, ``v -> v - (m.v) / (1 + n.n') m + 2 (n.v) n'`` with
     ``m = n + n'`` (the composition of two reflections): the same smallest rotation as
-    :func:`project_palm`, without trigonometric calls.
+    :func:`project_palm`, without trigonometric calls. With a ``lean`` (:func:`_palm_normal`) the leaned
+    axis is n.
     """
     x, y = eta[:, 3:6], eta[:, 6:9]
     e1 = x * torch.rsqrt((x * x).sum(-1, keepdim=True).clamp_min(1e-24))
     y = y - (e1 * y).sum(-1, keepdim=True) * e1
     e2 = y * torch.rsqrt((y * y).sum(-1, keepdim=True).clamp_min(1e-24))
-    n = (e1, e2, torch.linalg.cross(e1, e2, dim=-1) if palm_col == 2 else e1)[palm_col] * palm_sign
+    n = _palm_normal(e1, e2, palm_col, palm_sign, lean)
     c = (n * u).sum(-1, keepdim=True)
     perp = n - c * u
     s2 = (perp * perp).sum(-1, keepdim=True)
@@ -697,7 +739,10 @@ def _retract(
     n_new = torch.where(c < palm_thr, cos_t * u + sin_t * perp, n)
     m = n + n_new
     k = m / (1.0 + (n * n_new).sum(-1, keepdim=True))
-    if palm_col == 0:
+    if lean[1] != 0.0:  # n is no column: the whole rotation on both
+        e1 = e1 - (k * e1).sum(-1, keepdim=True) * m + 2.0 * (n * e1).sum(-1, keepdim=True) * n_new
+        e2 = e2 - (k * e2).sum(-1, keepdim=True) * m + 2.0 * (n * e2).sum(-1, keepdim=True) * n_new
+    elif palm_col == 0:
         e1, e2 = palm_sign * n_new, e2 - (k * e2).sum(-1, keepdim=True) * m
     elif palm_col == 1:
         e1, e2 = e1 - (k * e1).sum(-1, keepdim=True) * m, palm_sign * n_new
@@ -722,6 +767,7 @@ def _search(
     palm_sign: float,
     palm_d: float,
     tol: float,
+    palm_lean: tuple[float, float] = (1.0, 0.0),
 ) -> tuple[Tensor, ...]:
     """The search of :meth:`CatchPlanner.plan` over all T slices: start, ascent, final densities.
 
@@ -774,6 +820,7 @@ def _search(
         palm_sign,
         cos_t,
         sin_t,
+        palm_lean,
     )
     start = eta
 
@@ -789,14 +836,14 @@ def _search(
         d = torch.linalg.solve(Y[:, :6, :6], Y[:, :6, 6:])
         prev = eta
         eta = torch.baddbmm(eta.unsqueeze(-1), JX[:, :, :6], d, alpha=-step_size).squeeze(-1)
-        eta = _retract(eta, u, palm_thr, palm_col, palm_sign, cos_t, sin_t)
+        eta = _retract(eta, u, palm_thr, palm_col, palm_sign, cos_t, sin_t, palm_lean)
         # The palm projection can undo most of a step (d stays large on the cone): watch eta itself.
         if tol > 0.0 and float((eta - prev).abs().amax()) < tol:
             break
 
     x_obj = torch.bmm(M, eta.unsqueeze(-1))[:, :9, 0]
     lg, lr = _log_terms(x_obj, eta[:, :9], f)
-    palm_cos = _palm_cos(eta, u, moving, palm_col, palm_sign)
+    palm_cos = _palm_cos(eta, u, moving, palm_col, palm_sign, palm_lean)
     return (
         eta[:, :9],
         start[:, :9],
@@ -834,8 +881,9 @@ _BOUND_BAND = 12.0
 _REFINE_BAND = 3.0
 
 
-def _nb_retract(e, u, moving, col, sign, cos_t, sin_t):
-    """In place on e (9,): Gram-Schmidt on e[3:6], e[6:9], then the palm cone (as :func:`_retract`).
+def _nb_retract(e, u, moving, col, sign, cos_t, sin_t, lc, ls):
+    """In place on e (9,): Gram-Schmidt on e[3:6], e[6:9], then the palm cone (as :func:`_retract`; ``lc, ls``
+    the lean's cosine and sine, :func:`_palm_normal`).
 
     Returns whether the palm was projected onto the cone.
     """
@@ -849,7 +897,11 @@ def _nb_retract(e, u, moving, col, sign, cos_t, sin_t):
     s = 1.0 / math.sqrt(max(b0 * b0 + b1 * b1 + b2 * b2, 1e-24))
     b0, b1, b2 = b0 * s, b1 * s, b2 * s
     if moving:
-        if col == 0:
+        if ls != 0.0:  # the leaned axis: no column, so the rotation below turns both columns whole
+            n0 = sign * (lc * a0 + ls * (a1 * b2 - a2 * b1))
+            n1 = sign * (lc * a1 + ls * (a2 * b0 - a0 * b2))
+            n2 = sign * (lc * a2 + ls * (a0 * b1 - a1 * b0))
+        elif col == 0:
             n0, n1, n2 = sign * a0, sign * a1, sign * a2
         elif col == 1:
             n0, n1, n2 = sign * b0, sign * b1, sign * b2
@@ -867,7 +919,7 @@ def _nb_retract(e, u, moving, col, sign, cos_t, sin_t):
             if s2 > 1e-12:
                 s = 1.0 / math.sqrt(s2)
                 q0, q1, q2 = q0 * s, q1 * s, q2 * s
-            elif col == 0:
+            elif col == 0 or ls != 0.0:
                 q0, q1, q2 = b0, b1, b2
             else:
                 q0, q1, q2 = a0, a1, a2
@@ -876,16 +928,24 @@ def _nb_retract(e, u, moving, col, sign, cos_t, sin_t):
             m2 = cos_t * u[2] + sin_t * q2
             den = 1.0 + n0 * m0 + n1 * m1 + n2 * m2
             k0, k1, k2 = n0 + m0, n1 + m1, n2 + m2  # m = n + n'; the new palm normal is (m0, m1, m2)
-            if col != 0:
-                f = (k0 * a0 + k1 * a1 + k2 * a2) / den
-                a0, a1, a2 = a0 - f * k0, a1 - f * k1, a2 - f * k2
+            if ls != 0.0:  # v -> v - (k.v) / den k + 2 (n.v) n' on both columns
+                fa = (k0 * a0 + k1 * a1 + k2 * a2) / den
+                ga = 2.0 * (n0 * a0 + n1 * a1 + n2 * a2)
+                fb = (k0 * b0 + k1 * b1 + k2 * b2) / den
+                gb = 2.0 * (n0 * b0 + n1 * b1 + n2 * b2)
+                a0, a1, a2 = a0 - fa * k0 + ga * m0, a1 - fa * k1 + ga * m1, a2 - fa * k2 + ga * m2
+                b0, b1, b2 = b0 - fb * k0 + gb * m0, b1 - fb * k1 + gb * m1, b2 - fb * k2 + gb * m2
             else:
-                a0, a1, a2 = sign * m0, sign * m1, sign * m2
-            if col != 1:
-                f = (k0 * b0 + k1 * b1 + k2 * b2) / den
-                b0, b1, b2 = b0 - f * k0, b1 - f * k1, b2 - f * k2
-            else:
-                b0, b1, b2 = sign * m0, sign * m1, sign * m2
+                if col != 0:
+                    f = (k0 * a0 + k1 * a1 + k2 * a2) / den
+                    a0, a1, a2 = a0 - f * k0, a1 - f * k1, a2 - f * k2
+                else:
+                    a0, a1, a2 = sign * m0, sign * m1, sign * m2
+                if col != 1:
+                    f = (k0 * b0 + k1 * b1 + k2 * b2) / den
+                    b0, b1, b2 = b0 - f * k0, b1 - f * k1, b2 - f * k2
+                else:
+                    b0, b1, b2 = sign * m0, sign * m1, sign * m2
     e[3], e[4], e[5] = a0, a1, a2
     e[6], e[7], e[8] = b0, b1, b2
     return projected
@@ -1275,7 +1335,7 @@ def _nb_search(
     mu_r, P_r, c_r, lam_r, h_r, cov_r,
     log_wk, log_wl, P_kl, c_kl, e_kl,
     n_cand, n_keep, steps, step_size, log_ratio, position_only, col, sign, palm_d, tol,
-    thr_g, thr_r, prune_slices, best_only, newton, shell, stride, out,
+    thr_g, thr_r, prune_slices, best_only, newton, shell, stride, out, lean_c, lean_s,
 ):  # fmt: skip
     """The search of :meth:`CatchPlanner.plan` (same steps as :func:`_search`), slice by slice.
 
@@ -1475,7 +1535,7 @@ def _nb_search(
         if not skip:
             # Near being skipped, the exact pairs' maxima are refined by the palm cone (its column linear
             # in eta): cos palm_d, the margin below the retraction's cos_t, so rounding cannot break it.
-            refine = prune_slices and moving[t] and col < 2 and tight - line < _REFINE_BAND
+            refine = prune_slices and moving[t] and col < 2 and lean_s == 0.0 and tight - line < _REFINE_BAND
             moved_sum = 0.0
             if refine:
                 for a in range(3):
@@ -1563,7 +1623,7 @@ def _nb_search(
         if skip:
             for i in range(9):
                 e[i] = hand[i]
-            hand_moved = _nb_retract(e, u[t], moving[t], col, sign, cos_t, sin_t)
+            hand_moved = _nb_retract(e, u[t], moving[t], col, sign, cos_t, sin_t, lean_c, lean_s)
             out[t, 21] = 0.0
         else:
             # the kept component closest to the hand (eq. 9 means)
@@ -1590,7 +1650,7 @@ def _nb_search(
             if kept == 0:
                 for i in range(9):
                     e[i] = hand[i]
-            on_cone = _nb_retract(e, u[t], moving[t], col, sign, cos_t, sin_t)
+            on_cone = _nb_retract(e, u[t], moving[t], col, sign, cos_t, sin_t, lean_c, lean_s)
             for i in range(9):
                 out[t, 9 + i] = e[i]
             # ascent (eq. 11): Gauss-Newton on the mean-shift quadratic in the tangent space
@@ -1664,7 +1724,7 @@ def _nb_search(
                     e[3 * blk] += step_size * (w1 * r2 - w2 * r1)
                     e[3 * blk + 1] += step_size * (w2 * r0 - w0 * r2)
                     e[3 * blk + 2] += step_size * (w0 * r1 - w1 * r0)
-                on_cone = _nb_retract(e, u[t], moving[t], col, sign, cos_t, sin_t)
+                on_cone = _nb_retract(e, u[t], moving[t], col, sign, cos_t, sin_t, lean_c, lean_s)
                 # The palm projection can undo most of a step: watch eta itself.
                 moved = 0.0
                 for i in range(9):
@@ -1690,7 +1750,7 @@ def _nb_search(
             if skip and not hand_moved:
                 hand_lrt = lrt
         out[t, 18], out[t, 19] = lgt, lrt
-        palm, in_shell = _nb_palm_and_shell(e, u[t], moving[t], col, sign, shell)
+        palm, in_shell = _nb_palm_and_shell(e, u[t], moving[t], col, sign, shell, lean_c, lean_s)
         out[t, 20] = palm
         feasible = lgt >= thr_g and lrt >= thr_r and palm >= palm_d and in_shell
         out[t, 22] = 1.0 if feasible else 0.0
@@ -1703,7 +1763,9 @@ def _nb_search(
     return True, index, any_feasible
 
 
-def _nb_fill_skipped(out, R, p, v, mu_g, P_g, c_g, mu_r, P_r, c_r, thr_g, thr_r, col, sign, palm_d, shell):
+def _nb_fill_skipped(
+    out, R, p, v, mu_g, P_g, c_g, mu_r, P_r, c_r, thr_g, thr_r, col, sign, palm_d, shell, lc, ls
+):  # fmt: skip
     """The densities, palm cosine and feasibility of the slices :func:`_nb_search` skipped by their bounds
     (``out[t, 18]`` NaN), at the hand pose it wrote there, as the search computes them for its other slices."""
     for t in range(out.shape[0]):
@@ -1711,7 +1773,7 @@ def _nb_fill_skipped(out, R, p, v, mu_g, P_g, c_g, mu_r, P_r, c_r, thr_g, thr_r,
             continue
         lgt, lrt, palm, _, feasible = _nb_pose_figures(
             out[t, :9].copy(), R[t], p[t], v[t], mu_g, P_g, c_g, mu_r, P_r, c_r, thr_g, thr_r, col, sign, palm_d,
-            shell,
+            shell, lc, ls,
         )  # fmt: skip
         out[t, 18], out[t, 19], out[t, 20] = lgt, lrt, palm
         out[t, 22] = 1.0 if feasible else 0.0
@@ -1730,12 +1792,17 @@ def _nb_pose_log_probs(e, Rt, pt, mu_g, P_g, c_g, mu_r, P_r, c_r):
     )
 
 
-def _nb_palm_and_shell(e, u, moving, col, sign, shell):
+def _nb_palm_and_shell(e, u, moving, col, sign, shell, lc, ls):
     """``(palm_cos, in_shell)`` of the pose ``e (9,)``: dot(palm normal, u) for the incoming direction ``u (3,)``
     (1 when not ``moving``), and whether the wrist centre ``p + R offset`` lies within ``[r_min, r_max]`` of
-    the shoulder (``shell`` = [on, offset, centre, r_min, r_max]; True when off)."""
+    the shoulder (``shell`` = [on, offset, centre, r_min, r_max]; True when off). ``lc, ls``: the lean's
+    cosine and sine (:func:`_palm_normal`)."""
     if moving:
-        if col == 0:
+        if ls != 0.0:
+            n0 = lc * e[3] + ls * (e[4] * e[8] - e[5] * e[7])
+            n1 = lc * e[4] + ls * (e[5] * e[6] - e[3] * e[8])
+            n2 = lc * e[5] + ls * (e[3] * e[7] - e[4] * e[6])
+        elif col == 0:
             n0, n1, n2 = e[3], e[4], e[5]
         elif col == 1:
             n0, n1, n2 = e[6], e[7], e[8]
@@ -1761,7 +1828,9 @@ def _nb_palm_and_shell(e, u, moving, col, sign, shell):
     return palm, in_shell
 
 
-def _nb_pose_figures(e, Rt, pt, v, mu_g, P_g, c_g, mu_r, P_r, c_r, thr_g, thr_r, col, sign, palm_d, shell):
+def _nb_pose_figures(
+    e, Rt, pt, v, mu_g, P_g, c_g, mu_r, P_r, c_r, thr_g, thr_r, col, sign, palm_d, shell, lc, ls
+):  # fmt: skip
     """``(log p_grasp, log p_reach, palm_cos, in_shell, feasible)`` of one pose ``e (9,)`` at one slice (object
     rotation ``Rt``, position ``pt``, velocity ``v``), by the search's rules: both thresholds, the palm cone, the
     shell."""
@@ -1773,14 +1842,16 @@ def _nb_pose_figures(e, Rt, pt, v, mu_g, P_g, c_g, mu_r, P_r, c_r, thr_g, thr_r,
         s = -1.0 / math.sqrt(s2)
         for a in range(3):
             u[a] = v[a] * s
-    palm, in_shell = _nb_palm_and_shell(e, u, moving, col, sign, shell)
+    palm, in_shell = _nb_palm_and_shell(e, u, moving, col, sign, shell, lc, ls)
     return lg, lr, palm, in_shell, lg >= thr_g and lr >= thr_r and palm >= palm_d and in_shell
 
 
-def _nb_pose_feasible(e, Rt, pt, v, mu_g, P_g, c_g, mu_r, P_r, c_r, thr_g, thr_r, col, sign, palm_d, shell):
+def _nb_pose_feasible(
+    e, Rt, pt, v, mu_g, P_g, c_g, mu_r, P_r, c_r, thr_g, thr_r, col, sign, palm_d, shell, lc, ls
+):  # fmt: skip
     """The search's feasibility verdict on one pose (:func:`_nb_pose_figures`)."""
     return _nb_pose_figures(
-        e, Rt, pt, v, mu_g, P_g, c_g, mu_r, P_r, c_r, thr_g, thr_r, col, sign, palm_d, shell
+        e, Rt, pt, v, mu_g, P_g, c_g, mu_r, P_r, c_r, thr_g, thr_r, col, sign, palm_d, shell, lc, ls
     )[4]
 
 
@@ -1916,6 +1987,8 @@ class CatchPlanner:
         self.reach_log_threshold = _threshold(cfg.reach_log_threshold, reach_thr, "reach")
         self.dtype = dt = _DTYPES[cfg.dtype]
         self._palm_col, self._palm_sign = _palm_spec(cfg.palm_axis)
+        lean = math.radians(cfg.palm_lean_deg)
+        self._lean = (math.cos(lean), math.sin(lean)) if cfg.palm_lean_deg != 0.0 else (1.0, 0.0)
         self._g = _gaussians(self.grasp, dt)
         self._r = _gaussians(self.reach, dt)
         K, L = self.n_grasp, self.n_reach
@@ -2065,7 +2138,7 @@ class CatchPlanner:
             cfg.init_distance == "position", self._palm_col, float(self._palm_sign), float(cfg.palm_d),
             float(self._tol), float(self.grasp_log_threshold), float(self.reach_log_threshold),
             bool(cfg.prune_slices), cfg.selection == "max_likelihood", cfg.ascent == "newton", self._shell_arr,
-            cfg.slice_stride, out,
+            cfg.slice_stride, out, *self._lean,
         )  # fmt: skip
         if not valid:
             self._inputs(*inputs)  # raises the error that names the bad input
@@ -2077,7 +2150,7 @@ class CatchPlanner:
             _nb_fill_skipped(
                 out, arrays[2], arrays[1], arrays[3], nb[0], nb[1], nb[2], nb[6], nb[7], nb[8],
                 float(self.grasp_log_threshold), float(self.reach_log_threshold), self._palm_col,
-                float(self._palm_sign), float(cfg.palm_d), self._shell_arr,
+                float(self._palm_sign), float(cfg.palm_d), self._shell_arr, *self._lean,
             )  # fmt: skip
 
         return _TablePlanResult(
@@ -2097,6 +2170,7 @@ class CatchPlanner:
             "palm_sign": self._palm_sign,
             "palm_d": cfg.palm_d,
             "tol": self._tol,
+            "palm_lean": self._lean,
         }
 
     def _select(self, ts: Tensor, out: tuple[Tensor, ...]) -> PlanResult:
@@ -2155,7 +2229,7 @@ class CatchPlanner:
                 *(as_float64(x).reshape(sh) for x, sh in ((eta, 9), (obj_R, (3, 3)), (obj_p, 3), (obj_v, 3))),
                 nb[0], nb[1], nb[2], nb[6], nb[7], nb[8], float(self.grasp_log_threshold),
                 float(self.reach_log_threshold), self._palm_col, float(self._palm_sign), float(palm_d),
-                self._shell_arr,
+                self._shell_arr, *self._lean,
             )  # fmt: skip
         else:
             eta_t = torch.as_tensor(eta, dtype=torch.float64).reshape(1, 9)
@@ -2170,6 +2244,7 @@ class CatchPlanner:
                 v.norm(dim=-1, keepdim=True) > _TINY_SPEED,
                 self._palm_col,
                 self._palm_sign,
+                self._lean,
             )
             lg, lr, palm = float(lg_t[0]), float(lr_t[0]), float(palm_t[0])
             in_shell = self.shell is None or bool(self.shell.contains(eta_t)[0])
@@ -2203,7 +2278,7 @@ class CatchPlanner:
                     *(as_float64(x).reshape(sh) for x, sh in ((eta, 9), (obj_R, (3, 3)), (obj_p, 3), (obj_v, 3))),
                     nb[0], nb[1], nb[2], nb[6], nb[7], nb[8], float(self.grasp_log_threshold),
                     float(self.reach_log_threshold), self._palm_col, float(self._palm_sign), float(palm_d),
-                    self._shell_arr,
+                    self._shell_arr, *self._lean,
                 )
             )  # fmt: skip
         return self.pose_figures(eta, obj_p, obj_R, obj_v, palm_d).feasible
@@ -2277,7 +2352,10 @@ class CatchPlanner:
             ),
             axis=-1,
         )  # fmt: skip  (e1 x e2 written out: np.cross costs ~50 us a call)
-        normal = (e1, e2, e3)[self._palm_col] * self._palm_sign
+        if self._lean[1] != 0.0:
+            normal = self._palm_sign * (self._lean[0] * e1 + self._lean[1] * e3)
+        else:
+            normal = (e1, e2, e3)[self._palm_col] * self._palm_sign
         speed = np.sqrt((obj_v * obj_v).sum(axis=1))
         cos = -(normal * obj_v).sum(axis=1) / np.maximum(speed, _TINY_SPEED)
         ok = (cos >= self.cfg.palm_d) | (speed <= _TINY_SPEED)
@@ -2319,7 +2397,9 @@ class CatchPlanner:
         log_r = torch.logsumexp(_component_log_probs(self._reach64, eta), dim=-1)
         v = obj_v[:, None].expand(T, N, 3).reshape(T * N, 3)
         moving = v.norm(dim=-1, keepdim=True) > _TINY_SPEED
-        palm = _palm_cos(eta.reshape(T * N, 9), _incoming(v), moving, self._palm_col, self._palm_sign)
+        palm = _palm_cos(
+            eta.reshape(T * N, 9), _incoming(v), moving, self._palm_col, self._palm_sign, self._lean
+        )
         return log_g, log_r, palm.reshape(T, N)
 
     def _feasible(self, eta: Tensor, log_g: Tensor, log_r: Tensor, palm_cos: Tensor) -> Tensor:
@@ -2458,7 +2538,7 @@ class CatchPlanner:
     def _orient(self, eta: Tensor, u: Tensor | None) -> Tensor:
         R = gram_schmidt(eta[..., 3:6], eta[..., 6:9])
         if u is not None:
-            R = project_palm(R, u, self.cfg.palm_d, self.cfg.palm_axis)
+            R = project_palm(R, u, self.cfg.palm_d, self.cfg.palm_axis, self.cfg.palm_lean_deg)
         return torch.cat([eta[..., :3], R[..., :, 0], R[..., :, 1]], dim=-1)
 
     def _fixed_point_orientation(
