@@ -32,6 +32,18 @@ def test_small_benchmark_writes_the_metrics_and_agrees(tmp_path) -> None:
         assert (value is None) == (share == 0.0) and (value is None or value > 0.0), (name, value, share)
 
 
+def test_a_palm_lean_is_refused_the_numpy_reference_has_none(tmp_path) -> None:
+    cfg = BenchPlannerConfig(
+        grasp_model=None, reach_model=None, n_grasp=2, n_reach=3, n_slices=4, n_problems=2, repeats=2,
+        numpy_repeats=1, out_dir=str(tmp_path), planner=PlannerConfig(palm_axis="-x", palm_lean_deg=30.0),
+    )  # fmt: skip
+    with pytest.raises(
+        ConfigError, match="key 'planner.palm_lean_deg': the NumPy reference has eq. 12 on the palm"
+    ):
+        run(cfg)
+    assert not (tmp_path / "metrics.json").exists()
+
+
 def test_unknown_baseline_revision_is_a_config_error(tmp_path) -> None:
     with pytest.raises(ConfigError, match="key 'baseline': git rev-parse"):
         load_baseline_planner("no-such-revision-anywhere", tmp_path)
