@@ -241,9 +241,9 @@ class CatchingEvalConfig:
         for name, way in _per_object("approach", self.approach):
             if way not in APPROACHES:
                 raise ConfigError(f"key 'approach.{name}': {unknown('approach', way, APPROACHES)}")
-        for name, lean in _per_object("palm_lean", self.palm_lean):
+        for name, _ in _per_object("palm_lean", self.palm_lean):
             try:
-                dataclasses.replace(self.planner, palm_lean_deg=float(lean))
+                self.planner_for(name)
             except (ConfigError, TypeError, ValueError) as err:
                 raise ConfigError(f"key 'palm_lean.{name}': {err}") from err
         for name, air in self.sliding_mass.items():

@@ -363,6 +363,10 @@ def test_palm_lean_is_checked() -> None:
         ConfigError, match="key 'palm_lean_deg': .*needs palm_axis '\\+x' or '-x', got '\\+y'"
     ):
         PlannerConfig(palm_axis="+y", palm_lean_deg=10.0)
+    with pytest.raises(ConfigError, match="lean_deg leans the palm normal toward \\+z, so it needs axis"):
+        project_palm(
+            torch.eye(3, dtype=torch.float64)[None], torch.tensor([[1.0, 0.0, 0.0]]), 0.5, "+y", 10.0
+        )
 
 
 def test_compiled_tangent_system_equals_the_dense_products() -> None:

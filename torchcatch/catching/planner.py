@@ -506,10 +506,15 @@ def project_palm(R: Tensor, incoming: Tensor, d: float, axis: str = "-x", lean_d
         (..., 3, 3) rotations satisfying the constraint.
     """
     col, sign = _palm_spec(axis)
-    n = sign * R[..., :, col]
-    if lean_deg != 0.0:
+    if lean_deg == 0.0:
+        n = sign * R[..., :, col]
+    elif col == 0:
         lean = math.radians(lean_deg)
-        n = sign * (math.cos(lean) * R[..., :, col] + math.sin(lean) * R[..., :, 2])
+        n = sign * (math.cos(lean) * R[..., :, 0] + math.sin(lean) * R[..., :, 2])
+    else:
+        raise ConfigError(
+            f"lean_deg leans the palm normal toward +z, so it needs axis '+x' or '-x', got {axis!r}"
+        )
     c = (n * incoming).sum(-1)
     target = math.acos(min(d + _PALM_MARGIN, 1.0))
     phi = (torch.acos(c.clamp(-1.0, 1.0)) - target).clamp_min(0.0)
