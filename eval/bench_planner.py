@@ -263,6 +263,9 @@ def numpy_plan(
     speed = np.linalg.norm(v, axis=-1, keepdims=True)
     inc = np.where(speed > 1e-9, -v / np.maximum(speed, 1e-9), 0.0)
 
+    col, sign = "xyz".index(cfg.palm_axis[1]), (-1.0 if cfg.palm_axis[0] == "-" else 1.0)
+    moving = np.abs(inc).sum(-1) > 0
+
     def project(e: np.ndarray) -> np.ndarray:
         Rm = _project_palm(_gram_schmidt(e[:, 3:6], e[:, 6:9]), inc, cfg.palm_d, cfg.palm_axis)
         return np.concatenate([e[:, :3], Rm[..., :, 0], Rm[..., :, 1]], -1)
@@ -283,12 +286,20 @@ def numpy_plan(
             J[:, 3 + 3 * i : 6 + 3 * i, 3:] = -_skew(r)
         g = b - (A @ eta[..., None])[..., 0]
         JT = np.swapaxes(J, -1, -2)
-        d = np.linalg.solve(JT @ A @ J, JT @ g[..., None])
+        M = JT @ A @ J
+        d = np.linalg.solve(M, JT @ g[..., None])
+        if cfg.cone_step == "kkt":  # a step leaving the palm cone held to its linearization in M's metric
+            n = sign * _gram_schmidt(eta[:, 3:6], eta[:, 6:9])[..., :, col]
+            a = np.concatenate([np.zeros((T, 3)), np.cross(n, inc)], -1)[..., None]
+            y = np.linalg.solve(M, a)
+            s, den = (a * d).sum((-2, -1)), (a * y).sum((-2, -1))
+            room = min(cfg.palm_d + 1e-4, 1.0) - (n * inc).sum(-1)
+            hold = moving & (s < room) & (den > 0)
+            d = d + np.where(hold, (room - s) / np.where(hold, den, 1.0), 0.0)[:, None, None] * y
         eta = project(eta + cfg.step_size * (J @ d)[..., 0])
     eta_obj = np.einsum("tji,tj->ti", W, eta - P)
     log_g = _mixture_log_prob(wk, mk, ck, eta_obj)
     log_r = _mixture_log_prob(wl, ml, cl, eta)
-    col, sign = "xyz".index(cfg.palm_axis[1]), (-1.0 if cfg.palm_axis[0] == "-" else 1.0)
     n = sign * _gram_schmidt(eta[:, 3:6], eta[:, 6:9])[..., :, col]
     palm = np.where(np.abs(inc).sum(-1) > 0, (n * inc).sum(-1), 1.0)
     feasible = (log_g >= thr[0]) & (log_r >= thr[1]) & (palm >= cfg.palm_d)

@@ -34,4 +34,7 @@ planner:
   dtype: float32
   backend: auto          # numba (compiled, slice by slice) when it imports, else torch
   ascent: newton         # Newton steps off the palm cone, mean-shift steps on it
+  cone_step: kkt         # steps held to the palm cone's linearization: the ascent ends at the density's maximum
+                         # on the cone (the NumPy reference too); "project": the paper's step, then the palm
+                         # turned back onto the cone
   prune_slices: true     # skip slices whose upper bound shows they cannot be chosen

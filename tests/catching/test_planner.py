@@ -126,14 +126,17 @@ def test_planner_accepts_gaussian_mixture_and_reads_its_threshold() -> None:
 
 
 # ---------------------------------------------------------------------- the search
+@pytest.mark.parametrize("cone_step", ["project", "kkt"])
 @pytest.mark.parametrize("backend", ["torch", "numba"])
-def test_factored_ascent_equals_explicit_product_reference(backend: str) -> None:
+def test_factored_ascent_equals_explicit_product_reference(backend: str, cone_step: str) -> None:
     # With every product component short-listed the start is the same as the NumPy search's, so the
     # factored fixed point (K + L Gaussians) must retrace the explicit J = K x L one step by step
-    # (mean-shift steps, every slice searched).
+    # (mean-shift steps, every slice searched), on the palm cone too (+y: most slices end on it).
     for seed in range(3):
         grasp, reach, thr, pr = _problem(10 + seed, K=3, L=4, T=10)
         cfg = PlannerConfig(
+            palm_axis="+y" if cone_step == "kkt" else "-x",
+            cone_step=cone_step,
             grasp_log_threshold=thr[0],
             reach_log_threshold=thr[1],
             candidates=12,
@@ -293,6 +296,81 @@ def test_numba_search_equals_torch_search() -> None:
         torch.testing.assert_close(a.slice_eta, b.slice_eta, atol=1e-7, rtol=0)
         torch.testing.assert_close(a.slice_log_likelihood, b.slice_log_likelihood, atol=1e-6, rtol=0)
         assert (a.slice_kept == b.slice_kept).all() and (a.slice_feasible == b.slice_feasible).all()
+
+
+def _cone_residuals(grasp, reach, pr, etas, lean_deg: float = 0.0):
+    """For the poses ``etas (T, 9)`` of the slices of ``pr`` whose palm (+x, leaned) is on the cone: the
+    tangent gradient of the joint log-density (eq. 11) off the cone's normal (its position part, and its
+    rotation part orthogonal to d(n.u)/d omega), and the multiplier along that normal."""
+    lean = math.radians(lean_deg)
+    off, mult = [], []
+    for t in range(len(pr["t"])):
+        e = etas[t].double()
+        R = gram_schmidt(e[3:6].unsqueeze(0), e[6:9].unsqueeze(0))[0].numpy()
+        n = math.cos(lean) * R[:, 0] + math.sin(lean) * R[:, 2]
+        inc = -np.asarray(pr["v"][t]) / np.linalg.norm(pr["v"][t])
+        if abs(float(n @ inc) - (0.5 + _PALM_MARGIN)) > 1e-7:
+            continue  # inside the cone: an unconstrained maximum
+        with torch.no_grad():  # (the models' tensors are parameters)
+            moved = transform_pose_mixture(grasp, pr["R"][t : t + 1], pr["p"][t : t + 1])
+            joint, _ = product_mixture(moved, reach)
+            g = joint_gradient(joint, e.unsqueeze(0))[0].numpy()
+            g = g / float(torch.exp(joint_log_prob(joint, e.unsqueeze(0)))[0])  # of the log-density
+        rot = np.cross(R[:, 0], g[3:6]) + np.cross(R[:, 1], g[6:9])  # d/d omega, r_i -> r_i + omega x r_i
+        a = np.cross(n, inc)
+        a = a / np.linalg.norm(a)
+        off.append(max(np.abs(g[:3]).max(), np.abs(rot - (rot @ a) * a).max()))
+        mult.append(float(rot @ a))
+    return np.array(off), np.array(mult)
+
+
+@pytest.mark.parametrize("lean_deg", [0.0, 30.0])
+def test_kkt_cone_step_ends_at_the_density_maximum_on_the_cone(lean_deg: float) -> None:
+    # cone_step kkt (the shipped bottle and IIWA models): where the palm cone is active, the ascent stops
+    # where the gradient of the joint log-density is normal to the cone and points out of it (a KKT point).
+    # The compiled and torch searches agree, Newton steps off the cone reach the same points, and the
+    # projected ascent stops elsewhere, lower.
+    from torchcatch.catching.graspable import GraspableSpace
+    from torchcatch.catching.reachable import ReachableSpace
+
+    reach = ReachableSpace.load("models/reach/iiwa.safetensors").gmm
+    grasp = GraspableSpace.load("models/grasp/bottle.safetensors").gmm
+    hand = torch.tensor([-0.55, 0.0, 0.79, -1.0, 0.0, 0.0, 0.0, 1.0, 0.0], dtype=torch.float64)
+    kw = {"palm_axis": "+x", "palm_lean_deg": lean_deg, "dtype": "float64", "tol": 0.0, "prune_slices": False}
+
+    def plan(pr, steps=300, **more):
+        cfg = PlannerConfig(
+            **{**kw, "candidates": 8, "ascent": "mean_shift", "cone_step": "kkt", **more, "steps": steps}
+        )
+        return CatchPlanner(grasp, reach, cfg).plan(pr["t"], pr["p"], pr["R"], pr["v"], hand)
+
+    n_kkt = 0
+    for t, p, R, v in _throws_at_the_iiwa(2, 0):
+        pr = {"t": t, "p": p, "R": R, "v": v, "hand": hand}
+        a = plan(pr)
+        b = plan(pr, backend="torch", candidates=96)  # torch forms all 2 x 48 pairs
+        c = plan(pr, ascent="newton")
+        proj = plan(pr, cone_step="project")
+        torch.testing.assert_close(a.slice_eta, b.slice_eta, atol=1e-9, rtol=0)
+        assert a.index == b.index and a.feasible == b.feasible
+        # some slices' mean-shift iteration ends in a 2-cycle (both ways): compare where it has converged
+        done = (a.slice_eta - plan(pr, steps=301).slice_eta).abs().amax(-1) < 1e-9
+        done &= (proj.slice_eta - plan(pr, steps=301, cone_step="project").slice_eta).abs().amax(-1) < 1e-9
+        torch.testing.assert_close(a.slice_eta[done], c.slice_eta[done], atol=1e-7, rtol=0)
+        keep = {k: (x[done] if k != "hand" else x) for k, x in pr.items()}
+        off, mult = _cone_residuals(grasp, reach, keep, a.slice_eta[done], lean_deg)
+        assert (off < 1e-6 * np.abs(mult)).all() and (mult < 0).all()  # the gradient pushes out of the cone
+        n_kkt += len(off)
+        off_p, _ = _cone_residuals(grasp, reach, keep, proj.slice_eta[done], lean_deg)
+        assert np.median(off_p) > 0.1  # the projected ascent's fixed point is no KKT point
+        gain = (a.slice_log_likelihood - proj.slice_log_likelihood)[done]
+        assert float(gain.min()) > -1e-6 and float(gain.max()) > 0.01
+    assert n_kkt >= 6
+
+
+def test_cone_step_is_checked() -> None:
+    with pytest.raises(ConfigError, match="cone_step"):
+        PlannerConfig(cone_step="project_back")
 
 
 @pytest.mark.parametrize("lean_deg", [30.0, -20.0])

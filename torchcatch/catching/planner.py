@@ -153,6 +153,10 @@ class PlannerConfig:
     # numba backend: "newton" steps with the exact Hessian of the log-density where it is negative
     # definite (else the mean-shift step), "mean_shift" always the Gauss-Newton mean-shift step (the torch one).
     ascent: Literal["newton", "mean_shift"] = "newton"
+    # A step that leaves the palm cone (eq. 12): "project" takes it, then turns the palm back onto the cone (the
+    # paper's ascent; where it stops on the cone depends on the step's metric); "kkt" holds it to the cone's
+    # linearization in that metric, so the ascent ends at the density's maximum on the cone (a KKT point).
+    cone_step: Literal["project", "kkt"] = "kkt"
     # a reach model that carries a wrist shell (ReachableSpace with shell): a slice is feasible only if
     # its pose's wrist centre lies in the shell (~half the density-feasible plans are unreachable without it)
     use_shell: bool = True
@@ -187,6 +191,8 @@ class PlannerConfig:
             )
         if self.dtype not in _DTYPES:
             raise ConfigError(str(unknown("dtype", self.dtype, _DTYPES)))
+        if self.cone_step not in ("project", "kkt"):
+            raise ConfigError(str(unknown("cone_step", self.cone_step, ("project", "kkt"))))
         if self.ascent not in ("newton", "mean_shift"):
             raise ConfigError(str(unknown("ascent", self.ascent, ("newton", "mean_shift"))))
         if self.backend not in _BACKENDS:
@@ -773,12 +779,14 @@ def _search(
     palm_d: float,
     tol: float,
     palm_lean: tuple[float, float] = (1.0, 0.0),
+    kkt: bool = False,
 ) -> tuple[Tensor, ...]:
     """The search of :meth:`CatchPlanner.plan` over all T slices: start, ascent, final densities.
 
     p (T, 3), R (T, 3, 3), v (T, 3), hand (9,); ``terms`` are the fields of :class:`_FastTerms`.
     Returns eta (T, 9), start (T, 9), log_g (T,), log_r (T,), palm_cos (T,), kept (T,). ``tol`` > 0
-    stops the ascent once no slice moves by more than it (m or rad); 0 runs all ``steps``.
+    stops the ascent once no slice moves by more than it (m or rad); 0 runs all ``steps``. ``kkt``: a step
+    leaving the palm cone is held to its linearization (``cone_step: kkt``, :func:`_nb_cone_tangent`).
     """
     f = _FastTerms(*terms)
     T, K, L = p.shape[0], f.mu_g.shape[0], f.mu_r.shape[0]
@@ -838,7 +846,15 @@ def _search(
         Sr = (torch.softmax(lr, dim=-1) @ f.Qr).view(T, 10, 10)
         # [J eta~]^T Q [J eta~]: the 6 x 6 J^T A J and, in its last column, J^T (A eta - b)
         Y = torch.baddbmm(torch.bmm(KX.mT, torch.bmm(Sg, KX)), JX.mT, torch.bmm(Sr, JX))
-        d = torch.linalg.solve(Y[:, :6, :6], Y[:, :6, 6:])
+        d = torch.linalg.solve(Y[:, :6, :6], Y[:, :6, 6:])  # minus the step
+        if kkt:  # a step leaving the palm cone to first order held to its linearization (_nb_cone_tangent)
+            n = _palm_normal(eta[:, 3:6], eta[:, 6:9], palm_col, palm_sign, palm_lean)
+            a = torch.cat([torch.zeros_like(n), torch.linalg.cross(n, u, dim=-1)], dim=-1).unsqueeze(-1)
+            y = torch.linalg.solve(Y[:, :6, :6], a)
+            s, den = -(a * d).sum((-2, -1)), (a * y).sum((-2, -1))
+            room = cos_t - (n * u).sum(-1)
+            hold = moving.squeeze(-1) & (s < room) & (den > 1e-300)
+            d = d - torch.where(hold, (room - s) / torch.where(hold, den, 1.0), 0.0)[:, None, None] * y
         prev = eta
         eta = torch.baddbmm(eta.unsqueeze(-1), JX[:, :, :6], d, alpha=-step_size).squeeze(-1)
         eta = _retract(eta, u, palm_thr, palm_col, palm_sign, cos_t, sin_t, palm_lean)
@@ -1340,7 +1356,7 @@ def _nb_search(
     mu_r, P_r, c_r, lam_r, h_r, cov_r,
     log_wk, log_wl, P_kl, c_kl, e_kl,
     n_cand, n_keep, steps, step_size, log_ratio, position_only, col, sign, palm_d, tol,
-    thr_g, thr_r, prune_slices, best_only, newton, shell, stride, out, lean_c, lean_s,
+    thr_g, thr_r, prune_slices, best_only, newton, shell, stride, out, lean_c, lean_s, kkt,
 ):  # fmt: skip
     """The search of :meth:`CatchPlanner.plan` (same steps as :func:`_search`), slice by slice.
 
@@ -1351,6 +1367,9 @@ def _nb_search(
     A skipped slice reports the hand pose (retracted) with its densities and ``kept`` = 0. With
     ``stride`` > 1 only every stride-th slice (and the last) is searched first, then the neighbours of
     their choice within stride - 1; the others are skipped.
+
+    With ``kkt`` (``cone_step: kkt``) a step leaving the palm cone is held to the cone's linearization in the
+    step's own metric (:func:`_nb_cone_tangent`), so the ascent ends at the constrained maximum.
 
     Writes ``out`` (T, 23): eta, start, log_g, log_r, palm_cos, kept, feasible per slice; for a slice skipped
     by its bound, log_g, log_r and palm_cos are NaN and feasible 0 until :func:`_nb_fill_skipped` evaluates the
@@ -1462,6 +1481,8 @@ def _nb_search(
     rhs = np.empty(6)
     dstep = np.empty(6)
     a_palm = np.zeros(3)
+    a6 = np.zeros(6)
+    y6 = np.empty(6)
     o_palm = 3 + 3 * col
     w9 = np.empty(9)
     z9 = np.empty(9)
@@ -1686,8 +1707,16 @@ def _nb_search(
                 _nb_rotate_add(Ag, Rt, Ar)
                 _nb_tangent_sandwich(Ar, e, AJ, H)
                 # On the palm cone the projected iteration's fixed point depends on the step's matrix:
-                # there the mean-shift step is kept (the fixed point of the paper's ascent).
+                # there the mean-shift step is kept (the fixed point of the paper's ascent). With ``kkt`` every
+                # step is held to the cone's linearization instead, whose fixed point is the constrained maximum.
                 use_newton = newton and not on_cone
+                tangent = kkt and moving[t]
+                if tangent:
+                    n0, n1, n2 = _nb_palm_vector(e, col, sign, lean_c, lean_s)
+                    a6[3] = n1 * u[t, 2] - n2 * u[t, 1]  # d(n.u) / d omega = n x u
+                    a6[4] = n2 * u[t, 0] - n0 * u[t, 2]
+                    a6[5] = n0 * u[t, 1] - n1 * u[t, 0]
+                    room = cos_t - (n0 * u[t, 0] + n1 * u[t, 1] + n2 * u[t, 2])  # <= 0 after the retraction
                 if use_newton:
                     # Newton: minus the Riemannian Hessian, J^T N J minus the curvature of the
                     # rotation, sum_i sym(g_i r_i^T) - (g_i . r_i) I over both columns r_i.
@@ -1711,6 +1740,8 @@ def _nb_search(
                     use_newton = ld == ld
                 if use_newton:
                     _nb_cho_solve(Hn, rhs, dstep, 6)
+                    if tangent:
+                        _nb_cone_tangent(Hn, a6, room, dstep, y6)
                     for c in range(6):  # far from a maximum Newton may jump basins: mean-shift there
                         if abs(dstep[c]) > _NEWTON_RADIUS:
                             use_newton = False
@@ -1719,6 +1750,8 @@ def _nb_search(
                     if log_det != log_det:  # not positive definite (degenerate): stay at the current pose
                         break
                     _nb_cho_solve(H, rhs, dstep, 6)
+                    if tangent:
+                        _nb_cone_tangent(H, a6, room, dstep, y6)
                 for i in range(9):
                     prev[i] = e[i]
                 for a in range(3):
@@ -1795,6 +1828,38 @@ def _nb_pose_log_probs(e, Rt, pt, mu_g, P_g, c_g, mu_r, P_r, c_r):
         _nb_logsumexp(lg, _nb_log_dens(x, mu_g, P_g, c_g, lg, d)),
         _nb_logsumexp(lr, _nb_log_dens(e, mu_r, P_r, c_r, lr, d)),
     )
+
+
+def _nb_palm_vector(e, col, sign, lc, ls):
+    """The axis of eq. 12 of the pose e (9,) with orthonormal columns (:func:`_palm_normal`), as a tuple."""
+    a0, a1, a2 = e[3], e[4], e[5]
+    b0, b1, b2 = e[6], e[7], e[8]
+    c0, c1, c2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+    if ls != 0.0:
+        return sign * (lc * a0 + ls * c0), sign * (lc * a1 + ls * c1), sign * (lc * a2 + ls * c2)
+    if col == 0:
+        return sign * a0, sign * a1, sign * a2
+    if col == 1:
+        return sign * b0, sign * b1, sign * b2
+    return sign * c0, sign * c1, sign * c2
+
+
+def _nb_cone_tangent(Lf, a, room, d, y):
+    """In place on the tangent step d (6,): if d leaves the palm cone to first order (a.d < room, with a (6,)
+    the gradient of the palm cosine n.u, zero in position, and room = cos_t - n.u <= 0), d becomes the
+    maximizer of the step's quadratic (matrix H = Lf Lf^T, Lf its Cholesky factor) on the cone's
+    linearization a.d = room: ``d + H^-1 a (room - a.d) / (a^T H^-1 a)``. Its fixed point (d = 0) is a KKT
+    point of the constrained ascent, the gradient normal to the cone; the plain step then projected back
+    stops where ``H^-1`` times the gradient is, which moves with H. ``y`` (6,) is scratch."""
+    s = a[3] * d[3] + a[4] * d[4] + a[5] * d[5]
+    if not s < room:
+        return
+    _nb_cho_solve(Lf, a, y, 6)
+    den = a[3] * y[3] + a[4] * y[4] + a[5] * y[5]
+    if den > 1e-300:
+        f = (room - s) / den
+        for i in range(6):
+            d[i] += f * y[i]
 
 
 def _nb_palm_and_shell(e, u, moving, col, sign, shell, lc, ls):
@@ -1881,6 +1946,8 @@ def _nb_choose(out, mask, best_only):
 
 if _jit is not None:
     _nb_retract = _jit(_nb_retract)
+    _nb_palm_vector = _jit(_nb_palm_vector)
+    _nb_cone_tangent = _jit(_nb_cone_tangent)
     _nb_log_dens = _jit(_nb_log_dens)
     _nb_tri_squares = _jit(_nb_tri_squares)
     _nb_log_dens_lead = _jit(_nb_log_dens_lead)
@@ -2143,7 +2210,7 @@ class CatchPlanner:
             cfg.init_distance == "position", self._palm_col, float(self._palm_sign), float(cfg.palm_d),
             float(self._tol), float(self.grasp_log_threshold), float(self.reach_log_threshold),
             bool(cfg.prune_slices), cfg.selection == "max_likelihood", cfg.ascent == "newton", self._shell_arr,
-            cfg.slice_stride, out, *self._lean,
+            cfg.slice_stride, out, *self._lean, cfg.cone_step == "kkt",
         )  # fmt: skip
         if not valid:
             self._inputs(*inputs)  # raises the error that names the bad input
@@ -2176,6 +2243,7 @@ class CatchPlanner:
             "palm_d": cfg.palm_d,
             "tol": self._tol,
             "palm_lean": self._lean,
+            "kkt": self.cfg.cone_step == "kkt",
         }
 
     def _select(self, ts: Tensor, out: tuple[Tensor, ...]) -> PlanResult:
