@@ -272,6 +272,17 @@ def _optional_section(tp: Any) -> type | None:
     return None
 
 
+def _text_option(tp: Any) -> str | None:
+    """``"text"`` for a str or path option, ``"optional"`` for one that may also be None, else None."""
+    if tp in (str, Path):
+        return "text"
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if len(args) == 1 and len(typing.get_args(tp)) == 2 and args[0] in (str, Path):
+            return "optional"
+    return None
+
+
 def _cli_value(text: str) -> Any:
     # YAML gives ints, floats, bools, lists ("[1, 2]") and null the way they read in a config file.
     try:
@@ -293,12 +304,15 @@ def parse_cli(
     )
     parser.add_argument("--config", type=str, default=None, help="YAML config file")
     dest_to_key = {}
-    raw_text = set()  # str and path options keep the text as typed ("--name 007" stays "007")
+    # str and path options keep the text as typed ("--name 007" stays "007", "--baseline 8343216" a revision);
+    # those that may be None read YAML's null ("null", "~") as None
+    raw_text: dict[str, str] = {}
     for key, tp, default in _leaves(cls):
         dest = key.replace(".", "__")
         dest_to_key[dest] = key
-        if tp in (str, Path):
-            raw_text.add(dest)
+        kind = _text_option(tp)
+        if kind is not None:
+            raw_text[dest] = kind
         shown = "required" if default is dataclasses.MISSING else to_dict(default)
         choices = typing.get_args(tp) if typing.get_origin(tp) is typing.Literal else None
         help_text = f"{_type_name(tp)} (default: {shown})"
@@ -307,5 +321,10 @@ def parse_cli(
         parser.add_argument(f"--{key}", dest=dest, default=argparse.SUPPRESS, metavar="VALUE", help=help_text)
     ns = vars(parser.parse_args(argv))
     path = ns.pop("config")
-    overrides = {dest_to_key[d]: v if d in raw_text else _cli_value(v) for d, v in ns.items()}
+    overrides = {}
+    for d, v in ns.items():
+        kind = raw_text.get(d)
+        if kind is None or (kind == "optional" and _cli_value(v) is None):
+            v = _cli_value(v)
+        overrides[dest_to_key[d]] = v
     return load(cls, path, overrides)

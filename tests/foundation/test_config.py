@@ -125,6 +125,11 @@ def test_cli_overrides_file(tmp_path):
     assert cfg.solver.C == 20.0
     assert cfg.name == "007"  # str options keep the text as typed
     assert cfg.ranges == [1.0, 2.0, 3.0]
+    # and so do those that may be None (a short git revision is all digits), unless the text is YAML's null
+    assert parse_cli(Stage, ["--note", "8343216"]).note == "8343216"
+    assert parse_cli(Stage, ["--note", "null"]).note is None
+    assert parse_cli(Stage, ["--note", "~"]).note is None
+    assert parse_cli(Stage, ["--note", "true"]).note == "true"
 
 
 def test_cli_rejects_bad_choice():
