@@ -165,8 +165,8 @@ planner:
                              # (seed 1000, 50 per object: 48 vs 47 of 148 caught; validation seed 2000: 15 vs 15)
   palm_d: 0.5                # eq. 12: at most 60 deg between palm normal and -v
   palm_axis: "+x"            # torchcatch hand: +x of the palm frame is the outward normal
-  cone_step: kkt             # ends at the density's maximum on the palm cone ("project": seeds 1000-6000
-                             # 18 throws gained, 11 lost)
+  cone_step: kkt             # the ascent ends at the density's maximum on the palm cone; against "project" (the
+                             # paper's step), seeds 1000-6000: 25 throws gained and 15 lost
   selection: max_likelihood
   init_distance: pose9
   dtype: float32
