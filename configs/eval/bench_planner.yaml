@@ -21,7 +21,7 @@ baseline: null           # a git revision (--baseline HEAD): its planner timed a
 baseline_rounds: 3       # problem by problem, alternating which goes first (metrics: ratio_vs_baseline,
 baseline_best_of: 3      # baseline_same_plan_rate); on this machine separate runs move by 20-40%, the ratio by a few %
 planner:
-  steps: 16
+  steps: 12               # with cone_step kkt: agreement 0.995 (10: 0.99; 16: 0.995, interleaved 1.014 of the time, p99 +16%)
   tol: 3.0e-4             # the ascent stops when no entry of eta moves more (0.3 mm): interleaved 0.92 of the
                          # time at the default 1e-8 (6e-6 in float32), agreement 0.995 either way; 1e-3: 0.90, 0.99
   candidates: 8
