@@ -3,9 +3,9 @@
 Protocol (issue 7): one full search over ``n_slices`` forecast slices with a K-component grasp
 mixture and an L-component reach mixture, timed on one thread; the same search in a plain
 vectorized NumPy implementation (kept here as the reference: the explicit J = K x L product of
-eq. 8-10, fixed-point ascent on all J components, float64) timed in the same run. On
-``n_problems`` random throws both are run and compared: they agree when they pick the same slice
-and poses within ``agree_cm`` and ``agree_deg``.
+eq. 8-10, fixed-point ascent on all J components with the planner's palm-cone step ``cone_step``,
+float64) timed in the same run. On ``n_problems`` random throws both are run and compared: they
+agree when they pick the same slice and poses within ``agree_cm`` and ``agree_deg``.
 
 The shipped config uses the trained models (``grasp_model`` / ``reach_model``: graspable or reachable
 space files, or GaussianMixture files; the bottle's K = 4 and the IIWA's L = 48). With them set to null
@@ -301,7 +301,7 @@ def numpy_plan(
     log_g = _mixture_log_prob(wk, mk, ck, eta_obj)
     log_r = _mixture_log_prob(wl, ml, cl, eta)
     n = sign * _gram_schmidt(eta[:, 3:6], eta[:, 6:9])[..., :, col]
-    palm = np.where(np.abs(inc).sum(-1) > 0, (n * inc).sum(-1), 1.0)
+    palm = np.where(moving, (n * inc).sum(-1), 1.0)
     feasible = (log_g >= thr[0]) & (log_r >= thr[1]) & (palm >= cfg.palm_d)
     joint = log_g + log_r
     if feasible.any() and cfg.selection == "earliest_feasible":
