@@ -918,20 +918,8 @@ def _nb_retract(e, u, moving, col, sign, cos_t, sin_t, lc, ls):
     s = 1.0 / math.sqrt(max(b0 * b0 + b1 * b1 + b2 * b2, 1e-24))
     b0, b1, b2 = b0 * s, b1 * s, b2 * s
     if moving:
-        if ls != 0.0:  # the leaned axis: no column, so the rotation below turns both columns whole
-            n0 = sign * (lc * a0 + ls * (a1 * b2 - a2 * b1))
-            n1 = sign * (lc * a1 + ls * (a2 * b0 - a0 * b2))
-            n2 = sign * (lc * a2 + ls * (a0 * b1 - a1 * b0))
-        elif col == 0:
-            n0, n1, n2 = sign * a0, sign * a1, sign * a2
-        elif col == 1:
-            n0, n1, n2 = sign * b0, sign * b1, sign * b2
-        else:
-            n0, n1, n2 = (
-                sign * (a1 * b2 - a2 * b1),
-                sign * (a2 * b0 - a0 * b2),
-                sign * (a0 * b1 - a1 * b0),
-            )
+        # with a lean the axis is no column, so the rotation below turns both columns whole
+        n0, n1, n2 = _nb_palm_vector(a0, a1, a2, b0, b1, b2, col, sign, lc, ls)
         c = n0 * u[0] + n1 * u[1] + n2 * u[2]
         if c < cos_t:
             projected = True
@@ -1712,7 +1700,9 @@ def _nb_search(
                 use_newton = newton and not on_cone
                 tangent = kkt and moving[t]
                 if tangent:
-                    n0, n1, n2 = _nb_palm_vector(e, col, sign, lean_c, lean_s)
+                    n0, n1, n2 = _nb_palm_vector(
+                        e[3], e[4], e[5], e[6], e[7], e[8], col, sign, lean_c, lean_s
+                    )
                     a6[3] = n1 * u[t, 2] - n2 * u[t, 1]  # d(n.u) / d omega = n x u
                     a6[4] = n2 * u[t, 0] - n0 * u[t, 2]
                     a6[5] = n0 * u[t, 1] - n1 * u[t, 0]
@@ -1830,10 +1820,9 @@ def _nb_pose_log_probs(e, Rt, pt, mu_g, P_g, c_g, mu_r, P_r, c_r):
     )
 
 
-def _nb_palm_vector(e, col, sign, lc, ls):
-    """The axis of eq. 12 of the pose e (9,) with orthonormal columns (:func:`_palm_normal`), as a tuple."""
-    a0, a1, a2 = e[3], e[4], e[5]
-    b0, b1, b2 = e[6], e[7], e[8]
+def _nb_palm_vector(a0, a1, a2, b0, b1, b2, col, sign, lc, ls):
+    """The axis of eq. 12 of orthonormal orientation columns ``a, b`` (:func:`_palm_normal`), as a tuple:
+    ``sign`` times the column ``col`` (2: a x b), or with a lean (``ls != 0``) ``sign (lc a + ls a x b)``."""
     c0, c1, c2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
     if ls != 0.0:
         return sign * (lc * a0 + ls * c0), sign * (lc * a1 + ls * c1), sign * (lc * a2 + ls * c2)
@@ -1868,21 +1857,8 @@ def _nb_palm_and_shell(e, u, moving, col, sign, shell, lc, ls):
     the shoulder (``shell`` = [on, offset, centre, r_min, r_max]; True when off). ``lc, ls``: the lean's
     cosine and sine (:func:`_palm_normal`)."""
     if moving:
-        if ls != 0.0:
-            n0 = lc * e[3] + ls * (e[4] * e[8] - e[5] * e[7])
-            n1 = lc * e[4] + ls * (e[5] * e[6] - e[3] * e[8])
-            n2 = lc * e[5] + ls * (e[3] * e[7] - e[4] * e[6])
-        elif col == 0:
-            n0, n1, n2 = e[3], e[4], e[5]
-        elif col == 1:
-            n0, n1, n2 = e[6], e[7], e[8]
-        else:
-            n0, n1, n2 = (
-                e[4] * e[8] - e[5] * e[7],
-                e[5] * e[6] - e[3] * e[8],
-                e[3] * e[7] - e[4] * e[6],
-            )
-        palm = sign * (n0 * u[0] + n1 * u[1] + n2 * u[2])
+        n0, n1, n2 = _nb_palm_vector(e[3], e[4], e[5], e[6], e[7], e[8], col, sign, lc, ls)
+        palm = n0 * u[0] + n1 * u[1] + n2 * u[2]
     else:
         palm = 1.0
     in_shell = True
