@@ -262,25 +262,25 @@ def _leaves(cls: type, prefix: str = "") -> list[tuple[str, Any, Any]]:
     return out
 
 
-def _optional_section(tp: Any) -> type | None:
-    """The dataclass X of an annotation ``X | None``, else None."""
+def _optional_of(tp: Any) -> Any | None:
+    """X of an annotation ``X | None``, else None."""
     if typing.get_origin(tp) not in (typing.Union, types.UnionType):
         return None
     args = [a for a in typing.get_args(tp) if a is not type(None)]
-    if len(args) == 1 and len(typing.get_args(tp)) == 2 and dataclasses.is_dataclass(args[0]):
-        return args[0]
-    return None
+    return args[0] if len(args) == 1 and len(typing.get_args(tp)) == 2 else None
+
+
+def _optional_section(tp: Any) -> type | None:
+    """The dataclass X of an annotation ``X | None``, else None."""
+    section = _optional_of(tp)
+    return section if section is not None and dataclasses.is_dataclass(section) else None
 
 
 def _text_option(tp: Any) -> str | None:
     """``"text"`` for a str or path option, ``"optional"`` for one that may also be None, else None."""
     if tp in (str, Path):
         return "text"
-    if typing.get_origin(tp) in (typing.Union, types.UnionType):
-        args = [a for a in typing.get_args(tp) if a is not type(None)]
-        if len(args) == 1 and len(typing.get_args(tp)) == 2 and args[0] in (str, Path):
-            return "optional"
-    return None
+    return "optional" if _optional_of(tp) in (str, Path) else None
 
 
 def _cli_value(text: str) -> Any:
@@ -324,7 +324,9 @@ def parse_cli(
     overrides = {}
     for d, v in ns.items():
         kind = raw_text.get(d)
-        if kind is None or (kind == "optional" and _cli_value(v) is None):
+        if kind is None:
             v = _cli_value(v)
+        elif kind == "optional" and _cli_value(v) is None:
+            v = None
         overrides[dest_to_key[d]] = v
     return load(cls, path, overrides)
