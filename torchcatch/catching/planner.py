@@ -516,7 +516,7 @@ def project_palm(R: Tensor, incoming: Tensor, d: float, axis: str = "-x", lean_d
         n = sign * R[..., :, col]
     elif col == 0:
         lean = math.radians(lean_deg)
-        n = sign * (math.cos(lean) * R[..., :, 0] + math.sin(lean) * R[..., :, 2])
+        n = _palm_normal(R[..., :, 0], R[..., :, 1], col, sign, (math.cos(lean), math.sin(lean)))
     else:
         raise ConfigError(
             f"lean_deg leans the palm normal toward +z, so it needs axis '+x' or '-x', got {axis!r}"
