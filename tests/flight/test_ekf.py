@@ -159,6 +159,35 @@ def test_initializer_recovers_velocity_exactly_without_noise(flight):
     assert t == 0.0 and bool((x[7:] == 0).all()) and float(P[7, 7]) == CFG.init_vel_std**2
 
 
+def test_ballistic_start_recovers_a_free_flight_and_has_the_lines_noise(flight):
+    """init_fit "ballistic": exact on a drag-free flight (gravity taken out, then a line); from three noisy
+    measurements its velocity scatters as its covariance says, 3.6 times less (in std) than the parabola's."""
+    model = BallisticModel()
+    truth = _truth(model, flight, 3)
+    cfg = EKFConfig(**{**CFG.__dict__, "init_fit": "ballistic"})
+    t, x, P = init_from_measurements(torch.arange(3, dtype=torch.float64) * DT, truth[:, :7], cfg)
+    torch.testing.assert_close(x[:3], truth[-1, :3], rtol=0, atol=1e-9)
+    torch.testing.assert_close(x[7:10], truth[-1, 7:10], rtol=0, atol=1e-9)
+    # The quaternion's line leaves out its curvature (|q_ddot| ~ |omega|^2 / 4 ~ 25 /s^2): its rate is off by
+    # about q_ddot h, its value by q_ddot h^2 / 6.
+    torch.testing.assert_close(x[3:7], truth[-1, 3:7], rtol=0, atol=1e-3)
+    torch.testing.assert_close(x[10:], truth[-1, 10:], rtol=0, atol=0.3)
+    assert bool((torch.linalg.eigvalsh(P) > 0).all())
+    gen = torch.Generator().manual_seed(0)
+    times = torch.arange(3, dtype=torch.float64) * DT
+    spread = {}
+    for fit in ("parabola", "ballistic"):
+        c = EKFConfig(**{**CFG.__dict__, "init_fit": fit})
+        v = torch.stack([init_from_measurements(times, _measure(truth, gen), c)[1][7:10] for _ in range(400)])
+        std = (v - truth[-1, 7:10]).std(dim=0)
+        P = init_from_measurements(times, truth[:, :7], c)[2]
+        torch.testing.assert_close(std, P.diagonal()[7:10].sqrt(), rtol=0.15, atol=0)
+        spread[fit] = float(std.mean())
+    assert spread["parabola"] / spread["ballistic"] == pytest.approx(2.55 / 0.71, rel=0.15)
+    with pytest.raises(ConfigError, match=r"init_fit must be one of \['parabola', 'ballistic'\], got 'line'"):
+        EKFConfig(init_fit="line")
+
+
 @pytest.mark.parametrize("path", ["compiled", "torch"])
 def test_errors(path, monkeypatch):
     if path == "torch":

@@ -20,7 +20,7 @@ import torch
 from torch import Tensor
 
 from torchcatch.exceptions import ConfigError, DataError, NotFittedError, ShapeError
-from torchcatch.flight.dynamics import STATE_DIM, AccelerationModel
+from torchcatch.flight.dynamics import GRAVITY, STATE_DIM, AccelerationModel
 from torchcatch.flight.forecast import (
     Forecast,
     _numba_args,
@@ -36,6 +36,7 @@ from torchcatch.geometry import quat_continuity
 __all__ = ["EKFConfig", "PoseEKF", "init_from_measurements"]
 
 MEAS_DIM = 7
+_INIT_FITS = ("parabola", "ballistic")
 
 
 def check_numbers(cfg: Any, names: tuple[str, ...], allow_zero: bool = False) -> None:
@@ -66,6 +67,12 @@ class EKFConfig:
         init_vel_std: prior std of the velocity (m/s) when a single measurement initializes the filter.
         init_quat_rate_std: prior std of the quaternion rate (1/s) in that case.
         max_step: longest RK4 sub-step of a prediction (s); longer gaps are split evenly.
+        init_fit: how a start from three or more measurements gets its velocity (least squares, at the
+            last time): ``"parabola"`` fits value, slope and curvature per coordinate; ``"ballistic"``
+            fits a line, to the positions less gravity's part (``GRAVITY`` along z) and to the
+            quaternion. From three measurements 1/240 s apart the parabola's slope has 3.6 times the
+            line's noise (2.55 against 0.71 sigma / h); a line's bias is the curvature it leaves out,
+            for the position none but the drag's.
     """
 
     meas_pos_std: float = 0.002
@@ -75,8 +82,11 @@ class EKFConfig:
     init_vel_std: float = 3.0
     init_quat_rate_std: float = 5.0
     max_step: float = 0.01
+    init_fit: str = "parabola"
 
     def __post_init__(self) -> None:
+        if self.init_fit not in _INIT_FITS:
+            raise ConfigError(f"EKFConfig: init_fit must be one of {list(_INIT_FITS)}, got {self.init_fit!r}")
         check_numbers(
             self, ("meas_pos_std", "meas_quat_std", "init_vel_std", "init_quat_rate_std", "max_step")
         )
@@ -166,7 +176,8 @@ def init_from_measurements(times: Any, meas: Any, cfg: EKFConfig) -> tuple[float
     """Initial state and covariance from the first few pose measurements (least-squares differences).
 
     Fits, per coordinate, a polynomial in time (constant for one measurement, line for two, parabola
-    for three or more) and takes its value and slope at the last time. The covariance is the exact
+    for three or more; with ``cfg.init_fit == "ballistic"`` a line, the positions' gravity term
+    taken out first) and takes its value and slope at the last time. The covariance is the exact
     least-squares one for the configured measurement noise, so the filter starts consistent.
     Invalid rows (NaN, infinite, zero quaternion) are skipped.
 
@@ -211,8 +222,11 @@ def init_from_measurements(times: Any, meas: Any, cfg: EKFConfig) -> tuple[float
         # In NumPy: torch's LAPACK (MKL) gives results that differ in the last bits with the arrays' memory
         # alignment, so the same throw could start from different states from run to run.
         tau = (times - times[-1]).detach().cpu().numpy()
-        V = np.stack([tau**i for i in range(min(k, 3))], axis=1)  # (K, degree + 1)
-        z = meas.detach().cpu().numpy()
+        ballistic = cfg.init_fit == "ballistic"
+        V = np.stack([tau**i for i in range(min(k, 2 if ballistic else 3))], axis=1)  # (K, degree + 1)
+        z = meas.detach().cpu().numpy().copy()
+        if ballistic:  # p(tau) - g tau^2 / 2 is a line in free flight without drag
+            z[:, 2] -= 0.5 * GRAVITY * tau**2
         coef = torch.from_numpy(np.linalg.lstsq(V, z, rcond=None)[0])  # (degree + 1, 7)
         x[:7], x[7:] = coef[0], coef[1]
         M = np.linalg.inv(V.T @ V)[:2, :2]  # covariance of (value, slope) per unit noise variance
