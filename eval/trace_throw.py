@@ -107,7 +107,8 @@ def forecast_error(
 
 def summarize(record: dict[str, Any], decisions: list[dict[str, Any]], errors: list[Any]) -> dict[str, Any]:
     """The trace's summary: the outcome, the decisions by kind, the targets set and the last one's lead and
-    forecast error (cm, deg)."""
+    forecast error (cm, deg), and how late the plans refused after the last change were (the least late
+    candidate of each, by the joint check: s over the time left)."""
     kinds = Counter(d["kind"] for d in decisions)
     follows = Counter(d["follow"] for d in decisions if "follow" in d)
     broken = Counter(rule for d in decisions for rule in d.get("follow_failed", ()))
@@ -133,7 +134,17 @@ def summarize(record: dict[str, Any], decisions: list[dict[str, Any]], errors: l
         "last_target_forecast_error_deg": None,
         "first_target_forecast_error_cm": None,
         "first_target_forecast_error_deg": None,
+        "refused_after_last_change": None,
     }
+    after = decisions[0 if last is None else last + 1 :]
+    late = [d["excess"] for d in after if d["kind"] == "not_in_time" and "excess" in d]
+    if late:
+        refused = sum(d["kind"] == "not_in_time" for d in after)
+        q = np.percentile(late, [0, 50, 100])
+        out["refused_after_last_change"] = {
+            "plans": refused, "ik_converged": len(late), "excess_min_s": q[0], "excess_median_s": q[1],
+            "excess_max_s": q[2],
+        }  # fmt: skip
     for key, i in (("last_target", last), ("first_target", sets[0] if sets else None)):
         if i is not None and errors[i] is not None:
             out[f"{key}_forecast_error_cm"], out[f"{key}_forecast_error_deg"] = errors[i]

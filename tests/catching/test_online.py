@@ -1338,6 +1338,8 @@ def test_loop_trace_records_each_decision_and_tick_and_changes_nothing(parts, se
     assert all(a["t"] < b["t"] for a, b in zip(decisions, decisions[1:], strict=False))
     sets = [d for d in decisions if d["kind"] == "set"]
     assert sets and all("excess" in d for d in sets)
+    # a refused plan's least late candidate is late (else it would have been taken)
+    assert all(d["excess"] > 0 for d in decisions if d["kind"] == "not_in_time" and "excess" in d)
     assert all(d["follow"] in FOLLOW_OUTCOMES for d in decisions if "follow" in d)
     assert all(("follow_failed" in d) == (d.get("follow") == "infeasible") for d in decisions)
     last = [d for d in decisions if d["kind"] in ("set", "followed")][-1]

@@ -65,9 +65,12 @@ def test_summary_counts_the_decisions_and_dates_the_last_target_change():
             "follow_failed": ("palm", "grasp"),
         },
         {"t": 0.04, "kind": "followed", "t_star": 0.52, "follow": "moved"},
+        {"t": 0.05, "kind": "not_in_time", "t_star": 0.52, "excess": 0.03},
+        {"t": 0.06, "kind": "not_in_time", "t_star": 0.52},  # no candidate's IK converged
+        {"t": 0.07, "kind": "not_in_time", "t_star": 0.52, "excess": 0.01},
         {"t": 0.43, "kind": "frozen", "t_star": 0.52},
     ]
-    errors = [None, (12.0, 40.0), (12.0, 40.0), (2.0, 3.0), (2.0, 3.0)]
+    errors = [None, (12.0, 40.0), (12.0, 40.0)] + [(2.0, 3.0)] * 5
     record = {"object": "box", "index": 7, "outcome": "bounced", "catch_time": 0.52, "hand_contact_time": 0.5,
               "palm_error_at_catch": 0.004}  # fmt: skip
     s = summarize(record, decisions, errors)
@@ -80,11 +83,18 @@ def test_summary_counts_the_decisions_and_dates_the_last_target_change():
     assert s["last_change_t"] == 0.04 and s["last_change_lead_s"] == pytest.approx(0.48)
     assert (s["first_target_forecast_error_cm"], s["first_target_forecast_error_deg"]) == (12.0, 40.0)
     assert (s["last_target_forecast_error_cm"], s["last_target_forecast_error_deg"]) == (2.0, 3.0)
+    # the plans refused after the last change (the one at 0.03 was before it)
+    refused = s["refused_after_last_change"]
+    assert refused["plans"] == 3 and refused["ik_converged"] == 2
+    assert (refused["excess_min_s"], refused["excess_median_s"], refused["excess_max_s"]) == pytest.approx(
+        (0.01, 0.02, 0.03)
+    )
     none = summarize(record, decisions[:1], errors[:1])
     assert (
         none["targets_set"] == 0
         and none["last_change_t"] is None
         and none["last_target_forecast_error_cm"] is None
+        and none["refused_after_last_change"] is None
     )
 
 

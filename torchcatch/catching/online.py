@@ -708,7 +708,8 @@ class LoopTrace:
             ``palm_R (3, 3)``, the forecast object pose at t* it was set on (``object_p``, ``object_R``, None
             if not known) and this measurement's forecast of it (``newest_p``, ``newest_R`` at its slice nearest
             t*, ``newest_t``, within half a slice; None if t* is past the forecast); ``excess`` with ``set``: how
-            late the arm is for it by the joint check (s); ``follow`` where ``follow_object`` ran: why it moved
+            late the arm is for it by the joint check (s), with ``not_in_time``: how late for the least late of
+            the plan's candidates whose IK converged (absent if none did); ``follow`` where ``follow_object`` ran: why it moved
             the target or not (one of :data:`FOLLOW_OUTCOMES`), and with ``infeasible`` the planner's rules the
             moved pose broke (``follow_failed``, :attr:`~torchcatch.catching.planner.PoseFigures.failed`).
         ticks: ``(t, distance m, angle deg)`` of the commanded joints' palm from the target, each control
@@ -1289,6 +1290,9 @@ class Catcher:
         self._allowance: tuple[tuple[float, float] | None, float] = (None, 0.0)  # _target_allowance's cache
         self._follow_outcome: str | None = None  # why the last follow_object call moved the target or not
         self._follow_failed: tuple[str, ...] = ()  # with a trace: the planner's rules its moved pose broke
+        self._refused_excess = (
+            math.inf
+        )  # with a trace: how late the least late candidate of a refused plan was
         self.last_plan: PlanResult | None = None
         self.frozen = False
         self.ever_feasible = False
@@ -1439,6 +1443,7 @@ class Catcher:
         if self.first_plan_time is None:
             self.first_plan_time = float(t)
         chosen = None
+        self._refused_excess = math.inf  # the least late refused candidate's lateness (the trace's)
         t_late = 0.0  # s of the restart after the joint check (restart_search)
         sampling = self._samples is not None and self.target is None
         if feasible:
@@ -1479,7 +1484,12 @@ class Catcher:
                 self._record(t, "set", chosen.excess, (times, zeta))
             else:
                 kind = "followed" if followed else "not_in_time" if feasible else "infeasible"
-                self._record(t, kind, forecast=(times, zeta))
+                late = (
+                    self._refused_excess
+                    if kind == "not_in_time" and math.isfinite(self._refused_excess)
+                    else None
+                )
+                self._record(t, kind, late, forecast=(times, zeta))
         self.timings["planner_ms"].append((t_plan - t_fc + t_late) * 1e3)
         self.timings["joint_check_ms"].append((t_end - t_plan - t_late) * 1e3)
         self.timings["plan_ms"].append((t_end - t_start) * 1e3)
@@ -1708,6 +1718,7 @@ class Catcher:
             if np.isfinite(excess[k]) and (not late_ok or excess[k] <= jr.first_target_excess):
                 i = k
         if i < 0:
+            self._refused_excess = min(self._refused_excess, float(excess.min()))
             return None
         return _Choice(float(ts[i]), torch.from_numpy(etas[i]), int(cand[i]), float(excess[i]))
 
