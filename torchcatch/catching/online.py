@@ -709,9 +709,10 @@ class LoopTrace:
             if not known) and this measurement's forecast of it (``newest_p``, ``newest_R`` at its slice nearest
             t*, ``newest_t``, within half a slice; None if t* is past the forecast); ``excess`` with ``set``: how
             late the arm is for it by the joint check (s), with ``not_in_time``: how late for the least late of
-            the plan's candidates whose IK converged (absent if none did); ``follow`` where ``follow_object`` ran: why it moved
-            the target or not (one of :data:`FOLLOW_OUTCOMES`), and with ``infeasible`` the planner's rules the
-            moved pose broke (``follow_failed``, :attr:`~torchcatch.catching.planner.PoseFigures.failed`).
+            the plan's candidates whose IK converged (absent if none did); ``follow`` where ``follow_object``
+            ran: why it moved the target or not (one of :data:`FOLLOW_OUTCOMES`), and with ``infeasible`` the
+            planner's rules the moved pose broke (``follow_failed``,
+            :attr:`~torchcatch.catching.planner.PoseFigures.failed`).
         ticks: ``(t, distance m, angle deg)`` of the commanded joints' palm from the target, each control
             tick with a target.
     """
@@ -1290,9 +1291,7 @@ class Catcher:
         self._allowance: tuple[tuple[float, float] | None, float] = (None, 0.0)  # _target_allowance's cache
         self._follow_outcome: str | None = None  # why the last follow_object call moved the target or not
         self._follow_failed: tuple[str, ...] = ()  # with a trace: the planner's rules its moved pose broke
-        self._refused_excess = (
-            math.inf
-        )  # with a trace: how late the least late candidate of a refused plan was
+        self._refused_excess = math.inf  # how late a refused plan's least late candidate was (the trace's)
         self.last_plan: PlanResult | None = None
         self.frozen = False
         self.ever_feasible = False
@@ -1443,7 +1442,7 @@ class Catcher:
         if self.first_plan_time is None:
             self.first_plan_time = float(t)
         chosen = None
-        self._refused_excess = math.inf  # the least late refused candidate's lateness (the trace's)
+        self._refused_excess = math.inf
         t_late = 0.0  # s of the restart after the joint check (restart_search)
         sampling = self._samples is not None and self.target is None
         if feasible:
