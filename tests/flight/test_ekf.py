@@ -184,8 +184,12 @@ def test_ballistic_start_recovers_a_free_flight_and_has_the_lines_noise(flight):
         torch.testing.assert_close(std, P.diagonal()[7:10].sqrt(), rtol=0.15, atol=0)
         spread[fit] = float(std.mean())
     assert spread["parabola"] / spread["ballistic"] == pytest.approx(2.55 / 0.71, rel=0.15)
-    with pytest.raises(ConfigError, match=r"init_fit must be one of \['parabola', 'ballistic'\], got 'line'"):
+    with pytest.raises(ConfigError, match=r"unknown init_fit 'line'; known: ballistic, parabola"):
         EKFConfig(init_fit="line")
+    with pytest.raises(
+        ConfigError, match=r"key 'init_fit': unknown choice 'line'; valid choices: 'parabola', 'ballistic'"
+    ):
+        from_dict(EKFConfig, {"init_fit": "line"})
 
 
 @pytest.mark.parametrize("path", ["compiled", "torch"])

@@ -1717,7 +1717,8 @@ class Catcher:
             if np.isfinite(excess[k]) and (not late_ok or excess[k] <= jr.first_target_excess):
                 i = k
         if i < 0:
-            self._refused_excess = min(self._refused_excess, float(excess.min()))
+            if self.trace is not None:
+                self._refused_excess = min(self._refused_excess, float(excess.min()))
             return None
         return _Choice(float(ts[i]), torch.from_numpy(etas[i]), int(cand[i]), float(excess[i]))
 

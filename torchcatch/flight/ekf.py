@@ -13,13 +13,13 @@ import math
 import re
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
 from torch import Tensor
 
-from torchcatch.exceptions import ConfigError, DataError, NotFittedError, ShapeError
+from torchcatch.exceptions import ConfigError, DataError, NotFittedError, ShapeError, unknown
 from torchcatch.flight.dynamics import GRAVITY, STATE_DIM, AccelerationModel
 from torchcatch.flight.forecast import (
     Forecast,
@@ -82,11 +82,11 @@ class EKFConfig:
     init_vel_std: float = 3.0
     init_quat_rate_std: float = 5.0
     max_step: float = 0.01
-    init_fit: str = "parabola"
+    init_fit: Literal["parabola", "ballistic"] = "parabola"
 
     def __post_init__(self) -> None:
         if self.init_fit not in _INIT_FITS:
-            raise ConfigError(f"EKFConfig: init_fit must be one of {list(_INIT_FITS)}, got {self.init_fit!r}")
+            raise ConfigError(str(unknown("init_fit", self.init_fit, _INIT_FITS)))
         check_numbers(
             self, ("meas_pos_std", "meas_quat_std", "init_vel_std", "init_quat_rate_std", "max_step")
         )
@@ -224,8 +224,9 @@ def init_from_measurements(times: Any, meas: Any, cfg: EKFConfig) -> tuple[float
         tau = (times - times[-1]).detach().cpu().numpy()
         ballistic = cfg.init_fit == "ballistic"
         V = np.stack([tau**i for i in range(min(k, 2 if ballistic else 3))], axis=1)  # (K, degree + 1)
-        z = meas.detach().cpu().numpy().copy()
+        z = meas.detach().cpu().numpy()
         if ballistic:  # p(tau) - g tau^2 / 2 is a line in free flight without drag
+            z = z.copy()
             z[:, 2] -= 0.5 * GRAVITY * tau**2
         coef = torch.from_numpy(np.linalg.lstsq(V, z, rcond=None)[0])  # (degree + 1, 7)
         x[:7], x[7:] = coef[0], coef[1]
