@@ -21,7 +21,10 @@ Three process models share the same EKF structure and noise settings:
 throws; ``*_median`` too) at each of ``horizons``, the number of throws each figure averages, under
 ``from_true_state`` the same errors of forecasts started from the true state every
 ``true_state_every_s`` along each test throw (the model alone, without the filter, on many more
-starts than one catch per throw: the steadier figure for comparing two models), and
+starts than one catch per throw: the steadier figure for comparing two models), for the learned
+model under ``state_parts`` which part of the filter's state costs its forecasts (:func:`state_part_errors`:
+the errors ``state_parts_horizon`` ahead from the EKF's state, from it with the true velocity, quaternion
+rate or both, and from the true state, by the time since the first measurement), and
 under ``scaling`` the SVR+EKF errors after training on 20, 50 and 100 throws (``train_throws``) at the
 shipped model's hyperparameters. Figures: ``fig12_prediction_error.png`` (error vs lead time) and
 ``fig13_<object>.png`` (one throw of ``plot_object`` with the predictions from ``fig13_lead_s`` before
@@ -99,6 +102,11 @@ class PredictionEvalConfig:
         fig13_lead_s: lead time of the predictions drawn in Fig. 13 (s).
         true_state_every_s: spacing of the true states the ``from_true_state`` forecasts start from (s);
             0 skips them.
+        state_parts_horizon: horizon (s) of the ``state_parts`` study of the learned model (where the
+            filter's state costs the forecast, :func:`state_part_errors`); 0 skips it.
+        state_parts_every_frames: spacing of its starts, in sampling frames.
+        state_parts_bins: its bins of the time since the throw's first measurement (s): edges after 0,
+            the last bin open.
         out_dir: where metrics.json and the figures go.
     """
 
@@ -124,6 +132,9 @@ class PredictionEvalConfig:
     plot_object: str = "water_bottle"
     fig13_lead_s: float = 0.5
     true_state_every_s: float = 0.05
+    state_parts_horizon: float = 0.4
+    state_parts_every_frames: int = 6
+    state_parts_bins: list[float] = dataclasses.field(default_factory=lambda: [0.05, 0.15, 0.3])
     out_dir: str = "runs/eval_prediction"
 
     def __post_init__(self) -> None:
@@ -151,6 +162,17 @@ class PredictionEvalConfig:
             raise ConfigError(f"forecast_dt must be > 0, got {self.forecast_dt}")
         if not self.true_state_every_s >= 0:
             raise ConfigError(f"true_state_every_s must be >= 0 (0: none), got {self.true_state_every_s}")
+        if not (math.isfinite(self.state_parts_horizon) and self.state_parts_horizon >= 0):
+            raise ConfigError(
+                f"state_parts_horizon must be >= 0 seconds (0: none), got {self.state_parts_horizon}"
+            )
+        if self.state_parts_every_frames < 1:
+            raise ConfigError(f"state_parts_every_frames must be >= 1, got {self.state_parts_every_frames}")
+        edges = self.state_parts_bins
+        if not all(math.isfinite(e) and e > 0 for e in edges) or sorted(set(edges)) != list(edges):
+            raise ConfigError(
+                f"state_parts_bins must be increasing positive seconds (the edges after 0), got {edges}"
+            )
         for name, air in self.sliding_mass.items():
             if name not in self.objects:
                 raise ConfigError(
@@ -320,6 +342,78 @@ def true_state_errors(model: Any, recs: list[Recording], cfg: PredictionEvalConf
     return out
 
 
+# The states the state_parts study forecasts from: the filter's, with some of its parts replaced by the truth's
+# (slices of the 14-D zeta = [p, q, v, q_dot]), and the true state.
+STATE_PARTS: dict[str, tuple[slice, ...]] = {
+    "filter": (),
+    "true_velocity": (slice(7, 10),),
+    "true_quat_rate": (slice(10, 14),),
+    "true_rates": (slice(7, 14),),
+    "true_state": (slice(0, 14),),
+}
+
+
+def state_part_errors(model: Any, recs: list[Recording], cfg: PredictionEvalConfig) -> dict[str, Any]:
+    """Where the filter's state costs the forecast: errors ``cfg.state_parts_horizon`` ahead of forecasts from
+    the EKF's state every ``cfg.state_parts_every_frames`` frames of each throw, and from that state with its
+    velocity, its quaternion rate or both replaced by the true ones, and from the true state
+    (:data:`STATE_PARTS`), binned by the time since the throw's first measurement.
+
+    For a 14-D model (not a sliding-mass one). Returns ``bins_s`` (the bins' [low, high) edges, the last
+    high null), ``n_starts``, the median ``velocity_err_m_s`` and ``quat_rate_err`` of the filter's state
+    (norms of the differences), and ``pos_err_m_median`` / ``ori_err_deg_median`` per state (lists over
+    the bins; NaN for an empty bin).
+    """
+    h = cfg.state_parts_horizon
+    edges = [0.0, *cfg.state_parts_bins, math.inf]
+    since: list[float] = []
+    v_err: list[float] = []
+    w_err: list[float] = []
+    errs: dict[str, list[tuple[float, float]]] = {name: [] for name in STATE_PARTS}
+    for rec in recs:
+        hk = round(h * rec.rate_hz)
+        obs = np.nonzero(rec.observed)[0]
+        if not len(obs):
+            continue
+        cuts = list(range(0, len(rec.true_t) - hk, cfg.state_parts_every_frames))
+        states = filter_states(model, rec, cuts, cfg)
+        if not states:
+            continue
+        ks = sorted(states)
+        filt = torch.stack([states[k] for k in ks]).to(torch.float64)
+        truth = true_states(model, rec)[ks].to(torch.float64)
+        target = torch.as_tensor(rec.true_xi[np.asarray(ks) + hk])
+        t_first = float(rec.true_t[obs[0]])
+        since.extend(float(rec.true_t[k]) - t_first for k in ks)
+        v_err.extend((filt[:, 7:10] - truth[:, 7:10]).norm(dim=1).tolist())
+        w_err.extend((filt[:, 10:14] - truth[:, 10:14]).norm(dim=1).tolist())
+        for name, parts in STATE_PARTS.items():
+            x0 = filt.clone()
+            for part in parts:
+                x0[:, part] = truth[:, part]
+            end = forecast_poses(model, x0, hk / rec.rate_hz, cfg.forecast_dt)[1][:, -1]
+            pos = (end[:, :3] - target[:, :3]).norm(dim=1)
+            ori = torch.rad2deg(quat_angle_between(end[:, 3:7], target[:, 3:7]))
+            errs[name].extend(zip(pos.tolist(), ori.tolist(), strict=True))
+    t = np.asarray(since)
+    bins = [(lo, hi) for lo, hi in zip(edges[:-1], edges[1:], strict=True)]
+    masks = [(t >= lo) & (t < hi) for lo, hi in bins]
+
+    def medians(values: Sequence[float]) -> list[float]:
+        x = np.asarray(values, dtype=np.float64)
+        return [float(np.median(x[m])) if m.any() else float("nan") for m in masks]
+
+    return {
+        "horizon_s": h,
+        "bins_s": [[lo, None if math.isinf(hi) else hi] for lo, hi in bins],
+        "n_starts": [int(m.sum()) for m in masks],
+        "velocity_err_m_s": medians(v_err),
+        "quat_rate_err": medians(w_err),
+        "pos_err_m_median": {n: medians([p for p, _ in e]) for n, e in errs.items()},
+        "ori_err_deg_median": {n: medians([o for _, o in e]) for n, e in errs.items()},
+    }
+
+
 _STATS = ("pos_err_m", "ori_err_deg", "pos_err_m_median", "ori_err_deg_median")
 
 
@@ -365,6 +459,8 @@ def evaluate_object(
                 entry[name][key] = value
         if cfg.true_state_every_s > 0:
             entry["from_true_state"] = true_state_errors(models[m], recs, cfg)
+        if m == "svr" and cfg.state_parts_horizon > 0:
+            entry["state_parts"] = state_part_errors(models[m], recs, cfg)
         metrics[m] = entry
         curves[m] = {
             "pos_err_m": [

@@ -33,4 +33,7 @@ scaling_data_dir: data/scaling
 plot_object: water_bottle
 fig13_lead_s: 0.5
 true_state_every_s: 0.05           # from_true_state: forecasts from the true state every 50 ms of each test throw
+state_parts_horizon: 0.4           # svr state_parts: forecasts 0.4 s ahead from the EKF's state, from it with the true
+state_parts_every_frames: 6        # velocity / quaternion rate / both, and from the true state, every 25 ms,
+state_parts_bins: [0.05, 0.15, 0.3]  # binned by the time since the first measurement (0-0.05, ..., 0.3- s)
 out_dir: runs/eval_prediction

@@ -66,6 +66,11 @@ def test_metrics_have_documented_keys(setup):
         assert on_disk["bottle"][m]["n_throws"]["0.1"] == 1
         from_true = on_disk["bottle"][m]["from_true_state"]
         assert set(from_true["pos_err_m"]) == {"0.1", "0.2"} and from_true["n_starts"]["0.1"] > 1
+        assert ("state_parts" in on_disk["bottle"][m]) == (m == "svr")  # the learned model's study only
+    parts = on_disk["bottle"]["svr"]["state_parts"]
+    assert sum(parts["n_starts"]) > 1 and set(parts["pos_err_m_median"]) == {
+        "filter", "true_velocity", "true_quat_rate", "true_rates", "true_state"
+    }  # fmt: skip
     assert (root / "out" / "fig12_prediction_error.png").stat().st_size > 0
     assert (root / "out" / "fig13_bottle.png").stat().st_size > 0
     assert "svr_beats_baselines_every_horizon" in on_disk["targets"]
@@ -211,3 +216,52 @@ def test_scaling_study_fits_with_the_shipped_models_prior(setup, monkeypatch):
     for model in fitted:  # the shipped model's inputs, hyperparameters and prior, on fewer throws
         assert model.inputs == "body" and model.hparams == shipped.hparams
         assert torch.equal(model.prior, prior)
+
+
+def test_state_parts_split_the_filters_error_from_the_models() -> None:
+    """A drag-free parabola measured with 1 mm noise, filtered and forecast with the ballistic model (the exact
+    physics here): from the true state the forecast is exact, and from the filter's pose with the true rates
+    it is off by exactly the filter's position error at the start (and its orientation error, no spin)."""
+    from eval.prediction import STATE_PARTS, filter_states, state_part_errors
+    from torchcatch.data.recording import Recording
+    from torchcatch.flight import BallisticModel
+    from torchcatch.geometry import quat_angle_between
+
+    rate = 100.0
+    t = np.arange(90) / rate
+    g = np.array([0.0, 0.0, -9.81])
+    p0, v0 = np.array([-2.5, 0.1, 0.8]), np.array([5.0, 0.2, 3.0])
+    pos = p0 + np.outer(t, v0) + 0.5 * np.outer(t**2, g)
+    quat = np.tile([1.0, 0.0, 0.0, 0.0], (len(t), 1))
+    xi = np.concatenate([pos, quat], axis=1)
+    xi_dot = np.concatenate([v0 + np.outer(t, g), np.zeros((len(t), 4))], axis=1)
+    noisy = pos + np.random.default_rng(0).normal(0.0, 1e-3, pos.shape)
+    rec = Recording("bottle", rate, t, noisy, quat, np.ones(len(t), bool), t, xi, xi_dot, np.zeros_like(xi),
+                    np.zeros((len(t), 3)), pos, None)  # fmt: skip
+    cfg = PredictionEvalConfig(objects=["bottle"], plot_object="", state_parts_horizon=0.2,
+                               state_parts_every_frames=5, state_parts_bins=[0.1, 0.3])  # fmt: skip
+    model = BallisticModel()
+    out = state_part_errors(model, [rec], cfg)
+    assert out["bins_s"] == [[0.0, 0.1], [0.1, 0.3], [0.3, None]]
+    # starts every 5 frames with a true pose 20 frames later (0, 5, ..., 65), from the filter's start (frame 2)
+    cuts = list(range(5, 70, 5))
+    assert sum(out["n_starts"]) == len(cuts) and all(n > 0 for n in out["n_starts"])
+    assert set(out["pos_err_m_median"]) == set(STATE_PARTS)
+    assert max(out["pos_err_m_median"]["true_state"]) < 1e-9
+    assert max(out["ori_err_deg_median"]["true_state"]) < 1e-6
+    states = filter_states(model, rec, cuts, cfg)
+    since = np.array([t[k] for k in cuts])
+    off = np.array([float(np.linalg.norm(states[k][:3].numpy() - pos[k])) for k in cuts])
+    ang = np.array(
+        [float(np.degrees(quat_angle_between(states[k][3:7], torch.as_tensor(quat[k])))) for k in cuts]
+    )
+    for i, (lo, hi) in enumerate([(0.0, 0.1), (0.1, 0.3), (0.3, np.inf)]):
+        m = (since >= lo) & (since < hi)
+        assert out["pos_err_m_median"]["true_rates"][i] == pytest.approx(float(np.median(off[m])), rel=1e-6)
+        assert out["ori_err_deg_median"]["true_rates"][i] == pytest.approx(float(np.median(ang[m])), abs=1e-6)
+    # the filter's own state is worse than with the true rates once its velocity is off (1 mm noise at 100 Hz)
+    assert out["velocity_err_m_s"][0] > 0 and out["pos_err_m_median"]["filter"][0] > 0
+    with pytest.raises(ConfigError, match=r"state_parts_bins must be increasing positive seconds"):
+        PredictionEvalConfig(state_parts_bins=[0.3, 0.1])
+    with pytest.raises(ConfigError, match=r"state_parts_horizon must be >= 0 seconds \(0: none\), got -1"):
+        PredictionEvalConfig(state_parts_horizon=-1.0)
