@@ -328,11 +328,7 @@ def true_state_errors(model: Any, recs: list[Recording], cfg: PredictionEvalConf
             ok = k < len(rec.true_t)
             if not ok.any():
                 continue
-            pred = poses[torch.as_tensor(ok), j]
-            true = torch.as_tensor(rec.true_xi[k[ok]])
-            pos = (pred[:, :3] - true[:, :3]).norm(dim=1)
-            ori = torch.rad2deg(quat_angle_between(pred[:, 3:7], true[:, 3:7]))
-            errs[h].extend(zip(pos.tolist(), ori.tolist(), strict=True))
+            errs[h].extend(_pose_errors(poses[torch.as_tensor(ok), j], torch.as_tensor(rec.true_xi[k[ok]])))
     out: dict[str, Any] = {name: {} for name in (*_STATS, "n_starts")}
     for h, e in errs.items():
         key = f"{h:g}"
@@ -372,18 +368,15 @@ def state_part_errors(model: Any, recs: list[Recording], cfg: PredictionEvalConf
     errs: dict[str, list[tuple[float, float]]] = {name: [] for name in STATE_PARTS}
     for rec in recs:
         hk = round(h * rec.rate_hz)
-        obs = np.nonzero(rec.observed)[0]
-        if not len(obs):
-            continue
         cuts = list(range(0, len(rec.true_t) - hk, cfg.state_parts_every_frames))
         states = filter_states(model, rec, cuts, cfg)
-        if not states:
+        if not states:  # too few measurements
             continue
         ks = sorted(states)
         filt = torch.stack([states[k] for k in ks]).to(torch.float64)
         truth = true_states(model, rec)[ks].to(torch.float64)
         target = torch.as_tensor(rec.true_xi[np.asarray(ks) + hk])
-        t_first = float(rec.true_t[obs[0]])
+        t_first = float(rec.true_t[np.flatnonzero(rec.observed)[0]])
         since.extend(float(rec.true_t[k]) - t_first for k in ks)
         v_err.extend((filt[:, 7:10] - truth[:, 7:10]).norm(dim=1).tolist())
         w_err.extend((filt[:, 10:14] - truth[:, 10:14]).norm(dim=1).tolist())
@@ -392,9 +385,7 @@ def state_part_errors(model: Any, recs: list[Recording], cfg: PredictionEvalConf
             for part in parts:
                 x0[:, part] = truth[:, part]
             end = forecast_poses(model, x0, hk / rec.rate_hz, cfg.forecast_dt)[1][:, -1]
-            pos = (end[:, :3] - target[:, :3]).norm(dim=1)
-            ori = torch.rad2deg(quat_angle_between(end[:, 3:7], target[:, 3:7]))
-            errs[name].extend(zip(pos.tolist(), ori.tolist(), strict=True))
+            errs[name].extend(_pose_errors(end, target))
     t = np.asarray(since)
     bins = [(lo, hi) for lo, hi in zip(edges[:-1], edges[1:], strict=True)]
     masks = [(t >= lo) & (t < hi) for lo, hi in bins]
@@ -415,6 +406,13 @@ def state_part_errors(model: Any, recs: list[Recording], cfg: PredictionEvalConf
 
 
 _STATS = ("pos_err_m", "ori_err_deg", "pos_err_m_median", "ori_err_deg_median")
+
+
+def _pose_errors(pred: Tensor, true: Tensor) -> list[tuple[float, float]]:
+    """(position error m, orientation error deg) of each forecast pose ``pred (B, 7)`` against ``true (B, 7)``."""
+    pos = (pred[:, :3] - true[:, :3]).norm(dim=1)
+    ori = torch.rad2deg(quat_angle_between(pred[:, 3:7], true[:, 3:7]))
+    return list(zip(pos.tolist(), ori.tolist(), strict=True))
 
 
 def _error_stats(errs: Sequence[tuple[float, float]]) -> dict[str, float]:
