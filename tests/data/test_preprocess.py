@@ -117,6 +117,28 @@ def test_noise_is_filtered() -> None:
     assert err < 0.25 * err_raw
 
 
+def test_quaternions_have_their_own_cutoff_and_the_positions_keep_theirs() -> None:
+    """Mocap-like noise (0.2 mm, 0.3 deg): a lower quaternion cutoff lowers the angular acceleration's error
+    against the closed form, leaves the positions' filtering as it was, and the same cutoff twice is the default."""
+    s = synthetic()
+    rng = np.random.default_rng(3)
+    pos = s["pos"] + rng.normal(scale=2e-4, size=s["pos"].shape)
+    quat = s["quat"] + rng.normal(scale=0.5 * np.radians(0.3), size=s["quat"].shape)
+    base = _one(preprocess(s["t"], pos, quat, PreprocessConfig(cutoff_hz=10.0)))
+    same = _one(preprocess(s["t"], pos, quat, PreprocessConfig(cutoff_hz=10.0, quat_cutoff_hz=10.0)))
+    low = _one(preprocess(s["t"], pos, quat, PreprocessConfig(cutoff_hz=10.0, quat_cutoff_hz=5.0)))
+    for a, b in ((base.xi, same.xi), (base.xi_dot, same.xi_dot), (base.xi_ddot, same.xi_ddot)):
+        assert torch.equal(a, b)
+    for a, b in ((base.xi, low.xi), (base.xi_dot, low.xi_dot), (base.xi_ddot, low.xi_ddot)):
+        assert torch.equal(a[:, :3], b[:, :3])
+    inner = slice(15, -15)
+
+    def rms(tr: Trajectory) -> float:
+        return float(np.sqrt(np.mean((tr.xi_ddot[inner, 3:].numpy() - s["quat_ddot"][inner]) ** 2)))
+
+    assert rms(low) < 0.4 * rms(base)
+
+
 def test_bad_input_is_named() -> None:
     s = synthetic()
     pos = s["pos"].copy()
@@ -132,8 +154,12 @@ def test_bad_input_is_named() -> None:
     with pytest.raises(ShapeError, match=r"expected t \(N,\), pos \(N, 3\), quat \(N, 4\)"):
         preprocess(s["t"], s["pos"][:, :2], s["quat"])
     slow = synthetic(rate=40.0)
-    with pytest.raises(DataError, match="cutoff 25.0 Hz is not below the Nyquist frequency 20.0 Hz"):
+    with pytest.raises(DataError, match="cutoff_hz 25.0 Hz is not below the Nyquist frequency 20.0 Hz"):
         preprocess(slow["t"], slow["pos"], slow["quat"])
+    with pytest.raises(DataError, match="quat_cutoff_hz 21.0 Hz is not below the Nyquist frequency 20.0 Hz"):
+        preprocess(
+            slow["t"], slow["pos"], slow["quat"], PreprocessConfig(cutoff_hz=10.0, quat_cutoff_hz=21.0)
+        )
     keep = np.arange(len(s["t"])) % 15 < 5  # runs of 5 frames between 42 ms dropouts
     with pytest.raises(DataError, match="no segment of at least 12 samples"):
         preprocess(s["t"][keep], s["pos"][keep], s["quat"][keep])
@@ -144,6 +170,8 @@ def test_bad_config() -> None:
         PreprocessConfig(min_samples=3)
     with pytest.raises(ConfigError, match="cutoff_hz must be positive"):
         PreprocessConfig(cutoff_hz=0.0)
+    with pytest.raises(ConfigError, match=r"quat_cutoff_hz must be positive or None \(cutoff_hz\), got -5.0"):
+        PreprocessConfig(quat_cutoff_hz=-5.0)
 
 
 def test_trim_drops_the_ends_of_each_segment_and_keeps_the_rest_unchanged() -> None:

@@ -46,6 +46,9 @@ class PreprocessConfig:
 
     Attributes:
         cutoff_hz: Butterworth cutoff (Hz); must be below the Nyquist frequency of the recording.
+        quat_cutoff_hz: the quaternions' own cutoff (Hz), None for ``cutoff_hz``. The orientation's noise
+            (0.3 deg) puts more noise in the angular accelerations than the position's (0.2 mm) puts in the
+            linear ones, so a lower cutoff can suit it.
         order: Butterworth order (filtfilt doubles its effect).
         max_gap_s: gaps up to this long are interpolated; longer ones split the throw (s).
         min_samples: fewest samples a segment needs to be filtered and differentiated.
@@ -57,6 +60,7 @@ class PreprocessConfig:
     """
 
     cutoff_hz: float = 25.0
+    quat_cutoff_hz: float | None = None
     order: int = 2
     max_gap_s: float = 0.025
     min_samples: int = 12
@@ -67,6 +71,10 @@ class PreprocessConfig:
     def __post_init__(self) -> None:
         if self.cutoff_hz <= 0:
             raise ConfigError(f"cutoff_hz must be positive, got {self.cutoff_hz}")
+        if self.quat_cutoff_hz is not None and not self.quat_cutoff_hz > 0:
+            raise ConfigError(
+                f"quat_cutoff_hz must be positive or None (cutoff_hz), got {self.quat_cutoff_hz}"
+            )
         if not 1 <= self.order <= 8:
             raise ConfigError(f"order must be in 1..8, got {self.order}")
         if self.max_gap_s < 0:
@@ -222,16 +230,21 @@ def preprocess(
         )
     period = float(np.median(np.diff(t)))
     rate = 1.0 / period
-    if cfg.cutoff_hz >= 0.5 * rate:
-        raise DataError(
-            f"{where}cutoff {cfg.cutoff_hz} Hz is not below the Nyquist frequency {0.5 * rate:.1f} Hz "
-            f"of a {rate:.1f} Hz recording"
-        )
+    quat_cutoff = cfg.cutoff_hz if cfg.quat_cutoff_hz is None else cfg.quat_cutoff_hz
+    for key, cutoff in (("cutoff_hz", cfg.cutoff_hz), ("quat_cutoff_hz", quat_cutoff)):
+        if cutoff >= 0.5 * rate:
+            raise DataError(
+                f"{where}{key} {cutoff} Hz is not below the Nyquist frequency {0.5 * rate:.1f} Hz "
+                f"of a {rate:.1f} Hz recording"
+            )
     q = quat_continuity(quat_normalize(torch.as_tensor(quat)), dim=0).numpy()
-    b, a = butter(cfg.order, cfg.cutoff_hz / (0.5 * rate))
     n_fit = max(3, round(cfg.edge_fit_s * rate))
-    # A few time constants of the filter, so its start-up transient dies out inside the extension.
-    n_pad = max(3 * (cfg.order + 1), round(3.0 * rate / cfg.cutoff_hz))
+    # Positions and quaternions each get their filter, padded by a few of its time constants so that its
+    # start-up transient dies out inside the extension.
+    filters = [
+        (cols, butter(cfg.order, cutoff / (0.5 * rate)), max(3 * (cfg.order + 1), round(3.0 * rate / cutoff)))
+        for cols, cutoff in ((slice(0, 3), cfg.cutoff_hz), (slice(3, 7), quat_cutoff))
+    ]
     n_trim = round(cfg.trim_s * rate)
 
     out = []
@@ -242,11 +255,13 @@ def preprocess(
             continue
         grid = ts[0] + np.arange(n) * period
         x = CubicSpline(ts, xs, axis=0)(grid) if len(ts) != n or not np.allclose(ts, grid) else xs
-        if cfg.edge == "quadratic":
-            ext = _extend(x, min(n_fit, n), n_pad, period)
-            xf = np.ascontiguousarray(filtfilt(b, a, ext, axis=0, padtype=None)[n_pad : n_pad + n])
-        else:
-            xf = np.ascontiguousarray(filtfilt(b, a, x, axis=0, padtype="odd", padlen=min(n - 1, n_pad)))
+        xf = np.empty_like(x)
+        for cols, (b, a), n_pad in filters:
+            if cfg.edge == "quadratic":
+                ext = _extend(x[:, cols], min(n_fit, n), n_pad, period)
+                xf[:, cols] = filtfilt(b, a, ext, axis=0, padtype=None)[n_pad : n_pad + n]
+            else:
+                xf[:, cols] = filtfilt(b, a, x[:, cols], axis=0, padtype="odd", padlen=min(n - 1, n_pad))
         xf[:, 3:] = quat_normalize(torch.as_tensor(xf[:, 3:])).numpy()
         spline = CubicSpline(grid, xf, axis=0)
         keep = slice(n_trim, n - n_trim)
