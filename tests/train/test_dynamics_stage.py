@@ -187,7 +187,8 @@ def test_shipped_model_was_trained_with_the_shipped_config(name):
     cfg = config.load(DynamicsConfig, f"configs/dynamics/{name}.yaml")
     with safe_open(f"models/dynamics/{name}.safetensors", "pt") as f:
         header = json.loads(f.metadata()["torchcatch"])
-    shipped, trained = config.to_dict(cfg), header["config"]
+    # Through the config class: a key added since the model was trained counts at its default.
+    shipped, trained = config.to_dict(cfg), config.to_dict(config.from_dict(DynamicsConfig, header["config"]))
     # Everything that decides the data, the samples and the fit (not logging or progress bars).
     for key in ("object", "seed", "data_config", "max_train_throws", "max_samples", "stride", "inputs", "prior",
                 "preprocess", "grid"):  # fmt: skip

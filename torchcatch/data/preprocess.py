@@ -239,11 +239,16 @@ def preprocess(
             )
     q = quat_continuity(quat_normalize(torch.as_tensor(quat)), dim=0).numpy()
     n_fit = max(3, round(cfg.edge_fit_s * rate))
-    # Positions and quaternions each get their filter, padded by a few of its time constants so that its
-    # start-up transient dies out inside the extension.
+    # One filter for all seven columns, or one for the positions and one for the quaternions; each padded by a few
+    # of its time constants, so that its start-up transient dies out inside the extension.
+    bands = (
+        [(slice(0, 7), cfg.cutoff_hz)]
+        if quat_cutoff == cfg.cutoff_hz
+        else [(slice(0, 3), cfg.cutoff_hz), (slice(3, 7), quat_cutoff)]
+    )
     filters = [
         (cols, butter(cfg.order, cutoff / (0.5 * rate)), max(3 * (cfg.order + 1), round(3.0 * rate / cutoff)))
-        for cols, cutoff in ((slice(0, 3), cfg.cutoff_hz), (slice(3, 7), quat_cutoff))
+        for cols, cutoff in bands
     ]
     n_trim = round(cfg.trim_s * rate)
 
