@@ -300,10 +300,8 @@ def forecast_errors(
     out = {}
     for k, state in states.items():
         horizon = float(rec.true_t[k_catch] - rec.true_t[k])
-        end = forecast_poses(model, state[None], horizon, cfg.forecast_dt)[1][0, -1]
-        pos = float((end[:3] - true[:3]).norm())
-        ori = math.degrees(float(quat_angle_between(end[3:7], true[3:7])))
-        out[cuts[k]] = (pos, ori)
+        end = forecast_poses(model, state[None], horizon, cfg.forecast_dt)[1][:, -1]
+        out[cuts[k]] = _pose_errors(end, true[None])[0]
     return out
 
 
